@@ -1,0 +1,29 @@
+# Two commands do all set-up on a fresh machine: `make run` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= out
+
+.PHONY: run test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first and pinned: the CPU wheel on local disk; a loose range could pull a CUDA build.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $@
+
+run: $(BIN)/.installed
+	$(BIN)/safeacc evaluate --controller pid --scenario highway-eval --json $(OUT)/pid_highway.json --plot $(OUT)/pid_highway.png
+	$(BIN)/safeacc evaluate --controller pid --scenario urban-eval --json $(OUT)/pid_urban.json --plot $(OUT)/pid_urban.png
+
+test: $(BIN)/.installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/bench_env.py
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache
