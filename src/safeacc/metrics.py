@@ -1,0 +1,79 @@
+"""Episode metrics (SPEC section 8), accumulated from the env's per-step `info`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from safeacc.truck import TruckModel
+
+
+@dataclass
+class EpisodeMetrics:
+    """Running sums over one episode; `summary()` gives the paper's metrics and more.
+
+    Per-physics-step quantities (violations, in-range gap) come from the sub-step counts the
+    env reports in `info`, so nothing is lost to the 0.5 s agent period."""
+
+    truck: TruckModel | None = None
+    distance_m: float = 0.0
+    fuel_g: float = 0.0
+    sim_steps: int = 0
+    agent_steps: int = 0
+    violations: int = 0
+    collisions: int = 0
+    min_gap_m: float = float("inf")
+    inrange_gap_sum_m: float = 0.0
+    inrange_steps: int = 0
+    shifts: int = 0
+    gear_overrides: int = 0
+    interventions: int = 0
+    infeasible: int = 0
+    speed_error_sum: float = 0.0
+    out_of_range_steps: int = 0
+    reward_sum: float = 0.0
+
+    def update(self, info: dict[str, Any], reward: float = 0.0) -> None:
+        self.agent_steps += 1
+        self.reward_sum += float(reward)
+        self.distance_m += info["distance_m"]
+        self.fuel_g += info["fuel_g"]
+        self.sim_steps += info["sim_steps"]
+        self.violations += info["violations"]
+        self.collisions += int(info["collision"])
+        self.min_gap_m = min(self.min_gap_m, info["min_gap_m"])
+        self.inrange_gap_sum_m += info["inrange_gap_sum_m"]
+        self.inrange_steps += info["inrange_steps"]
+        self.shifts += int(info["shifted"])
+        self.gear_overrides += int(info["gear_overridden"])
+        if not info["in_range"]:
+            self.speed_error_sum += abs(info["v_host"] - info["v_set"])
+            self.out_of_range_steps += 1
+        safety = info.get("safety")
+        if safety:
+            self.interventions += int(safety.get("interventions", 0))
+            self.infeasible += int(safety.get("infeasible", 0))
+
+    def summary(self) -> dict[str, float | int]:
+        truck = self.truck or TruckModel()
+        mpg = float(truck.mpg(self.distance_m, self.fuel_g)) if self.fuel_g > 0 else float("nan")
+        return {
+            "mpg": mpg,
+            "mean_inrange_gap_m": (self.inrange_gap_sum_m / self.inrange_steps
+                                   if self.inrange_steps else float("nan")),
+            "min_gap_m": self.min_gap_m,
+            "violations": self.violations,
+            "collisions": self.collisions,
+            "interventions": self.interventions,
+            "infeasible": self.infeasible,
+            "distance_m": self.distance_m,
+            "fuel_kg": self.fuel_g / 1000.0,
+            "shifts": self.shifts,
+            "gear_overrides": self.gear_overrides,
+            "steps": self.sim_steps,
+            "agent_steps": self.agent_steps,
+            "inrange_fraction": self.inrange_steps / self.sim_steps if self.sim_steps else 0.0,
+            "mean_speed_error_out_of_range_mps": (self.speed_error_sum / self.out_of_range_steps
+                                                  if self.out_of_range_steps else float("nan")),
+            "episode_return": self.reward_sum,
+        }

@@ -1,0 +1,369 @@
+"""Truck longitudinal model: resistance, AMT gearbox with clutch slip, diesel engine maps, brakes.
+
+Batch-first: every method takes numpy arrays (or scalars) that broadcast against each other, so
+one call serves one truck, a vectorised env or a mass sweep. The model knows nothing of RL.
+Equations are SPEC section 2; `docs/physics.md` lists the choices the SPEC leaves open.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.errors import ConfigError, UnknownNameError
+
+G = 9.81  # m/s^2
+RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+
+ArrayLike = np.ndarray | float | int
+
+
+def _accessory_fan(w: np.ndarray) -> np.ndarray:
+    return np.maximum(0.0052 * w**2 + 0.0013 * w - 0.0764, 0.0)
+
+
+@dataclass(frozen=True)
+class TruckParams:
+    """Every number of one truck preset (SI; engine maps in rpm, N m, g/s as in the JSON)."""
+
+    name: str
+    frontal_area_m2: float
+    drag_coefficient: float
+    rolling_resistance_coefficient: float
+    air_density_kg_m3: float
+    wheel_radius_m: float
+    wheel_inertia_kg_m2: float
+    mass_range_kg: tuple[float, float]
+    gear_ratios: np.ndarray
+    final_drive_ratio: float
+    final_drive_efficiency: float
+    gear_eff_speed_rpm: np.ndarray
+    gear_eff_table: np.ndarray  # (speed, gear)
+    idle_speed_rpm: float
+    max_speed_rpm: float
+    engine_inertia_kg_m2: float
+    torque_curve_rpm: np.ndarray
+    max_torque_nm: np.ndarray
+    closed_throttle_torque_nm: np.ndarray
+    fuel_map_rpm: np.ndarray
+    fuel_map_torque_nm: np.ndarray
+    fuel_map_g_s: np.ndarray  # (torque, speed)
+    accessory_other_nm: float
+    service_brake_max_decel_g: float
+    diesel_density_kg_per_l: float
+    litres_per_us_gallon: float
+    metres_per_mile: float
+    provenance: str = ""
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def n_gears(self) -> int:
+        return len(self.gear_ratios)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], name: str | None = None) -> TruckParams:
+        """Build from the JSON layout of `data/trucks/*.json`; a missing key names itself."""
+        try:
+            b, t, e = d["body"], d["transmission"], d["engine"]
+            ge, tc, fm = t["gear_efficiency"], e["torque_curve"], e["fuel_map"]
+            p = cls(
+                name=name or d.get("name", "truck"),
+                frontal_area_m2=float(b["frontal_area_m2"]),
+                drag_coefficient=float(b["drag_coefficient"]),
+                rolling_resistance_coefficient=float(b["rolling_resistance_coefficient"]),
+                air_density_kg_m3=float(b["air_density_kg_m3"]),
+                wheel_radius_m=float(b["wheel_radius_m"]),
+                wheel_inertia_kg_m2=float(b["wheel_inertia_kg_m2"]),
+                mass_range_kg=(float(b["mass_range_kg"][0]), float(b["mass_range_kg"][1])),
+                gear_ratios=np.asarray(t["gear_ratios"], dtype=float),
+                final_drive_ratio=float(t["final_drive_ratio"]),
+                final_drive_efficiency=float(t["final_drive_efficiency"]),
+                gear_eff_speed_rpm=np.asarray(ge["engine_speed_rpm"], dtype=float),
+                gear_eff_table=np.asarray(ge["efficiency_by_speed_then_gear"], dtype=float),
+                idle_speed_rpm=float(e["idle_speed_rpm"]),
+                max_speed_rpm=float(e["max_speed_rpm"]),
+                engine_inertia_kg_m2=float(e["inertia_kg_m2"]),
+                torque_curve_rpm=np.asarray(tc["engine_speed_rpm"], dtype=float),
+                max_torque_nm=np.asarray(tc["max_torque_nm"], dtype=float),
+                closed_throttle_torque_nm=np.asarray(tc["closed_throttle_torque_nm"], dtype=float),
+                fuel_map_rpm=np.asarray(fm["engine_speed_rpm"], dtype=float),
+                fuel_map_torque_nm=np.asarray(fm["engine_torque_nm"], dtype=float),
+                fuel_map_g_s=np.asarray(fm["fuel_rate_g_s_by_torque_then_speed"], dtype=float),
+                accessory_other_nm=float(e["accessory_torque_nm"]["other"]),
+                service_brake_max_decel_g=float(d["brakes"]["service_brake_max_deceleration_g"]),
+                diesel_density_kg_per_l=float(d["fuel"]["diesel_density_kg_per_l"]),
+                litres_per_us_gallon=float(d["fuel"]["litres_per_us_gallon"]),
+                metres_per_mile=float(d["fuel"]["metres_per_mile"]),
+                provenance=str(d.get("provenance", "")),
+            )
+        except KeyError as exc:
+            raise ConfigError(f"truck preset {name or ''}: missing key {exc}") from None
+        p._validate()
+        return p
+
+    def _validate(self) -> None:
+        n = self.n_gears
+        checks = [
+            (self.gear_eff_table.shape == (len(self.gear_eff_speed_rpm), n),
+             "gear_efficiency table must be (speeds, gears)"),
+            (self.fuel_map_g_s.shape == (len(self.fuel_map_torque_nm), len(self.fuel_map_rpm)),
+             "fuel map must be (torques, speeds)"),
+            (bool(np.all(np.diff(self.gear_ratios) < 0)), "gear ratios must decrease"),
+            (self.wheel_radius_m > 0 and self.mass_range_kg[0] > 0, "radius and mass must be > 0"),
+            (0 < self.idle_speed_rpm < self.max_speed_rpm, "need 0 < idle speed < max speed"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"truck preset {self.name}: {msg}")
+
+
+TRUCK_PRESETS = {"clemson_amt": "clemson_amt.json"}
+
+
+def load_truck(name_or_path: str | Path = "clemson_amt") -> TruckParams:
+    """Load a shipped preset by name (`clemson_amt`) or a JSON file of the same layout."""
+    key = str(name_or_path)
+    if key in TRUCK_PRESETS:
+        text = resources.files("safeacc").joinpath("data", "trucks", TRUCK_PRESETS[key]).read_text()
+        return TruckParams.from_dict(json.loads(text), name=key)
+    path = Path(key)
+    if not path.is_file():
+        raise UnknownNameError(
+            f"unknown truck '{key}': not a preset ({', '.join(TRUCK_PRESETS)}) nor a JSON file")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"truck file {path}: not valid JSON ({exc})") from None
+    return TruckParams.from_dict(data, name=path.stem)
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Engine-side result of a wheel-torque request for given speed and gear (all arrays)."""
+
+    traction_torque_nm: np.ndarray  # what reaches the wheels (after limits)
+    engine_speed_rad_s: np.ndarray
+    engine_torque_nm: np.ndarray  # gross engine torque, including the accessories it drives
+    service_brake_torque_nm: np.ndarray  # >= 0, wheel-side
+    fuel_rate_g_s: np.ndarray
+    clutch_slipping: np.ndarray
+
+    @property
+    def engine_speed_rpm(self) -> np.ndarray:
+        return self.engine_speed_rad_s / RPM_TO_RAD_S
+
+
+class TruckModel:
+    """Longitudinal dynamics and powertrain of one truck type; masses and grades are per call."""
+
+    def __init__(self, params: TruckParams | None = None) -> None:
+        self.p = params if params is not None else load_truck()
+        p = self.p
+        self.r_w = p.wheel_radius_m
+        self.ratios = p.gear_ratios * p.final_drive_ratio  # overall ratio per gear (index 0..n-1)
+        self.w_idle = p.idle_speed_rpm * RPM_TO_RAD_S
+        self.w_max = p.max_speed_rpm * RPM_TO_RAD_S
+        # host speed below which even gear 1 would stall the engine: the clutch slips there
+        self.v_slip = self.w_idle * self.r_w / self.ratios[0]
+        self._aero = 0.5 * p.air_density_kg_m3 * p.frontal_area_m2 * p.drag_coefficient
+        self.fuel_max_g_s = float(p.fuel_map_g_s.max())
+        self.peak_engine_torque_nm = float(p.max_torque_nm.max())
+        self._fm_w = p.fuel_map_rpm * RPM_TO_RAD_S
+        self._fm_t = p.fuel_map_torque_nm
+        self._fm = p.fuel_map_g_s
+        self._tc_w = p.torque_curve_rpm * RPM_TO_RAD_S
+        self._ge_w = p.gear_eff_speed_rpm * RPM_TO_RAD_S
+
+    # ---------------------------------------------------------------- road loads and inertia
+    def resistance(self, v: ArrayLike, mass: ArrayLike, grade: ArrayLike = 0.0) -> np.ndarray:
+        """F_r = aero + rolling + gravity [N]; `grade` is rise over run (0.05 = 5 % uphill)."""
+        theta = np.arctan(grade)
+        v = np.asarray(v, dtype=float)
+        mg = np.asarray(mass, dtype=float) * G
+        return self._aero * v**2 + mg * self.p.rolling_resistance_coefficient * np.cos(theta) \
+            + mg * np.sin(theta)
+
+    def equivalent_mass(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike) -> np.ndarray:
+        """m + I_w/r_w^2 + (i_g i_fd)^2 I_e / r_w^2; the engine's share drops out while the
+        clutch slips (the engine then idles, decoupled from the wheels)."""
+        ratio = self.ratios[self._gi(gear)]
+        coupled = np.asarray(v, dtype=float) >= self.v_slip
+        engine = np.where(coupled, ratio**2 * self.p.engine_inertia_kg_m2 / self.r_w**2, 0.0)
+        return np.asarray(mass, dtype=float) + self.p.wheel_inertia_kg_m2 / self.r_w**2 + engine
+
+    def acceleration(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike, grade: ArrayLike,
+                     traction_torque: ArrayLike) -> np.ndarray:
+        """v' = (T_t - F_r r_w) / (m_eq r_w) (before the v >= 0 clamp of `step`)."""
+        m_eq = self.equivalent_mass(v, gear, mass)
+        return (np.asarray(traction_torque, dtype=float)
+                - self.resistance(v, mass, grade) * self.r_w) / (m_eq * self.r_w)
+
+    # ---------------------------------------------------------------- gearbox
+    def _gi(self, gear: ArrayLike) -> np.ndarray:
+        """Gear number 1..n to index 0..n-1 (clipped)."""
+        return np.clip(np.asarray(gear, dtype=np.int64), 1, self.p.n_gears) - 1
+
+    def clutch_slipping(self, v: ArrayLike) -> np.ndarray:
+        return np.asarray(v, dtype=float) < self.v_slip
+
+    def engine_speed(self, v: ArrayLike, gear: ArrayLike) -> np.ndarray:
+        """w_e = v / r_w * i_g * i_fd [rad/s]; idle while the clutch slips."""
+        v = np.asarray(v, dtype=float)
+        w = v / self.r_w * self.ratios[self._gi(gear)]
+        return np.where(v < self.v_slip, self.w_idle, w)
+
+    def valid_gear_range(self, v: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest gear whose engine speed lies in [idle, max] at speed v.
+
+        Below the slip speed only gear 1 is valid; above the top gear's max-speed limit only
+        the top gear remains (the engine then over-revs with zero full-load torque)."""
+        v = np.asarray(v, dtype=float)[..., None]
+        w = v / self.r_w * self.ratios  # (..., n)
+        n = np.arange(1, self.p.n_gears + 1)
+        ok_hi = w >= self.w_idle - 1e-9
+        ok_lo = w <= self.w_max + 1e-9
+        hi = np.where(ok_hi, n, 1).max(axis=-1)
+        lo = np.where(ok_lo, n, self.p.n_gears).min(axis=-1)
+        lo = np.minimum(lo, hi)
+        return lo, hi
+
+    def resolve_gear(self, v: ArrayLike, requested: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Clip a requested gear to 1..n, then to the nearest valid gear at speed v.
+
+        Returns (gear, overridden) where overridden says the valid-range clip changed it."""
+        req = np.clip(np.asarray(requested, dtype=np.int64), 1, self.p.n_gears)
+        lo, hi = self.valid_gear_range(v)
+        gear = np.clip(req, lo, hi)
+        return gear, gear != req
+
+    def gear_efficiency(self, w_e: ArrayLike, gear: ArrayLike) -> np.ndarray:
+        """eta_g(w_e, gear) * eta_fd: linear in engine speed, clamped at the table's ends."""
+        w_e, gi = np.broadcast_arrays(np.asarray(w_e, dtype=float), self._gi(gear))
+        x = np.clip(w_e, self._ge_w[0], self._ge_w[-1])
+        k = np.clip(np.searchsorted(self._ge_w, x, side="right") - 1, 0, len(self._ge_w) - 2)
+        f = (x - self._ge_w[k]) / (self._ge_w[k + 1] - self._ge_w[k])
+        lo, hi = self.p.gear_eff_table[k, gi], self.p.gear_eff_table[k + 1, gi]
+        return (lo + f * (hi - lo)) * self.p.final_drive_efficiency
+
+    # ---------------------------------------------------------------- engine
+    def accessory_torque(self, w_e: ArrayLike) -> np.ndarray:
+        """Fan + alternator + other accessories [N m] at engine speed w_e [rad/s]."""
+        w = np.maximum(np.asarray(w_e, dtype=float), 1.0)
+        return _accessory_fan(w) + 1901.0 / w + self.p.accessory_other_nm
+
+    def full_load_torque(self, w_e: ArrayLike) -> np.ndarray:
+        return np.interp(w_e, self._tc_w, self.p.max_torque_nm)
+
+    def closed_throttle_torque(self, w_e: ArrayLike) -> np.ndarray:
+        return np.interp(w_e, self._tc_w, self.p.closed_throttle_torque_nm)
+
+    def fuel_rate(self, w_e: ArrayLike, engine_torque: ArrayLike) -> np.ndarray:
+        """Bilinear lookup in the g/s map, floored at 0.
+
+        Torque is clamped to the grid. The map stops at 1800 rpm while the engine revs to 2050:
+        above the grid the last cell's slope in speed is extended (clamping would make high-rpm
+        gears look cheap and mislead any fuel-optimal gear choice).
+
+        Hand-written instead of scipy's RegularGridInterpolator: that one costs ~50 us per call
+        on one point, which dominated the env step (see benchmarks/bench_env.py)."""
+        w = np.maximum(np.asarray(w_e, dtype=float), self._fm_w[0])
+        t = np.clip(np.asarray(engine_torque, dtype=float), self._fm_t[0], self._fm_t[-1])
+        i = np.clip(np.searchsorted(self._fm_w, w, side="right") - 1, 0, len(self._fm_w) - 2)
+        j = np.clip(np.searchsorted(self._fm_t, t, side="right") - 1, 0, len(self._fm_t) - 2)
+        fw = (w - self._fm_w[i]) / (self._fm_w[i + 1] - self._fm_w[i])
+        ft = (t - self._fm_t[j]) / (self._fm_t[j + 1] - self._fm_t[j])
+        m = self._fm
+        f = (m[j, i] * (1 - fw) * (1 - ft) + m[j, i + 1] * fw * (1 - ft)
+             + m[j + 1, i] * (1 - fw) * ft + m[j + 1, i + 1] * fw * ft)
+        return np.maximum(f, 0.0)
+
+    # ---------------------------------------------------------------- wheel-torque limits
+    def traction_limits(self, v: ArrayLike, gear: ArrayLike,
+                        mass: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """[T_min, T_max] wheel torque the powertrain and brakes can deliver [N m].
+
+        T_max: full-load engine torque less accessories, through gearbox and final drive.
+        T_min: closed-throttle engine drag (plus accessories) seen through the driveline
+        (losses add to braking), plus service brakes up to 0.3 m g r_w. While the clutch slips
+        the engine does not brake the wheels."""
+        w_e = self.engine_speed(v, gear)
+        ratio = self.ratios[self._gi(gear)]
+        eta = self.gear_efficiency(w_e, gear)
+        acc = self.accessory_torque(w_e)
+        t_max = np.maximum(self.full_load_torque(w_e) - acc, 0.0) * ratio * eta
+        engine_brake = (self.closed_throttle_torque(w_e) - acc) * ratio / eta
+        engine_brake = np.where(self.clutch_slipping(v), 0.0, engine_brake)
+        service = self.p.service_brake_max_decel_g * np.asarray(mass, dtype=float) * G * self.r_w
+        return engine_brake - service, t_max
+
+    def operating_point(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike,
+                        traction_torque: ArrayLike) -> OperatingPoint:
+        """Engine torque, brake torque and fuel rate that realise a wheel torque request.
+
+        The request is first clipped to [T_min, T_max]. Positive torque: the engine supplies
+        T_t / (i eta) plus its accessories. Negative torque: the engine is motored (down to
+        its closed-throttle torque, fuel from the map, near zero there) and the service brakes
+        supply the rest."""
+        v = np.asarray(v, dtype=float)
+        t_min, t_max = self.traction_limits(v, gear, mass)
+        t_t = np.clip(np.asarray(traction_torque, dtype=float), t_min, t_max)
+        w_e = self.engine_speed(v, gear)
+        ratio = self.ratios[self._gi(gear)]
+        eta = self.gear_efficiency(w_e, gear)
+        acc = self.accessory_torque(w_e)
+        slipping = self.clutch_slipping(v)
+        flywheel = np.where(t_t >= 0, t_t / (ratio * eta), t_t * eta / ratio)
+        flywheel = np.where(slipping & (t_t < 0), 0.0, flywheel)  # clutch open while braking
+        t_ct = self.closed_throttle_torque(w_e)
+        t_e = np.clip(flywheel + acc, t_ct, self.full_load_torque(w_e))
+        t_engine_wheel = np.where(t_e - acc >= 0, (t_e - acc) * ratio * eta,
+                                  (t_e - acc) * ratio / eta)
+        t_engine_wheel = np.where(slipping & (t_t < 0), 0.0, t_engine_wheel)
+        brake = np.maximum(t_engine_wheel - t_t, 0.0)
+        fuel = self.fuel_rate(w_e, t_e)
+        return OperatingPoint(t_t, w_e, t_e, brake, fuel, slipping)
+
+    # ---------------------------------------------------------------- one physics step
+    def step(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike, grade: ArrayLike,
+             traction_torque: ArrayLike, dt: float
+             ) -> tuple[np.ndarray, np.ndarray, OperatingPoint]:
+        """Semi-implicit Euler over dt: returns (v_next, distance travelled, operating point).
+
+        The torque is clipped to the limits; speed is clamped at 0 (brakes and rolling
+        resistance hold a stopped truck, they never push it backwards)."""
+        op = self.operating_point(v, gear, mass, traction_torque)
+        a = self.acceleration(v, gear, mass, grade, op.traction_torque_nm)
+        v_next = np.maximum(np.asarray(v, dtype=float) + a * dt, 0.0)
+        return v_next, v_next * dt, op
+
+    # ---------------------------------------------------------------- units
+    def mpg(self, distance_m: ArrayLike, fuel_g: ArrayLike) -> np.ndarray:
+        """Miles per US gallon of diesel; NaN where no fuel was burnt."""
+        p = self.p
+        miles = np.asarray(distance_m, dtype=float) / p.metres_per_mile
+        gallons = np.asarray(fuel_g, dtype=float) / 1000.0 / p.diesel_density_kg_per_l \
+            / p.litres_per_us_gallon
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(gallons > 0, miles / np.where(gallons > 0, gallons, 1.0), np.nan)
+
+
+@dataclass(frozen=True)
+class FollowState:
+    """What a safety filter reads at one physics step: the host truck and the lead it follows.
+
+    Fields are floats or arrays that broadcast (batch-first); `gap_m` is bumper to bumper and
+    `lead_accel_mps2` is the lead's acceleration over the coming physics step."""
+
+    gap_m: ArrayLike
+    v_host_mps: ArrayLike
+    v_lead_mps: ArrayLike
+    lead_accel_mps2: ArrayLike
+    mass_kg: ArrayLike
+    grade: ArrayLike
+    gear: ArrayLike
+    dt_s: float = 0.1
