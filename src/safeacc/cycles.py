@@ -24,6 +24,11 @@ DERIVED = ("ftp75",)
 CYCLE_NAMES = SHIPPED + DERIVED
 
 
+def _clip(x: np.ndarray | float, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """np.clip without its per-call overhead (4 us on scalars; this is the physics hot path)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 @dataclass(frozen=True)
 class DriveCycle:
     """Speed samples `speed_mps` at strictly increasing `time_s` (starting at 0)."""
@@ -53,7 +58,7 @@ class DriveCycle:
 
     def _segment(self, t: np.ndarray) -> np.ndarray:
         k = np.searchsorted(self.time_s, t, side="right") - 1
-        return np.clip(k, 0, len(self.time_s) - 1)
+        return _clip(k, 0, len(self.time_s) - 1)
 
     def speed(self, t: np.ndarray | float) -> np.ndarray:
         """Lead speed at time t (held at the ends)."""
@@ -66,7 +71,7 @@ class DriveCycle:
 
     def position(self, t: np.ndarray | float) -> np.ndarray:
         """Distance the lead has covered since time_s[0] (exact for the linear trace)."""
-        t = np.clip(np.asarray(t, dtype=float), self.time_s[0], self.time_s[-1])
+        t = _clip(np.asarray(t, dtype=float), self.time_s[0], self.time_s[-1])
         k = self._segment(t)
         tau = t - self.time_s[k]
         return self._dist[k] + self.speed_mps[k] * tau + 0.5 * self._slope[k] * tau**2

@@ -23,6 +23,11 @@ RPM_TO_RAD_S = 2.0 * np.pi / 60.0
 ArrayLike = np.ndarray | float | int
 
 
+def _clip(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> np.ndarray:
+    """np.clip without its per-call overhead (4 us on scalars; this is the physics hot path)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _accessory_fan(w: np.ndarray) -> np.ndarray:
     return np.maximum(0.0052 * w**2 + 0.0013 * w - 0.0764, 0.0)
 
@@ -206,7 +211,7 @@ class TruckModel:
     # ---------------------------------------------------------------- gearbox
     def _gi(self, gear: ArrayLike) -> np.ndarray:
         """Gear number 1..n to index 0..n-1 (clipped)."""
-        return np.clip(np.asarray(gear, dtype=np.int64), 1, self.p.n_gears) - 1
+        return _clip(np.asarray(gear, dtype=np.int64), 1, self.p.n_gears) - 1
 
     def clutch_slipping(self, v: ArrayLike) -> np.ndarray:
         return np.asarray(v, dtype=float) < self.v_slip
@@ -236,16 +241,16 @@ class TruckModel:
         """Clip a requested gear to 1..n, then to the nearest valid gear at speed v.
 
         Returns (gear, overridden) where overridden says the valid-range clip changed it."""
-        req = np.clip(np.asarray(requested, dtype=np.int64), 1, self.p.n_gears)
+        req = _clip(np.asarray(requested, dtype=np.int64), 1, self.p.n_gears)
         lo, hi = self.valid_gear_range(v)
-        gear = np.clip(req, lo, hi)
+        gear = _clip(req, lo, hi)
         return gear, gear != req
 
     def gear_efficiency(self, w_e: ArrayLike, gear: ArrayLike) -> np.ndarray:
         """eta_g(w_e, gear) * eta_fd: linear in engine speed, clamped at the table's ends."""
         w_e, gi = np.broadcast_arrays(np.asarray(w_e, dtype=float), self._gi(gear))
-        x = np.clip(w_e, self._ge_w[0], self._ge_w[-1])
-        k = np.clip(np.searchsorted(self._ge_w, x, side="right") - 1, 0, len(self._ge_w) - 2)
+        x = _clip(w_e, self._ge_w[0], self._ge_w[-1])
+        k = _clip(np.searchsorted(self._ge_w, x, side="right") - 1, 0, len(self._ge_w) - 2)
         f = (x - self._ge_w[k]) / (self._ge_w[k + 1] - self._ge_w[k])
         lo, hi = self.p.gear_eff_table[k, gi], self.p.gear_eff_table[k + 1, gi]
         return (lo + f * (hi - lo)) * self.p.final_drive_efficiency
@@ -272,9 +277,9 @@ class TruckModel:
         Hand-written instead of scipy's RegularGridInterpolator: that one costs ~50 us per call
         on one point, which dominated the env step (see benchmarks/bench_env.py)."""
         w = np.maximum(np.asarray(w_e, dtype=float), self._fm_w[0])
-        t = np.clip(np.asarray(engine_torque, dtype=float), self._fm_t[0], self._fm_t[-1])
-        i = np.clip(np.searchsorted(self._fm_w, w, side="right") - 1, 0, len(self._fm_w) - 2)
-        j = np.clip(np.searchsorted(self._fm_t, t, side="right") - 1, 0, len(self._fm_t) - 2)
+        t = _clip(np.asarray(engine_torque, dtype=float), self._fm_t[0], self._fm_t[-1])
+        i = _clip(np.searchsorted(self._fm_w, w, side="right") - 1, 0, len(self._fm_w) - 2)
+        j = _clip(np.searchsorted(self._fm_t, t, side="right") - 1, 0, len(self._fm_t) - 2)
         fw = (w - self._fm_w[i]) / (self._fm_w[i + 1] - self._fm_w[i])
         ft = (t - self._fm_t[j]) / (self._fm_t[j + 1] - self._fm_t[j])
         m = self._fm
@@ -283,6 +288,21 @@ class TruckModel:
         return np.maximum(f, 0.0)
 
     # ---------------------------------------------------------------- wheel-torque limits
+    def _driveline(self, v: ArrayLike, gear: ArrayLike
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Engine speed, overall ratio, driveline efficiency, accessory torque, slipping."""
+        w_e = self.engine_speed(v, gear)
+        return (w_e, self.ratios[self._gi(gear)], self.gear_efficiency(w_e, gear),
+                self.accessory_torque(w_e), self.clutch_slipping(v))
+
+    def _limits(self, w_e: np.ndarray, ratio: np.ndarray, eta: np.ndarray, acc: np.ndarray,
+                slipping: np.ndarray, mass: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        t_max = np.maximum(self.full_load_torque(w_e) - acc, 0.0) * ratio * eta
+        engine_brake = (self.closed_throttle_torque(w_e) - acc) * ratio / eta
+        engine_brake = np.where(slipping, 0.0, engine_brake)
+        service = self.p.service_brake_max_decel_g * np.asarray(mass, dtype=float) * G * self.r_w
+        return engine_brake - service, t_max
+
     def traction_limits(self, v: ArrayLike, gear: ArrayLike,
                         mass: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """[T_min, T_max] wheel torque the powertrain and brakes can deliver [N m].
@@ -291,15 +311,7 @@ class TruckModel:
         T_min: closed-throttle engine drag (plus accessories) seen through the driveline
         (losses add to braking), plus service brakes up to 0.3 m g r_w. While the clutch slips
         the engine does not brake the wheels."""
-        w_e = self.engine_speed(v, gear)
-        ratio = self.ratios[self._gi(gear)]
-        eta = self.gear_efficiency(w_e, gear)
-        acc = self.accessory_torque(w_e)
-        t_max = np.maximum(self.full_load_torque(w_e) - acc, 0.0) * ratio * eta
-        engine_brake = (self.closed_throttle_torque(w_e) - acc) * ratio / eta
-        engine_brake = np.where(self.clutch_slipping(v), 0.0, engine_brake)
-        service = self.p.service_brake_max_decel_g * np.asarray(mass, dtype=float) * G * self.r_w
-        return engine_brake - service, t_max
+        return self._limits(*self._driveline(v, gear), mass)
 
     def operating_point(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike,
                         traction_torque: ArrayLike) -> OperatingPoint:
@@ -309,24 +321,18 @@ class TruckModel:
         T_t / (i eta) plus its accessories. Negative torque: the engine is motored (down to
         its closed-throttle torque, fuel from the map, near zero there) and the service brakes
         supply the rest."""
-        v = np.asarray(v, dtype=float)
-        t_min, t_max = self.traction_limits(v, gear, mass)
-        t_t = np.clip(np.asarray(traction_torque, dtype=float), t_min, t_max)
-        w_e = self.engine_speed(v, gear)
-        ratio = self.ratios[self._gi(gear)]
-        eta = self.gear_efficiency(w_e, gear)
-        acc = self.accessory_torque(w_e)
-        slipping = self.clutch_slipping(v)
+        w_e, ratio, eta, acc, slipping = self._driveline(v, gear)
+        t_min, t_max = self._limits(w_e, ratio, eta, acc, slipping, mass)
+        t_t = _clip(np.asarray(traction_torque, dtype=float), t_min, t_max)
+        braking_open = slipping & (t_t < 0)  # clutch open while braking below the slip speed
         flywheel = np.where(t_t >= 0, t_t / (ratio * eta), t_t * eta / ratio)
-        flywheel = np.where(slipping & (t_t < 0), 0.0, flywheel)  # clutch open while braking
-        t_ct = self.closed_throttle_torque(w_e)
-        t_e = np.clip(flywheel + acc, t_ct, self.full_load_torque(w_e))
-        t_engine_wheel = np.where(t_e - acc >= 0, (t_e - acc) * ratio * eta,
-                                  (t_e - acc) * ratio / eta)
-        t_engine_wheel = np.where(slipping & (t_t < 0), 0.0, t_engine_wheel)
+        flywheel = np.where(braking_open, 0.0, flywheel)
+        t_e = _clip(flywheel + acc, self.closed_throttle_torque(w_e), self.full_load_torque(w_e))
+        net = t_e - acc
+        t_engine_wheel = np.where(net >= 0, net * ratio * eta, net * ratio / eta)
+        t_engine_wheel = np.where(braking_open, 0.0, t_engine_wheel)
         brake = np.maximum(t_engine_wheel - t_t, 0.0)
-        fuel = self.fuel_rate(w_e, t_e)
-        return OperatingPoint(t_t, w_e, t_e, brake, fuel, slipping)
+        return OperatingPoint(t_t, w_e, t_e, brake, self.fuel_rate(w_e, t_e), slipping)
 
     # ---------------------------------------------------------------- one physics step
     def step(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike, grade: ArrayLike,
