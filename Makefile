@@ -19,7 +19,7 @@ run: $(BIN)/.installed
 	$(BIN)/safeacc evaluate --controller pid --scenario urban-eval --json $(OUT)/pid_urban.json --plot $(OUT)/pid_urban.png
 
 test: $(BIN)/.installed
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/.installed
