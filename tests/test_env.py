@@ -1,0 +1,419 @@
+"""TruckACCEnv: env checkers, registration, observation, info, termination and truncation,
+sensor range, rewards (17)/(18) and shaping, the torque-filter hook, errors, determinism."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import safeacc.envs  # noqa: F401  (registers safeacc/TruckACC-v0)
+from safeacc.errors import ConfigError, UnknownNameError
+from safeacc.truck import FollowState, TruckModel
+
+from safeacc.envs import SCENARIOS, TruckACCEnv  # isort: skip
+
+INFO_KEYS = ("gap", "v_host", "v_lead", "a_host", "a_lead", "engine_speed_rpm",
+             "engine_torque_nm", "fuel_rate_g_s", "gear", "gear_overridden", "in_range")
+Z_SR = 350.0
+FUEL_MAX = 20.0  # maximum of the g/s map in the preset
+TE_MAX = 2267.8  # peak of the full-load curve in the preset
+
+
+def act(torque: float = 0.0, gear: float = 0.0) -> np.ndarray:
+    return np.array([torque, gear], dtype=np.float32)
+
+
+@pytest.fixture
+def cycle_env(write_cycle):
+    """cycle_env(speeds, scenario="highway-eval", **overrides) -> env on a short CSV lead."""
+
+    def make(speeds, scenario: str = "highway-eval", **kw) -> TruckACCEnv:
+        path = write_cycle(speeds, name=f"lead{len(speeds)}_{abs(hash(tuple(speeds)))}.csv")
+        return TruckACCEnv(scenario, cycle=str(path), **kw)
+
+    return make
+
+
+# ----------------------------------------------------------------------------- checkers
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+def test_env_checkers_pass(scenario):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(TruckACCEnv(scenario))
+        sb3_check_env(TruckACCEnv(scenario), warn=True)
+        gym_check_env(gym.make("safeacc/TruckACC-v0", scenario=scenario).unwrapped)
+    unexpected = [str(w.message) for w in caught if "render mode" not in str(w.message)]
+    assert not unexpected, unexpected
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+def test_gym_make(scenario):
+    env = gym.make("safeacc/TruckACC-v0", scenario=scenario)
+    assert isinstance(env.unwrapped, TruckACCEnv)
+    assert env.unwrapped.scenario == SCENARIOS[scenario]
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    obs, reward, term, trunc, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs) and np.isfinite(reward)
+    env.close()
+
+
+def test_gym_make_unknown_scenario():
+    with pytest.raises(UnknownNameError, match="nowhere"):
+        gym.make("safeacc/TruckACC-v0", scenario="nowhere")
+
+
+# ----------------------------------------------------------------------------- episodes
+LEAD = [0, 2, 5, 8, 10, 12, 12, 11, 9, 6, 4, 2, 0, 0, 0, 3, 6, 9, 12, 15, 17, 18, 18, 18,
+        17, 15, 12, 10, 8, 6, 4, 2, 0, 0, 0, 0, 1, 4, 8, 12]
+
+
+@pytest.mark.parametrize("scenario,gap", [("highway-eval", 30.0), ("urban-train", None)])
+def test_random_episode_observation_in_space(cycle_env, scenario, gap):
+    kw = {"initial_gap_m": gap} if gap else {}
+    env = cycle_env(LEAD, scenario, **kw)
+    env.action_space.seed(5)
+    obs, info = env.reset(seed=5)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    steps = 0
+    while True:
+        obs, reward, term, trunc, info = env.step(env.action_space.sample())
+        steps += 1
+        assert obs.dtype == np.float32 and obs.shape == (8,)
+        assert env.observation_space.contains(obs), obs
+        assert np.all(np.abs(obs[:7]) <= 1.5), obs  # "roughly [-1, 1]"
+        assert obs[7] in (0.0, 1.0)
+        assert isinstance(reward, float) and math.isfinite(reward)
+        for k in INFO_KEYS:
+            assert k in info, k
+        assert 1 <= info["gear"] <= 10 and isinstance(info["gear_overridden"], bool)
+        assert info["v_host"] >= 0.0 and info["fuel_rate_g_s"] >= 0.0
+        assert info["in_range"] == (info["gap"] <= Z_SR)
+        if term or trunc:
+            break
+    assert steps <= 2 * (len(LEAD) - 1)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(act())
+
+
+def test_step_before_reset_raises():
+    with pytest.raises(gym.error.ResetNeeded):
+        TruckACCEnv("urban-eval").step(act())
+
+
+def test_collision_terminates(cycle_env):
+    env = cycle_env([0.0] * 60, initial_gap_m=10.0)
+    env.reset(seed=0)
+    steps = 0
+    while steps < 40:
+        steps += 1
+        obs, reward, term, trunc, info = env.step(act(1.0, 0.0))
+        if term:
+            break
+    assert term, "full throttle at a stopped lead 10 m ahead must collide"
+    assert steps < 20
+    assert info["collision"] is True and not trunc
+    assert info["gap"] <= 0.0 and info["min_gap_m"] <= 0.0
+    assert info["violations"] >= 1
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(act())
+
+
+def test_truncation_at_end_of_trace(cycle_env):
+    env = cycle_env([5.0] * 11, initial_gap_m=1000.0)  # a 10 s trace
+    env.reset(seed=0)
+    flags = [env.step(act(0.2))[2:4] for _ in range(20)]
+    assert flags[-1] == (False, True)
+    assert all(f == (False, False) for f in flags[:-1])
+    assert env.t == pytest.approx(10.0)
+
+
+def test_out_of_range_observation(cycle_env):
+    env = cycle_env([10.0] * 30, initial_gap_m=1500.0, v_set_mps=25.0)
+    obs, info = env.reset(seed=0)
+    d = env.decode_observation(obs)
+    assert not info["in_range"] and info["gap"] == pytest.approx(1500.0)
+    assert obs[2] == pytest.approx(1.0) and d["gap"] == pytest.approx(Z_SR)
+    assert obs[1] == 0.0 and d["v_rel"] == 0.0  # the lead moves at 10 m/s: not reported
+    assert obs[7] == 0.0 and not d["in_range"]
+    obs, _, _, _, info = env.step(act())
+    assert not info["in_range"] and obs[2] == pytest.approx(1.0) and obs[1] == 0.0
+    assert obs[7] == 0.0
+
+
+def test_in_range_observation(cycle_env):
+    env = cycle_env([10.0] * 30, initial_gap_m=100.0, v_set_mps=25.0, mass_kg=6000.0)
+    obs, info = env.reset(seed=0)
+    d = env.decode_observation(obs)
+    assert info["in_range"] and obs[7] == 1.0
+    assert d["gap"] == pytest.approx(100.0, rel=1e-6)
+    assert d["v_rel"] == pytest.approx(10.0, rel=1e-6)
+    assert d["v_host"] == 0.0 and d["gear"] == 1
+    assert d["mass"] == pytest.approx(6000.0) and d["v_set"] == pytest.approx(25.0)
+    assert d["grade"] == 0.0
+
+
+# ----------------------------------------------------------------------------- rewards
+def _simulate(env: TruckACCEnv, torque: float, gear: int) -> dict[str, float]:
+    """Replay one agent step's 5 physics steps with the TruckModel (grade 0, no filter)."""
+    tm = TruckModel()
+    v, x, fuel, te = env.v, env.x_host, 0.0, []
+    for _ in range(5):
+        g = int(tm.resolve_gear(v, gear)[0])
+        assert g == gear
+        v_next, dx, op = tm.step(v, g, env.mass, 0.0, torque, 0.1)
+        v, x = float(v_next), x + float(dx)
+        fuel += float(op.fuel_rate_g_s) * 0.1
+        te.append(float(op.engine_torque_nm))
+    return {"v": v, "x": x, "fuel_rate": fuel / 0.5, "te": float(np.mean(te))}
+
+
+def test_reward_out_of_range_equation_17(cycle_env):
+    env = cycle_env([20.0] * 30, initial_gap_m=1500.0, v_set_mps=25.0)
+    env.reset(seed=0)
+    env.v, env.gear = 15.0, 6
+    a1 = act(0.1, 0.0)
+    s1 = _simulate(env, float(env.action_to_torque(a1[0])), 6)
+    _, r1, _, _, i1 = env.step(a1)
+    assert not i1["in_range"]
+    assert i1["v_host"] == pytest.approx(s1["v"], rel=1e-9)
+    assert i1["fuel_rate_g_s"] == pytest.approx(s1["fuel_rate"], rel=1e-9)
+    assert i1["engine_torque_nm"] == pytest.approx(s1["te"], rel=1e-9)
+    a2 = act(0.05, 1.0)  # upshift to 7
+    s2 = _simulate(env, float(env.action_to_torque(a2[0])), 7)
+    _, r2, _, _, i2 = env.step(a2)
+    assert i2["gear"] == 7 and i2["v_host"] == pytest.approx(s2["v"], rel=1e-9)
+    d_te = abs(s2["te"] - s1["te"])
+    assert d_te > 10.0
+    expected = (0.675 * 0.1 ** (abs(s2["v"] - 25.0) / 25.0)
+                + 0.175 * 0.1 ** (s2["fuel_rate"] / FUEL_MAX)
+                + 0.075 * 0.1 ** (d_te / TE_MAX)
+                + 0.075 * 0.1 ** 1.0)
+    assert r2 == pytest.approx(expected, rel=1e-9)
+    # first step: no previous engine torque, no gear change
+    expected1 = (0.675 * 0.1 ** (abs(s1["v"] - 25.0) / 25.0)
+                 + 0.175 * 0.1 ** (s1["fuel_rate"] / FUEL_MAX) + 0.075 + 0.075)
+    assert r1 == pytest.approx(expected1, rel=1e-9)
+
+
+@pytest.mark.parametrize("v0,v_set", [(12.0, 10.0), (8.0, 10.0)])  # overspeed / not
+def test_reward_in_range_equation_18(cycle_env, v0, v_set):
+    env = cycle_env([10.0] * 30, initial_gap_m=60.0, v_set_mps=v_set)
+    env.reset(seed=0)
+    env.v, env.gear = v0, 6
+    a1 = act(0.05, 0.0)
+    s1 = _simulate(env, float(env.action_to_torque(a1[0])), 6)
+    env.step(a1)
+    a2 = act(-0.02, -1.0)  # downshift to 5
+    s2 = _simulate(env, float(env.action_to_torque(a2[0])), 5)
+    _, r2, _, _, info = env.step(a2)
+    assert info["in_range"] and info["gear"] == 5
+    z = 60.0 + 10.0 * 1.0 - s2["x"]  # lead at 10 m/s for 1 s
+    assert info["gap"] == pytest.approx(z, rel=1e-9)
+    over = max(s2["v"] - v_set, 0.0)
+    r_os = 0.35 if s2["v"] <= v_set else 0.35 * 0.1 ** (over / v_set)
+    expected = (0.325 * 0.1 ** (z / Z_SR)
+                + 0.175 * 0.1 ** (s2["fuel_rate"] / FUEL_MAX)
+                + 0.075 * 0.1 ** (abs(s2["te"] - s1["te"]) / TE_MAX)
+                + 0.075 * 0.1 ** 1.0 + r_os)
+    assert r2 == pytest.approx(expected, rel=1e-9)
+    assert (r_os < 0.35) == (v0 > v_set)
+
+
+def test_reward_shaping_adds_minus_1_and_minus_10(cycle_env):
+    envs = {m: cycle_env([0.0] * 60, initial_gap_m=4.0, reward=m) for m in ("paper", "shaping")}
+    for e in envs.values():
+        e.reset(seed=0)
+    # standing 4 m behind a stopped lead (z0 = 5 m): a violation every physics step
+    out = {m: e.step(act(0.0)) for m, e in envs.items()}
+    assert out["paper"][4]["violations"] == 5 and not out["paper"][4]["collision"]
+    assert out["shaping"][1] - out["paper"][1] == pytest.approx(-1.0)
+    for _ in range(20):
+        out = {m: e.step(act(1.0)) for m, e in envs.items()}
+        if out["paper"][2]:
+            break
+    assert out["paper"][2] and out["shaping"][2] and out["paper"][4]["collision"]
+    assert out["shaping"][1] - out["paper"][1] == pytest.approx(-10.0)
+    # no violation, no penalty
+    far = {m: cycle_env([0.0] * 60, initial_gap_m=500.0, reward=m) for m in ("paper", "shaping")}
+    rs = []
+    for e in far.values():
+        e.reset(seed=0)
+        rs.append(e.step(act(0.3))[1])
+    assert rs[0] == rs[1]
+
+
+# ----------------------------------------------------------------------------- torque filter
+def test_torque_filter_called_every_physics_step_and_applied(cycle_env):
+    env = cycle_env(LEAD, initial_gap_m=80.0)
+    ref = cycle_env(LEAD, initial_gap_m=80.0)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    calls: list[tuple[FollowState, float]] = []
+    applied = 1500.0
+
+    def filt(state: FollowState, proposed: float) -> float:
+        calls.append((state, proposed))
+        return applied
+
+    env.unwrapped.torque_filter = filt
+    for n in range(1, 7):
+        a = act(0.8 if n % 2 else -0.5, 0.0)
+        _, _, _, _, info = env.step(a)
+        _, _, _, _, info_ref = ref.step(act(float(ref.torque_to_action(applied)), 0.0))
+        assert len(calls) == 5 * n
+        for state, proposed in calls[-5:]:
+            assert proposed == pytest.approx(float(env.action_to_torque(a[0])))
+            assert state.dt_s == pytest.approx(0.1)
+            assert state.mass_kg == env.mass and state.grade == 0.0
+        assert info["traction_torque_nm"] == pytest.approx(applied)
+        assert info["proposed_torque_nm"] == pytest.approx(float(env.action_to_torque(a[0])))
+        assert info["v_host"] == pytest.approx(info_ref["v_host"], rel=1e-6)
+        assert info["gap"] == pytest.approx(info_ref["gap"], rel=1e-6)
+    # the state handed over is the one of that physics step
+    s0 = calls[0][0]
+    assert s0.gap_m == pytest.approx(80.0) and s0.v_host_mps == 0.0 and s0.v_lead_mps == 0.0
+    assert s0.gear == 1 and s0.lead_accel_mps2 == pytest.approx(2.0)
+    v_hosts = [c[0].v_host_mps for c in calls]
+    assert v_hosts[1] > 0 and len(set(v_hosts)) > 20
+
+
+def test_torque_filter_receives_non_finite_proposals(cycle_env):
+    env = cycle_env(LEAD, initial_gap_m=80.0)
+    env.reset(seed=0)
+    seen = []
+    env.torque_filter = lambda state, proposed: (seen.append(proposed), 0.0)[1]
+    _, _, _, _, info = env.step(np.array([np.nan, 0.0], dtype=np.float32))
+    assert len(seen) == 5 and all(math.isnan(p) for p in seen)
+    assert info["traction_torque_nm"] == 0.0
+    env.step(np.array([np.inf, np.nan], dtype=np.float32))
+    env.torque_filter = lambda state, proposed: math.nan
+    with pytest.raises(ConfigError, match="non-finite"):
+        env.step(act())
+
+
+def test_filter_sees_lead_acceleration_of_the_coming_physics_step(cycle_env):
+    """FollowState.lead_accel_mps2 is "the lead's acceleration over the coming physics step":
+    the slope of the cycle segment that contains [t, t + dt). The lead trace changes slope
+    every second, so each physics step lies in exactly one segment."""
+    env = cycle_env(LEAD, initial_gap_m=300.0)
+    env.reset(seed=0)
+    seen: list[float] = []
+    env.torque_filter = lambda s, p: (seen.append(s.lead_accel_mps2), 0.0)[1]
+    for _ in range(2 * (len(LEAD) - 1)):
+        if any(env.step(act())[2:4]):
+            break
+    slopes = np.diff(np.asarray(LEAD, dtype=float))
+    expected = [slopes[int(k * 0.1 + 1e-9)] for k in range(len(seen))]
+    wrong = [(k, round(k * 0.1, 1), seen[k], expected[k]) for k in range(len(seen))
+             if abs(seen[k] - expected[k]) > 1e-9]
+    assert not wrong, ("(physics step, t, lead accel given to the filter, slope of the segment "
+                       f"[t, t + dt) lies in): {wrong[:6]} ... {len(wrong)} of {len(seen)}")
+
+
+# ----------------------------------------------------------------------------- errors
+@pytest.mark.parametrize("bad", [[np.nan, 0.0], [0.0, np.nan], [np.inf, 0.0]])
+def test_non_finite_action_without_filter_raises(bad):
+    env = TruckACCEnv("urban-eval")
+    env.reset(seed=0)
+    with pytest.raises(ConfigError, match="not finite"):
+        env.step(np.array(bad, dtype=np.float32))
+
+
+def test_wrong_action_shape_raises():
+    env = TruckACCEnv("urban-eval")
+    env.reset(seed=0)
+    with pytest.raises(ConfigError, match="2 entries"):
+        env.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("mass", [0.0, -9000.0, (0.0, 5000.0), (-1.0, 5000.0), math.nan])
+def test_non_positive_mass_raises(mass):
+    with pytest.raises(ConfigError, match="mass"):
+        TruckACCEnv("urban-eval", mass_kg=mass)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"initial_gap_m": 0.0}, "initial_gap"), ({"v_set_mps": -1.0}, "v_set"),
+    ({"reward": "nice"}, "reward"), ({"agent_period_s": 0.25}, "agent_period"),
+    ({"mass_kg": (9000.0, 5000.0)}, "low <= high"), ({"grade": math.inf}, "grade")])
+def test_bad_config_raises(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        TruckACCEnv("urban-eval", **kw)
+
+
+def test_unknown_scenario_and_cycle():
+    with pytest.raises(UnknownNameError, match="moon-eval"):
+        TruckACCEnv("moon-eval")
+    with pytest.raises(UnknownNameError, match="nope"):
+        TruckACCEnv("urban-eval", cycle="nope")
+
+
+# ----------------------------------------------------------------------------- determinism
+def _rollout(env: TruckACCEnv, seed: int, n: int = 60):
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    traj = [(obs.copy(), 0.0, info["mass_kg"], info["gap"])]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        traj.append((obs.copy(), r, info["mass_kg"], info["gap"]))
+        if term or trunc:
+            break
+    return traj
+
+
+def test_same_seed_same_trajectory(cycle_env):
+    # training scenario: random mass, random gap, lead noise, mass changes within the episode
+    speeds = LEAD * 3
+    a = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 11)
+    b = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 11)
+    c = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 12)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x[0], y[0])
+        assert x[1:] == y[1:]
+    assert a[0][2:] != c[0][2:]  # another seed draws another mass and gap
+    masses = [x[2] for x in a]
+    assert len(set(masses)) > 1 and all(5000.0 <= m <= 10000.0 for m in masses)
+    # reset with the same seed on the same env reproduces it too
+    env = cycle_env(speeds, "highway-train")
+    first = _rollout(env, 3, 20)
+    again = _rollout(env, 3, 20)
+    for x, y in zip(first, again, strict=True):
+        np.testing.assert_array_equal(x[0], y[0])
+
+
+# ----------------------------------------------------------------------------- action mapping
+def test_action_mapping():
+    env = TruckACCEnv("highway-eval")
+    assert env.gear_change_from_action(-1.0) == -1 and env.gear_change_from_action(-0.34) == -1
+    assert env.gear_change_from_action(-0.3) == 0 and env.gear_change_from_action(0.3) == 0
+    assert env.gear_change_from_action(0.34) == 1 and env.gear_change_from_action(1.0) == 1
+    assert float(env.action_to_torque(1.0)) == env.traction_range_nm
+    assert float(env.action_to_torque(-1.0)) == -env.brake_range_nm
+    assert float(env.action_to_torque(0.0)) == 0.0
+    for t in (-8000.0, -10.0, 0.0, 123.0, 20000.0):
+        assert float(env.action_to_torque(env.torque_to_action(t))) == pytest.approx(t)
+    # the fixed range covers full braking and full traction of the heaviest truck
+    tm = env.truck
+    v = np.linspace(0.0, 45.0, 200)
+    for g in range(1, 11):
+        lo, hi = tm.valid_gear_range(v)
+        ok = (g >= lo) & (g <= hi)
+        t_min, t_max = tm.traction_limits(v[ok], g, 10000.0)
+        assert np.all(t_max <= env.traction_range_nm) and np.all(-t_min <= env.brake_range_nm)
+
+
+def test_gear_override_reported(cycle_env):
+    env = cycle_env([0.0] * 20, initial_gap_m=500.0)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(act(0.0, 1.0))  # upshift at standstill: only gear 1 is valid
+    assert info["gear"] == 1 and info["gear_overridden"] is True
+    _, _, _, _, info = env.step(act(0.0, 0.0))
+    assert info["gear"] == 1 and info["gear_overridden"] is False
