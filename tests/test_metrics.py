@@ -1,0 +1,100 @@
+"""EpisodeMetrics (SPEC section 8) on a short run, and the MPG formula."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from safeacc.envs import TruckACCEnv
+from safeacc.metrics import EpisodeMetrics
+from safeacc.truck import TruckModel
+
+LEAD = [0, 2, 5, 8, 10, 12, 12, 11, 9, 6, 4, 2, 0, 0, 0, 3, 6, 9, 12, 15, 17, 18, 18, 18,
+        17, 15, 12, 10, 8, 6, 4, 2, 0, 0, 0, 0, 1, 4, 8, 12]
+
+
+def mpg_by_hand(distance_m: float, fuel_g: float) -> float:
+    miles = distance_m / 1609.344
+    us_gallons = fuel_g / 1000.0 / 0.835 / 3.785411784  # kg -> L (0.835 kg/L) -> gal
+    return miles / us_gallons
+
+
+def test_mpg_formula():
+    tm = TruckModel()
+    assert float(tm.mpg(12345.0, 4321.0)) == pytest.approx(mpg_by_hand(12345.0, 4321.0),
+                                                           rel=1e-12)
+    # 1 US gallon of diesel is 3.785411784 L * 0.835 kg/L = 3160.8 g
+    assert float(tm.mpg(1609.344 * 8.6, 3.785411784 * 835.0)) == pytest.approx(8.6, rel=1e-9)
+    np.testing.assert_allclose(tm.mpg(np.array([1e4, 2e4]), np.array([1e3, 1e3])),
+                               [mpg_by_hand(1e4, 1e3), mpg_by_hand(2e4, 1e3)])
+    m = EpisodeMetrics()
+    assert math.isnan(m.summary()["mpg"])  # nothing burnt yet
+
+
+def test_episode_metrics_on_short_run(write_cycle):
+    path = write_cycle(LEAD)
+    # starts out of range (370 m), closes in as the lead stops and goes; ends by truncation
+    env = TruckACCEnv("urban-eval", cycle=str(path), initial_gap_m=370.0, v_set_mps=15.0)
+    gaps_seen: list[float] = []
+
+    def passthrough(state, proposed):
+        gaps_seen.append(float(state.gap_m))
+        return proposed
+
+    env.torque_filter = passthrough
+    env.reset(seed=0)
+    metrics = EpisodeMetrics(truck=env.truck)
+    rng = np.random.default_rng(0)
+    infos, rewards = [], []
+    while True:
+        a = np.array([rng.uniform(0.0, 0.3), rng.uniform(-1, 1)], dtype=np.float32)
+        _, r, term, trunc, info = env.step(a)
+        metrics.update(info, r)
+        infos.append(info)
+        rewards.append(r)
+        if term or trunc:
+            break
+    assert trunc and not term
+    s = metrics.summary()
+
+    # gaps after every physics step: what the filter sees at the next one, then the final gap
+    after = np.array(gaps_seen[1:] + [infos[-1]["gap"]])
+    assert len(after) == s["steps"] == 5 * len(infos) == 5 * s["agent_steps"]
+    in_range = after <= 350.0
+    assert 0 < in_range.sum() < len(after)  # both regimes visited
+    assert s["mean_inrange_gap_m"] == pytest.approx(after[in_range].mean(), rel=1e-9)
+    assert s["inrange_fraction"] == pytest.approx(in_range.mean())
+    assert s["min_gap_m"] == pytest.approx(after.min())
+    assert s["violations"] == int((after < 5.0).sum())
+    assert s["collisions"] == 0
+
+    distance = sum(i["distance_m"] for i in infos)
+    fuel = sum(i["fuel_g"] for i in infos)
+    assert s["distance_m"] == pytest.approx(distance) == pytest.approx(env.x_host)
+    assert s["fuel_kg"] == pytest.approx(fuel / 1000.0)
+    assert fuel == pytest.approx(sum(i["fuel_rate_g_s"] * 0.5 for i in infos))
+    assert s["mpg"] == pytest.approx(mpg_by_hand(distance, fuel), rel=1e-9)
+    assert s["shifts"] == sum(i["shifted"] for i in infos) > 0
+    assert s["gear_overrides"] == sum(i["gear_overridden"] for i in infos)
+    assert s["episode_return"] == pytest.approx(sum(rewards))
+    out = [abs(i["v_host"] - 15.0) for i in infos if not i["in_range"]]
+    assert out and s["mean_speed_error_out_of_range_mps"] == pytest.approx(np.mean(out))
+    assert s["interventions"] == 0 and s["infeasible"] == 0
+
+
+def test_episode_metrics_collision_and_safety_counts(write_cycle):
+    env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 30)), initial_gap_m=8.0)
+    env.reset(seed=0)
+    metrics = EpisodeMetrics()
+    for _ in range(30):
+        _, r, term, trunc, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
+        info["safety"] = {"interventions": 2, "infeasible": 1}  # what a filter wrapper adds
+        metrics.update(info, r)
+        if term:
+            break
+    s = metrics.summary()
+    assert s["collisions"] == 1 and s["min_gap_m"] <= 0.0 and s["violations"] >= 1
+    assert s["interventions"] == 2 * s["agent_steps"] and s["infeasible"] == s["agent_steps"]
+    assert s["steps"] < 5 * s["agent_steps"] + 1  # the collision step stopped early
