@@ -1,0 +1,101 @@
+"""Actor and critic networks of hybrid MPO (paper section III: 3 hidden layers of 256).
+
+Both use Acme's LayerNormMLP layout: the first layer is Linear -> LayerNorm -> tanh (keeps the
+input scale under control), the others Linear -> activation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+NUM_GEARS = 3  # gear change {-1, 0, +1}, index g = change + 1
+
+
+def _activation(name: str) -> nn.Module:
+    return {"elu": nn.ELU(), "relu": nn.ReLU(), "tanh": nn.Tanh()}[name]
+
+
+class LayerNormMLP(nn.Sequential):
+    """Linear-LayerNorm-tanh, then (Linear-activation) for the remaining hidden sizes."""
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], activation: str = "elu") -> None:
+        layers: list[nn.Module] = [nn.Linear(in_dim, hidden[0]), nn.LayerNorm(hidden[0]),
+                                   nn.Tanh()]
+        for a, b in zip(hidden[:-1], hidden[1:], strict=True):
+            layers += [nn.Linear(a, b), _activation(activation)]
+        super().__init__(*layers)
+
+
+class Actor(nn.Module):
+    """Shared torso; a Gaussian head for the normalised torque (tanh mean, softplus std) and a
+    softmax head over the three gear changes."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
+                 init_std: float = 0.5, min_std: float = 1e-3) -> None:
+        super().__init__()
+        self.torso = LayerNormMLP(obs_dim, hidden, activation)
+        self.mean_head = nn.Linear(hidden[-1], 1)
+        self.std_head = nn.Linear(hidden[-1], 1)
+        self.gear_head = nn.Linear(hidden[-1], NUM_GEARS)
+        for head in (self.mean_head, self.std_head, self.gear_head):  # start near uniform
+            nn.init.uniform_(head.weight, -1e-3, 1e-3)
+            nn.init.zeros_(head.bias)
+        # std = softplus(x) * init_std / softplus(0) + min_std, so std = init_std + min_std at 0
+        self.std_scale = (init_std) / math.log(2.0)
+        self.min_std = min_std
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """obs [..., D] -> torque mean [...], torque std [...], gear logits [..., 3]."""
+        h = self.torso(obs)
+        mean = torch.tanh(self.mean_head(h)).squeeze(-1)
+        std = F.softplus(self.std_head(h)).squeeze(-1) * self.std_scale + self.min_std
+        return mean, std, self.gear_head(h)
+
+
+class Critic(nn.Module):
+    """Q(s, torque, onehot(gear)). The torque is clipped to [-1, 1] on the way in: the env
+    applies clip(u), so Q of an unbounded Gaussian sample is Q of what actually happens."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu") -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.body = LayerNormMLP(obs_dim + 1 + NUM_GEARS, hidden, activation)
+        self.out = nn.Linear(hidden[-1], 1)
+
+    def forward(self, obs: torch.Tensor, torque: torch.Tensor, gear: torch.Tensor
+                ) -> torch.Tensor:
+        """obs [..., D], torque [...], gear index [...] (long) -> Q [...]."""
+        x = torch.cat([obs, torque.clamp(-1.0, 1.0).unsqueeze(-1),
+                       F.one_hot(gear, NUM_GEARS).to(obs.dtype)], dim=-1)
+        return self.out(self.body(x)).squeeze(-1)
+
+    def enumerate_gears(self, obs: torch.Tensor, torques: torch.Tensor) -> torch.Tensor:
+        """Q for N torque samples at every state, each with all three gears.
+
+        obs [S, D], torques [N, S] -> Q [N, 3, S]. The first layer is linear in its input, so
+        its obs part is computed once per state and the gear part is a per-gear bias."""
+        first: nn.Linear = self.body[0]  # type: ignore[assignment]
+        w_obs = first.weight[:, : self.obs_dim]
+        w_u = first.weight[:, self.obs_dim]
+        w_gear = first.weight[:, self.obs_dim + 1:]  # [H, 3]
+        N, S = torques.shape
+        H = w_u.shape[0]
+        h_su = torch.addmm(first.bias, obs, w_obs.T).unsqueeze(0) + (
+            torques.clamp(-1.0, 1.0).unsqueeze(-1) * w_u)  # [N, S, H]
+        h = (h_su.unsqueeze(1) + w_gear.T.reshape(1, NUM_GEARS, 1, H)).reshape(-1, H)
+        # the rest on a contiguous 2-D tensor [N*3*S, H]; in place when no gradient is needed
+        inplace = not torch.is_grad_enabled()
+        for layer in list(self.body)[1:]:
+            if isinstance(layer, nn.Tanh) and inplace:
+                h = h.tanh_()
+            elif isinstance(layer, nn.ELU) and inplace:
+                h = F.elu(h, inplace=True)
+            elif isinstance(layer, nn.ReLU) and inplace:
+                h = h.relu_()
+            else:
+                h = layer(h)
+        return self.out(h).reshape(N, NUM_GEARS, S)

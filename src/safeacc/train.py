@@ -1,0 +1,543 @@
+"""`safeacc train`: hybrid MPO on the truck ACC env, with the ECBF filter or reward shaping.
+
+The loop is synchronous and deterministic (same seed, same numbers): `num_envs` envs step in
+lockstep for `steps_per_iteration` steps with the behaviour policy, then the learner makes
+`updates_per_iteration` updates on replayed 15-step sequences. Checkpoints are taken only
+between iterations and hold everything needed to continue exactly: networks, optimisers, duals,
+the whole replay, every RNG and, for the episodes in progress, the reset seed and the actions
+sent so far (on resume each env is reset with that seed and the actions are replayed, which
+rebuilds its state bit for bit).
+
+Output directory: config.json, progress.csv (one row per finished episode), tb/ (TensorBoard),
+checkpoint_<step>.pt (full, the newest `keep_checkpoints`), policy.pt (actor only, for
+`safeacc evaluate --controller rl --checkpoint DIR/policy.pt`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.errors import CheckpointError, ConfigError
+
+SAFETY_MODES = ("ecbf", "reward-shaping", "none")
+
+# A profile = run defaults + config overrides. `paper` keeps every HMPOConfig default.
+PROFILES: dict[str, dict[str, Any]] = {
+    "quick": {
+        "steps": 12_000, "checkpoint_every": 4_000, "scenarios": ("highway-train",),
+        "config": {"num_envs": 2, "max_episode_steps": 1_000, "min_replay": 1_000,
+                   "replay_capacity": 100_000, "updates_per_iteration": 4, "log_every": 25},
+    },
+    "paper": {
+        "steps": 250_000, "checkpoint_every": 25_000,
+        "scenarios": ("urban-train", "highway-train"), "config": {},
+    },
+}
+
+CSV_COLUMNS = (
+    "step", "episode", "env", "scenario", "episode_steps", "episode_return", "mpg",
+    "violations", "collisions", "interventions", "infeasible", "mean_inrange_gap_m",
+    "min_gap_m", "shifts", "terminated", "learner_updates", "total_violations",
+    "total_collisions", "wall_time_s",
+)
+
+
+@dataclass
+class RunSettings:
+    """What a run trains on and for how long (the hyperparameters are in HMPOConfig)."""
+
+    safety: str = "ecbf"
+    scenarios: tuple[str, ...] = ("urban-train", "highway-train")
+    profile: str = "paper"
+    steps: int = 250_000
+    seed: int = 0
+    checkpoint_every: int = 25_000
+    agent: str = "hmpo"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["scenarios"] = list(self.scenarios)
+        return d
+
+
+# ---------------------------------------------------------------------------- environments
+def make_env(scenario: str, safety: str, max_episode_steps: int = 0) -> Any:
+    """The training env: ECBF-filtered with the paper reward, or unfiltered with the shaping
+    (-1 below z0, -10 on collision) or the paper reward."""
+    from safeacc.envs import TruckACCEnv
+
+    env: Any = TruckACCEnv(scenario, reward="shaping" if safety == "reward-shaping" else "paper")
+    if safety == "ecbf":
+        from safeacc.safety import SafetyFilter
+
+        env = SafetyFilter(env)
+    if max_episode_steps:
+        from gymnasium.wrappers import TimeLimit
+
+        env = TimeLimit(env, max_episode_steps)
+    return env
+
+
+def episode_seed(seed: int, env_index: int, episode: int) -> int:
+    """Reset seed of an env's k-th episode (independent streams, reproducible on resume)."""
+    return int(np.random.SeedSequence([seed, env_index, episode]).generate_state(1)[0])
+
+
+class EnvSlot:
+    """One of the lockstep envs: its current episode, the actions sent and running stats."""
+
+    def __init__(self, index: int, settings: RunSettings, max_episode_steps: int,
+                 factory: Callable[[str, str, int], Any]) -> None:
+        self.index, self.settings, self.max_steps = index, settings, max_episode_steps
+        self.factory = factory
+        self.envs: dict[str, Any] = {}
+        self.episode = -1  # incremented by start_episode
+
+    def start_episode(self, episode: int) -> None:
+        from safeacc.metrics import EpisodeMetrics
+
+        sc = self.settings.scenarios
+        self.episode = episode
+        self.scenario = sc[(self.index + episode) % len(sc)]
+        if self.scenario not in self.envs:
+            self.envs[self.scenario] = self.factory(self.scenario, self.settings.safety,
+                                                    self.max_steps)
+        self.env = self.envs[self.scenario]
+        self.reset_seed = episode_seed(self.settings.seed, self.index, episode)
+        self.obs, self.info = self.env.reset(seed=self.reset_seed)
+        self.actions: list[np.ndarray] = []
+        self.metrics = EpisodeMetrics(truck=getattr(self.env.unwrapped, "truck", None))
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.actions.append(np.asarray(action, dtype=np.float32).copy())
+        self.metrics.update(info, reward)
+        self.obs, self.info = obs, info
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def state(self) -> dict[str, Any]:
+        import torch
+
+        acts = np.stack(self.actions) if self.actions else np.zeros((0, 2), np.float32)
+        return {"episode": self.episode, "scenario": self.scenario,
+                "reset_seed": self.reset_seed, "actions": torch.from_numpy(acts),
+                "obs": torch.from_numpy(np.asarray(self.obs, np.float32).copy())}
+
+    def restore(self, state: dict[str, Any]) -> bool:
+        """Rebuild the episode in progress by replaying its actions; False if the env did not
+        reproduce the saved observation (then the caller starts a fresh episode)."""
+        self.start_episode(int(state["episode"]))
+        if self.scenario != state["scenario"] or self.reset_seed != int(state["reset_seed"]):
+            return False
+        for a in state["actions"].numpy():
+            _, _, terminated, truncated, _ = self.step(a)
+            if terminated or truncated:
+                return False
+        return bool(np.array_equal(np.asarray(self.obs, np.float32), state["obs"].numpy()))
+
+
+# ---------------------------------------------------------------------------- output files
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _truncate_progress(path: Path, max_step: int) -> int:
+    """Keep progress.csv rows with step <= max_step (drops what came after the checkpoint and
+    a half-written last line); returns the rows kept."""
+    if not path.exists():
+        return 0
+    rows = []
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            try:
+                ok = int(row["step"]) <= max_step and None not in row and row.get(
+                    CSV_COLUMNS[-1]) not in (None, "")
+            except (TypeError, ValueError, KeyError):
+                ok = False
+            if ok:
+                rows.append(row)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_write(path, buf.getvalue())
+    return len(rows)
+
+
+def list_checkpoints(out: Path) -> list[Path]:
+    """Full checkpoints in `out`, oldest first."""
+    return sorted(out.glob("checkpoint_*.pt"))
+
+
+# ---------------------------------------------------------------------------- the trainer
+class Trainer:
+    """Owns envs, learner, replay and the run's files; `run()` trains to `settings.steps`."""
+
+    def __init__(self, out: str | Path, settings: RunSettings, config: Any,
+                 env_factory: Callable[[str, str, int], Any] | None = None,
+                 resume: bool = False, show_progress: bool = True) -> None:
+        import torch
+
+        from safeacc.agents.hmpo import HMPOLearner
+        from safeacc.agents.replay import SequenceReplay
+
+        self.out, self.settings, self.config = Path(out), settings, config
+        self.show_progress = show_progress
+        torch.set_num_threads(config.torch_threads)
+        torch.set_flush_denormal(True)  # denormals in Adam's moments cost ~1.5x on CPU
+        factory = env_factory or make_env
+        self.slots = [EnvSlot(i, settings, config.max_episode_steps, factory)
+                      for i in range(config.num_envs)]
+        for slot in self.slots:
+            slot.start_episode(0)
+        obs_dim = int(np.asarray(self.slots[0].obs).shape[0])
+        self.learner = HMPOLearner(obs_dim, config, settings.seed)
+        self.replay = SequenceReplay(config.num_envs, config.replay_capacity, obs_dim,
+                                     config.retrace_steps, seed=settings.seed)
+        self.env_steps = 0
+        self.episodes_done = 0
+        self.totals = {"violations": 0, "collisions": 0, "interventions": 0}
+        self.last_episode: dict[str, Any] = {}
+        self.stats_sum: dict[str, float] = {}
+        self.stats_n = 0
+        self.time_offset = 0.0
+        self.start_time = time.perf_counter()
+        self._console: Any = None
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.progress_path = self.out / "progress.csv"
+        if resume and list_checkpoints(self.out):
+            self._resume()
+        else:
+            if resume:
+                self._say("[yellow]no checkpoint yet: starting the run from step 0")
+            _atomic_write(self.progress_path, ",".join(CSV_COLUMNS) + "\n")
+        self._write_config()
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(self.out / "tb"), purge_step=self.env_steps)
+
+    # ------------------------------------------------------------------ files
+    def _write_config(self) -> None:
+        from safeacc import __version__
+
+        _atomic_write(self.out / "config.json", json.dumps(
+            {"safeacc_version": __version__, "run": self.settings.to_dict(),
+             "agent": self.config.to_dict()}, indent=2) + "\n")
+
+    def _log_episode(self, slot: EnvSlot, terminated: bool) -> None:
+        s = slot.metrics.summary()
+        self.episodes_done += 1
+        for k in self.totals:
+            self.totals[k] += int(s[k])
+        row = {
+            "step": self.env_steps, "episode": self.episodes_done - 1, "env": slot.index,
+            "scenario": slot.scenario, "episode_steps": s["agent_steps"],
+            "episode_return": f"{s['episode_return']:.6g}", "mpg": f"{s['mpg']:.6g}",
+            "violations": s["violations"], "collisions": s["collisions"],
+            "interventions": s["interventions"], "infeasible": s["infeasible"],
+            "mean_inrange_gap_m": f"{s['mean_inrange_gap_m']:.6g}",
+            "min_gap_m": f"{s['min_gap_m']:.6g}", "shifts": s["shifts"],
+            "terminated": int(terminated), "learner_updates": self.learner.steps,
+            "total_violations": self.totals["violations"],
+            "total_collisions": self.totals["collisions"],
+            "wall_time_s": f"{self.wall_time():.1f}",
+        }
+        with open(self.progress_path, "a", newline="") as fh:
+            csv.DictWriter(fh, fieldnames=CSV_COLUMNS).writerow(row)
+            fh.flush()
+        for k in ("episode_return", "mpg", "violations", "collisions", "interventions",
+                  "mean_inrange_gap_m", "shifts"):
+            v = float(s[k])
+            if math.isfinite(v):
+                self.writer.add_scalar(f"episode/{k}", v, self.env_steps)
+        self.last_episode = {"scenario": slot.scenario, **s}
+        self._print_episode(row)
+
+    def wall_time(self) -> float:
+        return self.time_offset + time.perf_counter() - self.start_time
+
+    # ------------------------------------------------------------------ acting
+    def _collect_step(self) -> None:
+        """One step of every env with the behaviour policy; rows go to the replay."""
+        obs = np.stack([np.asarray(s.obs, np.float32) for s in self.slots])
+        out = self.learner.act(obs)
+        actions = out.env_action()
+        stored = out.torque.copy()
+        E = len(self.slots)
+        rewards = np.zeros(E, np.float32)
+        term = np.zeros(E, bool)
+        trunc = np.zeros(E, bool)
+        next_obs = np.zeros_like(obs)
+        for e, slot in enumerate(self.slots):
+            next_obs[e], rewards[e], term[e], trunc[e], info = slot.step(actions[e])
+            safety = info.get("safety")
+            if (self.config.replay_action == "applied" and safety and safety.get("intervened")
+                    and "applied_action" in safety):
+                stored[e] = float(safety["applied_action"])
+        self.replay.add(obs, stored, out.gear, out.log_prob(stored), rewards, term, trunc,
+                        next_obs)
+        self.env_steps += E
+        for e, slot in enumerate(self.slots):
+            if term[e] or trunc[e]:
+                self._log_episode(slot, bool(term[e]))
+                slot.start_episode(slot.episode + 1)
+
+    # ------------------------------------------------------------------ learning
+    def _learn(self) -> None:
+        c = self.config
+        if len(self.replay) < max(c.min_replay, 1):
+            return
+        for _ in range(c.updates_per_iteration):
+            stats = self.learner.update(self.replay.sample(c.batch_size))
+            for k, v in stats.items():
+                self.stats_sum[k] = self.stats_sum.get(k, 0.0) + float(v)
+            self.stats_n += 1
+            if self.learner.steps % c.log_every == 0:
+                for k, v in self.stats_sum.items():
+                    self.writer.add_scalar(k, v / self.stats_n, self.env_steps)
+                self.stats_sum, self.stats_n = {}, 0
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> Path:
+        from safeacc.agents.hmpo import global_rng_state, save_checkpoint
+
+        path = self.out / f"checkpoint_{self.env_steps:09d}.pt"
+        payload = {
+            "config": self.config.to_dict(), "run": self.settings.to_dict(),
+            "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
+            "trainer": {"env_steps": self.env_steps, "episodes_done": self.episodes_done,
+                        "totals": dict(self.totals), "wall_time_s": self.wall_time(),
+                        "slots": [s.state() for s in self.slots]},
+            "rng": global_rng_state(),
+        }
+        save_checkpoint(path, payload)
+        save_checkpoint(self.out / "policy.pt", {
+            "config": self.config.to_dict(), "run": self.settings.to_dict(),
+            "learner": {"obs_dim": self.learner.obs_dim, "steps": self.learner.steps,
+                        "actor": self.learner.actor.state_dict()},
+            "trainer": {"env_steps": self.env_steps}})
+        for old in list_checkpoints(self.out)[:-self.config.keep_checkpoints]:
+            old.unlink(missing_ok=True)
+        self.writer.flush()
+        return path
+
+    def _resume(self) -> None:
+        from safeacc.agents.hmpo import load_checkpoint, set_global_rng_state
+
+        data, errors = None, []
+        for path in reversed(list_checkpoints(self.out)):
+            try:
+                data = load_checkpoint(path)
+                break
+            except CheckpointError as exc:
+                errors.append(str(exc))
+                self._say(f"[yellow]skipping unreadable checkpoint: {exc}")
+        if data is None:
+            raise CheckpointError("; ".join(errors) or f"no checkpoint in {self.out}")
+        if dict(data["config"]) != self.config.to_dict():
+            raise CheckpointError(f"{path}: its HMPO config differs from this run's")
+        self.learner.load_state_dict(data["learner"])
+        self.replay.load_state_dict(data["replay"])
+        tr = data["trainer"]
+        self.env_steps = int(tr["env_steps"])
+        self.episodes_done = int(tr["episodes_done"])
+        self.totals = {k: int(v) for k, v in tr["totals"].items()}
+        self.time_offset = float(tr["wall_time_s"])
+        for slot, state in zip(self.slots, tr["slots"], strict=True):
+            if not slot.restore(state):
+                self._say(f"[yellow]env {slot.index}: episode did not replay identically; "
+                          "starting its next episode")
+                self.replay.mark_end(slot.index)
+                slot.start_episode(int(state["episode"]) + 1)
+        set_global_rng_state(data["rng"])
+        kept = _truncate_progress(self.progress_path, self.env_steps)
+        self._say(f"resumed from {path.name} at step {self.env_steps} "
+                  f"({self.learner.steps} updates, {kept} episodes logged)")
+
+    # ------------------------------------------------------------------ console
+    def _say(self, text: str) -> None:
+        if self.show_progress:
+            from rich.console import Console
+
+            Console(stderr=True).print(text)
+
+    def _print_episode(self, row: dict[str, Any]) -> None:
+        if self.show_progress and self._console is not None:
+            self._console.print(
+                f"step {row['step']:>8}  ep {row['episode']:>4} {row['scenario']:<14} "
+                f"return {float(row['episode_return']):9.1f}  mpg {float(row['mpg']):5.2f}  "
+                f"viol {row['violations']}  coll {row['collisions']}  "
+                f"interv {row['interventions']}", soft_wrap=True)
+
+    def _status(self, ups: float, sps: float) -> str:
+        last = self.last_episode
+        ret = f"{last['episode_return']:.1f}" if last else "-"
+        mpg = f"{last['mpg']:.2f}" if last else "-"
+        return (f"ret {ret}  mpg {mpg}  viol {self.totals['violations']}  "
+                f"coll {self.totals['collisions']}  interv {self.totals['interventions']}  "
+                f"{sps:.0f} env st/s  {ups:.1f} upd/s")
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> dict[str, Any]:
+        """Train until `settings.steps` env steps; checkpoint every `checkpoint_every`."""
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        c, s = self.config, self.settings
+        console = Console(stderr=True)
+        self._console = console if self.show_progress else None
+        progress = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TimeRemainingColumn(),
+                            TextColumn("{task.fields[status]}"), console=console,
+                            disable=not self.show_progress or not console.is_terminal)
+        next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
+        t_env = t_learn = 0.0
+        n_env = n_upd = 0
+        with progress:
+            task = progress.add_task("train", total=s.steps, completed=self.env_steps,
+                                     status="")
+            while self.env_steps < s.steps:
+                t0 = time.perf_counter()
+                for _ in range(c.steps_per_iteration):
+                    self._collect_step()
+                t1 = time.perf_counter()
+                u0 = self.learner.steps
+                self._learn()
+                t2 = time.perf_counter()
+                t_env, t_learn = t_env + t1 - t0, t_learn + t2 - t1
+                n_env += c.steps_per_iteration * c.num_envs
+                n_upd += self.learner.steps - u0
+                if self.env_steps >= next_ckpt or self.env_steps >= s.steps:
+                    self.checkpoint()
+                    next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
+                progress.update(task, completed=min(self.env_steps, s.steps),
+                                status=self._status(n_upd / max(t_learn, 1e-9),
+                                                    n_env / max(t_env, 1e-9)))
+        if not list_checkpoints(self.out):
+            self.checkpoint()
+        self.writer.close()
+        return {"env_steps": self.env_steps, "learner_updates": self.learner.steps,
+                "episodes": self.episodes_done, **self.totals,
+                "env_steps_per_s": n_env / max(t_env, 1e-9),
+                "updates_per_s": n_upd / max(t_learn, 1e-9) if n_upd else 0.0}
+
+
+# ---------------------------------------------------------------------------- CLI
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `train` sub-command."""
+    p = subparsers.add_parser("train", help="train the hybrid MPO agent (ECBF filter, reward "
+                              "shaping or neither)")
+    p.add_argument("--agent", choices=("hmpo",), default="hmpo")
+    p.add_argument("--safety", choices=SAFETY_MODES, default=None,
+                   help="ecbf: filter + paper reward (default); reward-shaping: no filter, "
+                   "-1 below z0 and -10 on collision; none: no filter, paper reward")
+    p.add_argument("--scenario", metavar="A,B", default=None,
+                   help="training scenario(s), alternated per episode (default: the profile's)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="quick: minutes, for smoke checks (default); paper: the paper's setting")
+    p.add_argument("--steps", type=_positive_int, default=None, help="total env steps")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--checkpoint-every", type=_positive_int, default=None, metavar="N",
+                   help="env steps between checkpoints")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an HMPO config field (repeatable), e.g. --set batch_size=32")
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in DIR from its newest checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar / episode lines")
+    p.set_defaults(func=main)
+
+
+def build_run(args: argparse.Namespace) -> tuple[RunSettings, Any]:
+    """RunSettings and HMPOConfig from CLI args (and, with --resume, the run's config.json)."""
+    from safeacc.agents.hmpo import HMPOConfig, parse_override
+    from safeacc.envs import get_scenario
+
+    out = Path(args.out)
+    saved_path = out / "config.json"
+    if args.resume:
+        if not saved_path.is_file():
+            raise ConfigError(f"--resume: {out} holds no training run (no config.json)")
+        try:
+            saved = json.loads(saved_path.read_text())
+            run = dict(saved["run"])
+            settings = RunSettings(**{**run, "scenarios": tuple(run["scenarios"])})
+            config = HMPOConfig.from_dict(saved["agent"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{saved_path}: unreadable run config ({exc})") from None
+        given = {"safety": args.safety, "profile": args.profile, "seed": args.seed,
+                 "scenarios": tuple(args.scenario.split(",")) if args.scenario else None}
+        for key, value in given.items():
+            if value is not None and value != getattr(settings, key):
+                raise ConfigError(f"--resume: --{key.rstrip('s')} {value} differs from the "
+                                  f"run's {getattr(settings, key)}")
+        if args.set:
+            overrides = dict(parse_override(t) for t in args.set)
+            if config.replace(**overrides).to_dict() != config.to_dict():
+                raise ConfigError("--resume: --set cannot change the config of an existing run")
+        if args.steps is not None:
+            settings.steps = args.steps
+        if args.checkpoint_every is not None:
+            settings.checkpoint_every = args.checkpoint_every
+        return settings, config
+
+    if out.exists() and (saved_path.exists() or list_checkpoints(out)):
+        raise ConfigError(f"{out} already holds a training run; pass --resume to continue it "
+                          "or choose another --out")
+    profile_name = args.profile or "quick"
+    profile = PROFILES[profile_name]
+    scenarios = tuple(x.strip() for x in args.scenario.split(",")) if args.scenario else \
+        tuple(profile["scenarios"])
+    for name in scenarios:
+        get_scenario(name)  # UnknownNameError names the known ones
+    config = HMPOConfig.from_dict({**HMPOConfig().to_dict(), **profile["config"]})
+    if args.set:
+        config = config.replace(**dict(parse_override(t) for t in args.set))
+    settings = RunSettings(
+        safety=args.safety or "ecbf", scenarios=scenarios, profile=profile_name,
+        steps=args.steps or profile["steps"], seed=args.seed if args.seed is not None else 0,
+        checkpoint_every=args.checkpoint_every or profile["checkpoint_every"], agent=args.agent)
+    return settings, config
+
+
+def main(args: argparse.Namespace) -> int:
+    settings, config = build_run(args)
+    trainer = Trainer(args.out, settings, config, resume=args.resume,
+                      show_progress=not args.no_progress)
+    result = trainer.run()
+    print(json.dumps(result, indent=None, default=float))
+    return 0
