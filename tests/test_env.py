@@ -94,6 +94,7 @@ def test_random_episode_observation_in_space(cycle_env, scenario, gap):
             assert k in info, k
         assert 1 <= info["gear"] <= 10 and isinstance(info["gear_overridden"], bool)
         assert info["v_host"] >= 0.0 and info["fuel_rate_g_s"] >= 0.0
+        assert 650.0 - 1e-6 <= info["engine_speed_rpm"] <= 2050.0 + 1e-6
         assert info["in_range"] == (info["gap"] <= Z_SR)
         if term or trunc:
             break

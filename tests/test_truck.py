@@ -24,7 +24,7 @@ RPM = 2.0 * math.pi / 60.0  # rpm -> rad/s
 # speed at which the top gear reaches the engine's max speed (2050 rpm): the truck's top speed
 V_TOP = 2050 * RPM * 0.498 / (0.8571 * 2.64)  # ~47.25 m/s
 
-FAST = settings(max_examples=60, deadline=None,
+FAST = settings(max_examples=150, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
