@@ -57,7 +57,8 @@ class DriveCycle:
         return float(self._dist[-1])
 
     def _segment(self, t: np.ndarray) -> np.ndarray:
-        k = np.searchsorted(self.time_s, t, side="right") - 1
+        # 1e-9 s of slack: a time accumulated as 10 x 0.1 s must land in the segment at 1 s
+        k = np.searchsorted(self.time_s, t + 1e-9, side="right") - 1
         return _clip(k, 0, len(self.time_s) - 1)
 
     def speed(self, t: np.ndarray | float) -> np.ndarray:
@@ -185,3 +186,44 @@ def load_cycle(spec: str | Path | DriveCycle) -> DriveCycle:
     for c in cycles[1:]:
         out = out.then(c)
     return out
+
+
+class CycleBatch:
+    """Several noisy copies of one cycle on a shared time grid, looked up at per-row times.
+
+    The batch-first counterpart of `DriveCycle` that vectorised envs step in lockstep."""
+
+    def __init__(self, cycle: DriveCycle, n: int) -> None:
+        self.base = cycle
+        self.time_s = cycle.time_s
+        self.duration_s = cycle.duration_s
+        self.speed_mps = np.tile(cycle.speed_mps, (n, 1))
+        self._dist = np.tile(cycle._dist, (n, 1))
+        self._slope = np.tile(cycle._slope, (n, 1))
+        self._rows = np.arange(n)
+
+    def set_row(self, row: int, cycle: DriveCycle) -> None:
+        """Replace one row's trace (same time grid), e.g. by a noisy copy of the base."""
+        self.speed_mps[row] = cycle.speed_mps
+        self._dist[row] = cycle._dist
+        self._slope[row] = cycle._slope
+
+    def _at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = _clip(t, self.time_s[0], self.time_s[-1])
+        k = _clip(np.searchsorted(self.time_s, t + 1e-9, side="right") - 1, 0,
+                  len(self.time_s) - 1)
+        return k, t - self.time_s[k]
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        k, tau = self._at(t)
+        r = self._rows
+        return self.speed_mps[r, k] + self._slope[r, k] * tau
+
+    def acceleration(self, t: np.ndarray) -> np.ndarray:
+        k, _ = self._at(t)
+        return self._slope[self._rows, k]
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        k, tau = self._at(t)
+        r = self._rows
+        return self._dist[r, k] + self.speed_mps[r, k] * tau + 0.5 * self._slope[r, k] * tau**2

@@ -318,9 +318,9 @@ class TruckModel:
         """Engine torque, brake torque and fuel rate that realise a wheel torque request.
 
         The request is first clipped to [T_min, T_max]. Positive torque: the engine supplies
-        T_t / (i eta) plus its accessories. Negative torque: the engine is motored (down to
-        its closed-throttle torque, fuel from the map, near zero there) and the service brakes
-        supply the rest."""
+        T_t / (i eta) plus its accessories. Negative torque: the engine is motored down to its
+        closed-throttle torque (partial motoring takes its fuel from the map; fully motored,
+        the fuel is cut) and the service brakes supply the rest."""
         w_e, ratio, eta, acc, slipping = self._driveline(v, gear)
         t_min, t_max = self._limits(w_e, ratio, eta, acc, slipping, mass)
         t_t = _clip(np.asarray(traction_torque, dtype=float), t_min, t_max)
@@ -332,7 +332,11 @@ class TruckModel:
         t_engine_wheel = np.where(net >= 0, net * ratio * eta, net * ratio / eta)
         t_engine_wheel = np.where(braking_open, 0.0, t_engine_wheel)
         brake = np.maximum(t_engine_wheel - t_t, 0.0)
-        return OperatingPoint(t_t, w_e, t_e, brake, self.fuel_rate(w_e, t_e), slipping)
+        # fully motored (closed throttle) with the clutch closed: the injection is cut
+        t_ct = self.closed_throttle_torque(w_e)
+        fuel_cut = (t_e <= t_ct + 1e-9) & ~slipping
+        fuel = np.where(fuel_cut, 0.0, self.fuel_rate(w_e, t_e))
+        return OperatingPoint(t_t, w_e, t_e, brake, fuel, slipping)
 
     # ---------------------------------------------------------------- one physics step
     def step(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike, grade: ArrayLike,

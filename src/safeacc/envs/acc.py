@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safeacc.cycles import DriveCycle, load_cycle
+from safeacc.cycles import CycleBatch, DriveCycle, load_cycle
 from safeacc.errors import ConfigError, UnknownNameError
 from safeacc.truck import FollowState, TruckModel, load_truck
 
@@ -78,33 +78,16 @@ def _draw(value: Range, rng: np.random.Generator) -> float:
     return float(value)
 
 
-class TruckACCEnv(gym.Env):
-    """Truck ACC following a drive-cycle lead; Box(8) observation, Box(2) action.
+class ACCBatch:
+    """n follow episodes stepped in lockstep: the one implementation of the MDP's dynamics,
+    observation and reward, used by the scalar env (n = 1) and the vector env alike.
 
-    Action: [torque, gear change] in [-1, 1]. Torque maps piecewise-linearly onto
-    [-`brake_range_nm`, `traction_range_nm`] (fixed, covering full braking and full traction of
-    the heaviest truck); gear change thirds map to -1, 0, +1. Reward: equations (17)/(18), or
-    with `reward="shaping"` the same plus -1 when the gap falls below z0 and -10 on collision.
-    """
+    All state lives in arrays of shape (n,); rows are reset independently."""
 
-    metadata = {"render_modes": []}
-
-    def __init__(self, scenario: str | Scenario = "highway-train", *, cycle: str | None = None,
-                 v_set_mps: float | None = None, mass_kg: Range | None = None,
-                 initial_gap_m: Range | None = None, grade: Grade | None = None,
-                 lead_noise_std_mps: float | None = None,
-                 mass_change_interval_s: float | None = None, reward: str = "paper",
-                 z0_m: float = 5.0, sensor_range_m: float = 350.0, dt_sim_s: float = 0.1,
-                 agent_period_s: float = 0.5, truck: str = "clemson_amt",
-                 render_mode: str | None = None) -> None:
-        base = get_scenario(scenario) if isinstance(scenario, str) else scenario
-        overrides = {k: v for k, v in dict(
-            cycle=cycle, v_set_mps=v_set_mps, mass_kg=mass_kg, initial_gap_m=initial_gap_m,
-            grade=grade, lead_noise_std_mps=lead_noise_std_mps,
-            mass_change_interval_s=mass_change_interval_s).items() if v is not None}
-        self.scenario = replace(base, **overrides)
-        self.scenario_name = scenario if isinstance(scenario, str) else "custom"
-        sc = self.scenario
+    def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper", z0_m: float = 5.0,
+                 sensor_range_m: float = 350.0, dt_sim_s: float = 0.1,
+                 agent_period_s: float = 0.5, truck: str = "clemson_amt") -> None:
+        sc = scenario
         _check_range(sc.mass_kg, "mass_kg", 0.0)
         _check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
         _check_range(sc.v_set_mps, "v_set_mps", 0.0)
@@ -115,16 +98,17 @@ class TruckACCEnv(gym.Env):
             raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
         if not callable(sc.grade) and not np.isfinite(sc.grade):
             raise ConfigError(f"grade must be finite, got {sc.grade}")
+        self.n = int(n)
+        self.scenario = sc
         self.reward_mode = reward
         self.z0 = float(z0_m)
         self.z_sr = float(sensor_range_m)
         self.dt = float(dt_sim_s)
         self.n_sub = int(round(n_sub))
-        self.render_mode = render_mode
         self.truck = TruckModel(load_truck(truck))
         self.base_cycle: DriveCycle = load_cycle(sc.cycle)
-        self.cycle = self.base_cycle
-        self.torque_filter: TorqueFilter | None = None  # the safety layer plugs in here
+        self.lead = CycleBatch(self.base_cycle, self.n)
+        self.torque_filter: Callable[[FollowState, np.ndarray], np.ndarray] | None = None
 
         m_hi = max(sc.mass_kg) if isinstance(sc.mass_kg, tuple) else sc.mass_kg
         m_hi = max(m_hi, self.truck.p.mass_range_kg[1])
@@ -136,9 +120,10 @@ class TruckACCEnv(gym.Env):
         self.traction_range_nm = float(np.ceil(t_max[valid].max() / 1000.0) * 1000.0)
         self.brake_range_nm = float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0)
 
-        self.observation_space = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self._state_ready = False
+        z = np.zeros(self.n)
+        self.t, self.x_host, self.v, self.mass, self.lead_offset = (z.copy() for _ in range(5))
+        self.gear = np.ones(self.n, dtype=np.int64)
+        self.prev_engine_torque = np.full(self.n, np.nan)
 
     # ------------------------------------------------------------------ action mapping
     def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
@@ -153,33 +138,237 @@ class TruckACCEnv(gym.Env):
                        -1.0, 1.0)
 
     @staticmethod
-    def gear_change_from_action(a: float) -> int:
-        """Thirds of [-1, 1] -> -1, 0, +1."""
-        return -1 if a < -1.0 / 3.0 else (1 if a > 1.0 / 3.0 else 0)
+    def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
+        """Thirds of [-1, 1] -> -1, 0, +1 (non-finite -> 0)."""
+        a = np.asarray(a, dtype=float)
+        return np.where(a < -1.0 / 3.0, -1, np.where(a > 1.0 / 3.0, 1, 0))
 
-    # ------------------------------------------------------------------ helpers
-    def _grade_at(self, x: float) -> float:
+    # ------------------------------------------------------------------ state
+    def grade_at(self, x: np.ndarray) -> np.ndarray:
         g = self.scenario.grade
-        return float(g(x)) if callable(g) else float(g)
+        if callable(g):
+            return np.array([float(g(float(xi))) for xi in np.atleast_1d(x)])
+        return np.full(np.shape(x), float(g))
 
-    def gap(self) -> float:
-        return self.lead_offset + float(self.cycle.position(self.t)) - self.x_host
+    def gap(self) -> np.ndarray:
+        return self.lead_offset + self.lead.position(self.t) - self.x_host
 
-    def _observe(self) -> np.ndarray:
+    def reset_row(self, row: int, rng: np.random.Generator) -> None:
+        """Start episode `row` afresh: noisy lead copy, mass and initial gap drawn from rng."""
+        sc = self.scenario
+        if sc.lead_noise_std_mps > 0:
+            self.lead.set_row(row, self.base_cycle.with_noise(rng, sc.lead_noise_std_mps))
+        self.t[row] = self.x_host[row] = self.v[row] = 0.0
+        self.gear[row] = 1
+        self.mass[row] = _draw(sc.mass_kg, rng)
+        self.lead_offset[row] = _draw(sc.initial_gap_m, rng)
+        self.prev_engine_torque[row] = np.nan
+
+    def row_cycle(self, row: int) -> DriveCycle:
+        """The lead trace of one row as a DriveCycle (noisy copy included)."""
+        return DriveCycle(self.base_cycle.name, self.lead.time_s, self.lead.speed_mps[row])
+
+    def observe(self) -> np.ndarray:
         z = self.gap()
-        v_l = float(self.cycle.speed(self.t))
+        v_l = self.lead.speed(self.t)
         in_range = z <= self.z_sr
-        obs = np.array([
+        obs = np.stack([
             self.v / V_SCALE,
-            (v_l - self.v) / V_SCALE if in_range else 0.0,
-            (z if in_range else self.z_sr) / self.z_sr,
+            np.where(in_range, (v_l - self.v) / V_SCALE, 0.0),
+            np.where(in_range, z, self.z_sr) / self.z_sr,
             (self.gear - 5.5) / 4.5,
             (self.mass - 7500.0) / 2500.0,
-            self._grade_at(self.x_host) / GRADE_SCALE,
-            self.scenario.v_set_mps / V_SCALE,
-            1.0 if in_range else 0.0,
-        ], dtype=np.float32)
-        return np.clip(obs, -2.0, 2.0)
+            self.grade_at(self.x_host) / GRADE_SCALE,
+            np.full(self.n, self.scenario.v_set_mps / V_SCALE),
+            in_range.astype(float),
+        ], axis=-1)
+        return np.clip(obs, -2.0, 2.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ one agent step
+    def step(self, actions: np.ndarray, rngs: list[np.random.Generator]
+             ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Advance every row one agent period; returns (reward, collision, info arrays).
+
+        `actions` is (n, 2); a non-finite torque is passed to the torque filter as it is (the
+        filter must make it safe), a non-finite gear change means no change."""
+        tm, sc, n = self.truck, self.scenario, self.n
+        a = np.asarray(actions, dtype=float).reshape(n, 2)
+        finite = np.isfinite(a[:, 0])
+        proposed = np.where(finite, self.action_to_torque(np.where(finite, a[:, 0], 0.0)),
+                            a[:, 0])
+        gear0 = self.gear.copy()
+        gear, overridden = tm.resolve_gear(self.v, self.gear + self.gear_change_from_action(
+            np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0)))
+        self.gear = gear
+
+        fuel_g, dist, torque_sum, te_sum = (np.zeros(n) for _ in range(4))
+        violations, inrange_steps, n_done = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        inrange_sum = np.zeros(n)
+        min_gap = np.full(n, np.inf)
+        alive = np.ones(n, dtype=bool)
+        for _ in range(self.n_sub):
+            gear, over = tm.resolve_gear(self.v, self.gear)  # speed may leave the gear's range
+            self.gear = np.where(alive, gear, self.gear)
+            overridden |= over & alive
+            grade = self.grade_at(self.x_host)
+            torque = proposed
+            if self.torque_filter is not None:
+                state = FollowState(self.gap(), self.v, self.lead.speed(self.t),
+                                    self.lead.acceleration(self.t), self.mass, grade,
+                                    self.gear, self.dt)
+                torque = np.asarray(self.torque_filter(state, proposed), dtype=float)
+                if not np.all(np.isfinite(torque[alive])):
+                    raise ConfigError("torque filter returned a non-finite torque")
+            v_next, dx, op = tm.step(self.v, self.gear, self.mass, grade, torque, self.dt)
+            self.v = np.where(alive, v_next, self.v)
+            dx = np.where(alive, dx, 0.0)
+            self.x_host = self.x_host + dx
+            self.t = np.where(alive, self.t + self.dt, self.t)
+            n_done += alive
+            fuel_g += np.where(alive, op.fuel_rate_g_s * self.dt, 0.0)
+            dist += dx
+            torque_sum += np.where(alive, op.traction_torque_nm, 0.0)
+            te_sum += np.where(alive, op.engine_torque_nm, 0.0)
+            z = self.gap()
+            min_gap = np.where(alive, np.minimum(min_gap, z), min_gap)
+            violations += alive & (z < self.z0)
+            inrange = alive & (z <= self.z_sr)
+            inrange_sum += np.where(inrange, z, 0.0)
+            inrange_steps += inrange
+            alive &= z > 0.0  # a collision ends the row's episode at this physics step
+            if not alive.any():
+                break
+        collision = ~alive
+
+        # mass varies within episodes in training scenarios (paper section IV)
+        if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):
+            lo, hi = sc.mass_kg
+            p = self.n_sub * self.dt / sc.mass_change_interval_s
+            for r in range(n):
+                if rngs[r].random() < p:
+                    self.mass[r] = float(np.clip(self.mass[r] * rngs[r].uniform(0.9, 1.1), lo, hi))
+
+        z = self.gap()
+        v_l = self.lead.speed(self.t)
+        in_range = z <= self.z_sr
+        fuel_rate = fuel_g / (n_done * self.dt)
+        te_mean = te_sum / n_done
+        d_te = np.where(np.isnan(self.prev_engine_torque), 0.0,
+                        np.abs(te_mean - self.prev_engine_torque))
+        self.prev_engine_torque = te_mean
+        reward = self.reward(z, in_range, fuel_rate, d_te, np.abs(self.gear - gear0),
+                             violations > 0, collision)
+        grade = self.grade_at(self.x_host)
+        info = {
+            "time_s": self.t.copy(), "gap": z, "v_host": self.v.copy(), "v_lead": v_l,
+            "a_host": tm.acceleration(self.v, self.gear, self.mass, grade, torque_sum / n_done),
+            "a_lead": self.lead.acceleration(self.t - self.dt),
+            "engine_speed_rpm": tm.engine_speed(self.v, self.gear) * 60.0 / (2.0 * np.pi),
+            "engine_torque_nm": te_mean, "fuel_rate_g_s": fuel_rate,
+            "traction_torque_nm": torque_sum / n_done, "proposed_torque_nm": proposed,
+            "gear": self.gear.copy(), "gear_overridden": overridden, "shifted": self.gear != gear0,
+            "in_range": in_range, "mass_kg": self.mass.copy(), "grade": grade,
+            "v_set": np.full(n, sc.v_set_mps), "fuel_g": fuel_g, "distance_m": dist,
+            "sim_steps": n_done, "violations": violations, "collision": collision,
+            "min_gap_m": min_gap, "inrange_gap_sum_m": inrange_sum,
+            "inrange_steps": inrange_steps,
+        }
+        return reward, collision, info
+
+    def truncated(self) -> np.ndarray:
+        return self.t >= self.lead.duration_s - 1e-9
+
+    def reward(self, z: np.ndarray, in_range: np.ndarray, fuel_rate: np.ndarray,
+               d_te: np.ndarray, d_gear: np.ndarray, violated: np.ndarray,
+               collision: np.ndarray) -> np.ndarray:
+        """Equations (17) out of range and (18) in range, weights as SPEC 4 fixes them."""
+        v_set = self.scenario.v_set_mps
+        tm = self.truck
+        common = (0.175 * 0.1 ** (fuel_rate / tm.fuel_max_g_s)
+                  + 0.075 * 0.1 ** (d_te / tm.peak_engine_torque_nm)
+                  + 0.075 * 0.1 ** d_gear.astype(float))
+        over = np.maximum(self.v - v_set, 0.0)
+        r_in = 0.325 * 0.1 ** (z / self.z_sr) + 0.35 * 0.1 ** (over / v_set)
+        r_out = 0.675 * 0.1 ** (np.abs(self.v - v_set) / v_set)
+        r = common + np.where(in_range, r_in, r_out)
+        if self.reward_mode == "shaping":
+            r = r + np.where(collision, -10.0, np.where(violated, -1.0, 0.0))
+        return r
+
+
+def _scenario_from(scenario: str | Scenario, overrides: dict[str, Any]) -> tuple[Scenario, str]:
+    base = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    kept = {k: v for k, v in overrides.items() if v is not None}
+    return replace(base, **kept), (scenario if isinstance(scenario, str) else "custom")
+
+
+def _row_property(name: str, kind: type = float) -> property:
+    """A scalar attribute of the env that reads and writes row 0 of its core's state."""
+
+    def get(self: TruckACCEnv) -> Any:
+        return kind(getattr(self.core, name)[0])
+
+    def put(self: TruckACCEnv, value: Any) -> None:
+        getattr(self.core, name)[0] = value
+
+    return property(get, put)
+
+
+class TruckACCEnv(gym.Env):
+    """Truck ACC following a drive-cycle lead; Box(8) observation, Box(2) action.
+
+    Action: [torque, gear change] in [-1, 1]. Torque maps piecewise-linearly onto
+    [-`brake_range_nm`, `traction_range_nm`] (fixed, covering full braking and full traction of
+    the heaviest truck); gear change thirds map to -1, 0, +1. Reward: equations (17)/(18), or
+    with `reward="shaping"` the same plus -1 when the gap falls below z0 and -10 on collision.
+    Set `torque_filter` to a callable (FollowState, proposed torque) -> torque to act at every
+    physics step (here with float fields; `TruckACCVecEnv` passes arrays).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario: str | Scenario = "highway-train", *, cycle: str | None = None,
+                 v_set_mps: float | None = None, mass_kg: Range | None = None,
+                 initial_gap_m: Range | None = None, grade: Grade | None = None,
+                 lead_noise_std_mps: float | None = None,
+                 mass_change_interval_s: float | None = None, reward: str = "paper",
+                 z0_m: float = 5.0, sensor_range_m: float = 350.0, dt_sim_s: float = 0.1,
+                 agent_period_s: float = 0.5, truck: str = "clemson_amt",
+                 render_mode: str | None = None) -> None:
+        sc, self.scenario_name = _scenario_from(scenario, dict(
+            cycle=cycle, v_set_mps=v_set_mps, mass_kg=mass_kg, initial_gap_m=initial_gap_m,
+            grade=grade, lead_noise_std_mps=lead_noise_std_mps,
+            mass_change_interval_s=mass_change_interval_s))
+        self.core = ACCBatch(1, sc, reward=reward, z0_m=z0_m, sensor_range_m=sensor_range_m,
+                             dt_sim_s=dt_sim_s, agent_period_s=agent_period_s, truck=truck)
+        c = self.core
+        self.scenario, self.truck, self.reward_mode = sc, c.truck, reward
+        self.z0, self.z_sr, self.dt, self.n_sub = c.z0, c.z_sr, c.dt, c.n_sub
+        self.base_cycle = c.base_cycle
+        self.cycle: DriveCycle = c.base_cycle
+        self.traction_range_nm, self.brake_range_nm = c.traction_range_nm, c.brake_range_nm
+        self.action_to_torque, self.torque_to_action = c.action_to_torque, c.torque_to_action
+        self.torque_filter: TorqueFilter | None = None  # the safety layer plugs in here
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._state_ready = False
+
+    # scalar views of the core's single row (settable, e.g. to start a test at steady state)
+    t = _row_property("t")
+    x_host = _row_property("x_host")
+    v = _row_property("v")
+    gear = _row_property("gear", int)
+    mass = _row_property("mass")
+    lead_offset = _row_property("lead_offset")
+
+    @staticmethod
+    def gear_change_from_action(a: float) -> int:
+        """Thirds of [-1, 1] -> -1, 0, +1."""
+        return int(ACCBatch.gear_change_from_action(a))
+
+    def gap(self) -> float:
+        return float(self.core.gap()[0])
 
     def decode_observation(self, obs: np.ndarray) -> dict[str, float]:
         """Physical values behind an observation (what a model-based controller reads)."""
@@ -188,27 +377,25 @@ class TruckACCEnv(gym.Env):
                 "gear": int(round(o[3] * 4.5 + 5.5)), "mass": o[4] * 2500.0 + 7500.0,
                 "grade": o[5] * GRADE_SCALE, "v_set": o[6] * V_SCALE, "in_range": o[7] > 0.5}
 
+    def _scalar_filter(self, state: FollowState, proposed: np.ndarray) -> np.ndarray:
+        s = FollowState(*(float(np.asarray(x).reshape(-1)[0]) for x in (
+            state.gap_m, state.v_host_mps, state.v_lead_mps, state.lead_accel_mps2,
+            state.mass_kg, state.grade)), gear=int(np.asarray(state.gear).reshape(-1)[0]),
+            dt_s=state.dt_s)
+        return np.array([float(self.torque_filter(s, float(proposed[0])))])
+
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        sc = self.scenario
-        rng = self.np_random
-        self.cycle = (self.base_cycle.with_noise(rng, sc.lead_noise_std_mps)
-                      if sc.lead_noise_std_mps > 0 else self.base_cycle)
-        self.t = 0.0
-        self.x_host = 0.0
-        self.v = 0.0
-        self.gear = 1
-        self.mass = _draw(sc.mass_kg, rng)
-        self.lead_offset = _draw(sc.initial_gap_m, rng)
-        self.prev_engine_torque = None
+        self.core.reset_row(0, self.np_random)
+        self.cycle = self.core.row_cycle(0)
         self._state_ready = True
-        obs = self._observe()
-        info = {"gap": self.gap(), "v_host": 0.0, "v_lead": float(self.cycle.speed(0.0)),
-                "gear": 1, "mass_kg": self.mass, "in_range": self.gap() <= self.z_sr,
-                "time_s": 0.0, "v_set": sc.v_set_mps}
-        return obs, info
+        z = self.gap()
+        info = {"gap": z, "v_host": 0.0, "v_lead": float(self.cycle.speed(0.0)), "gear": 1,
+                "mass_kg": self.mass, "in_range": z <= self.z_sr, "time_s": 0.0,
+                "v_set": self.scenario.v_set_mps}
+        return self.core.observe()[0], info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._state_ready:
@@ -218,103 +405,11 @@ class TruckACCEnv(gym.Env):
             raise ConfigError(f"action must have 2 entries (torque, gear change), got {a.shape}")
         if self.torque_filter is None and not np.all(np.isfinite(a)):
             raise ConfigError(f"action is not finite: {a.tolist()}")
-        tm, sc = self.truck, self.scenario
-        proposed = float(self.action_to_torque(a[0])) if np.isfinite(a[0]) else float(a[0])
-        delta = self.gear_change_from_action(a[1]) if np.isfinite(a[1]) else 0
-        gear0 = self.gear
-        g, over = tm.resolve_gear(self.v, self.gear + delta)
-        self.gear, overridden = int(g), bool(over)
-
-        fuel_g = dist = torque_sum = te_sum = 0.0
-        violations = inrange_steps = 0
-        inrange_sum = 0.0
-        min_gap = np.inf
-        collision = False
-        n_done = 0
-        for _ in range(self.n_sub):
-            g, over = tm.resolve_gear(self.v, self.gear)  # speed may leave the gear's range
-            self.gear, overridden = int(g), overridden or bool(over)
-            grade = self._grade_at(self.x_host)
-            z = self.gap()
-            v_l = float(self.cycle.speed(self.t))
-            a_l = float(self.cycle.acceleration(self.t))
-            torque = proposed
-            if self.torque_filter is not None:
-                state = FollowState(z, self.v, v_l, a_l, self.mass, grade, self.gear, self.dt)
-                torque = float(self.torque_filter(state, proposed))
-            if not np.isfinite(torque):
-                raise ConfigError(f"torque filter returned a non-finite torque ({torque})")
-            v_next, dx, op = tm.step(self.v, self.gear, self.mass, grade, torque, self.dt)
-            self.v = float(v_next)
-            self.x_host += float(dx)
-            self.t += self.dt
-            n_done += 1
-            fuel_g += float(op.fuel_rate_g_s) * self.dt
-            dist += float(dx)
-            torque_sum += float(op.traction_torque_nm)
-            te_sum += float(op.engine_torque_nm)
-            z = self.gap()
-            min_gap = min(min_gap, z)
-            violations += int(z < self.z0)
-            if z <= self.z_sr:
-                inrange_sum += z
-                inrange_steps += 1
-            if z <= 0.0:
-                collision = True
-                break
-
-        # mass varies within episodes in training scenarios (paper section IV)
-        if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):
-            if self.np_random.random() < self.n_sub * self.dt / sc.mass_change_interval_s:
-                lo, hi = sc.mass_kg
-                self.mass = float(np.clip(self.mass * self.np_random.uniform(0.9, 1.1), lo, hi))
-
-        z = self.gap()
-        v_l = float(self.cycle.speed(self.t))
-        in_range = z <= self.z_sr
-        fuel_rate = fuel_g / (n_done * self.dt)
-        te_mean = te_sum / n_done
-        d_te = 0.0 if self.prev_engine_torque is None else abs(te_mean - self.prev_engine_torque)
-        self.prev_engine_torque = te_mean
-        reward = self._reward(z, in_range, fuel_rate, d_te, abs(self.gear - gear0),
-                              violations > 0, collision)
-        terminated = collision
-        truncated = (not collision) and self.t >= self.cycle.duration_s - 1e-9
-        w_e = float(tm.engine_speed(self.v, self.gear))
-        info = {
-            "time_s": self.t, "gap": z, "v_host": self.v, "v_lead": v_l,
-            "a_host": float(tm.acceleration(self.v, self.gear, self.mass,
-                                            self._grade_at(self.x_host), torque_sum / n_done)),
-            "a_lead": float(self.cycle.acceleration(self.t - self.dt)),
-            "engine_speed_rpm": w_e * 60.0 / (2.0 * np.pi), "engine_torque_nm": te_mean,
-            "fuel_rate_g_s": fuel_rate, "traction_torque_nm": torque_sum / n_done,
-            "proposed_torque_nm": proposed, "gear": self.gear, "gear_overridden": overridden,
-            "shifted": self.gear != gear0, "in_range": in_range, "mass_kg": self.mass,
-            "grade": self._grade_at(self.x_host), "v_set": sc.v_set_mps, "fuel_g": fuel_g,
-            "distance_m": dist, "sim_steps": n_done, "violations": violations,
-            "collision": collision, "min_gap_m": min_gap, "inrange_gap_sum_m": inrange_sum,
-            "inrange_steps": inrange_steps,
-        }
+        self.core.torque_filter = self._scalar_filter if self.torque_filter else None
+        reward, collision, arrays = self.core.step(a[None, :], [self.np_random])
+        info = {k: v[0].item() for k, v in arrays.items()}
+        terminated = bool(collision[0])
+        truncated = (not terminated) and bool(self.core.truncated()[0])
         if terminated or truncated:
             self._state_ready = False
-        return self._observe(), reward, terminated, truncated, info
-
-    def _reward(self, z: float, in_range: bool, fuel_rate: float, d_te: float, d_gear: int,
-                violated: bool, collision: bool) -> float:
-        """Equations (17) out of range and (18) in range, weights as SPEC 4 fixes them."""
-        v_set = self.scenario.v_set_mps
-        tm = self.truck
-        r_f = 0.175 * 0.1 ** (fuel_rate / tm.fuel_max_g_s)
-        r_t = 0.075 * 0.1 ** (d_te / tm.peak_engine_torque_nm)
-        r_g = 0.075 * 0.1 ** float(d_gear)
-        if in_range:
-            over = max(self.v - v_set, 0.0)
-            r = 0.325 * 0.1 ** (z / self.z_sr) + r_f + r_t + r_g + 0.35 * 0.1 ** (over / v_set)
-        else:
-            r = 0.675 * 0.1 ** (abs(self.v - v_set) / v_set) + r_f + r_t + r_g
-        if self.reward_mode == "shaping":
-            if collision:
-                r += -10.0
-            elif violated:
-                r += -1.0
-        return float(r)
+        return self.core.observe()[0], float(reward[0]), terminated, truncated, info
