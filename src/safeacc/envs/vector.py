@@ -1,0 +1,92 @@
+"""`TruckACCVecEnv`: n truck-following episodes in lockstep on one batched core.
+
+Same dynamics, observation, reward and info keys as `TruckACCEnv` (both run `ACCBatch`), but
+one numpy call per physics step serves all n trucks, so vectorised training, mass sweeps and
+evaluation of many seeds cost little more than one episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from safeacc.envs.acc import OBS_KEYS, ACCBatch, Scenario, _scenario_from
+from safeacc.errors import ConfigError
+
+
+class TruckACCVecEnv(VectorEnv):
+    """Vectorised TruckACC: `num_envs` rows, next-step autoreset (Gymnasium's default).
+
+    `torque_filter` takes a FollowState of arrays (num_envs,) and the proposed torques.
+    `reset(options={"mass_kg": array, "initial_gap_m": array})` pins per-row values (a mass
+    sweep in one batch); otherwise they are drawn from the scenario per row."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, scenario: str | Scenario = "highway-train", *,
+                 reward: str = "paper", z0_m: float = 5.0, sensor_range_m: float = 350.0,
+                 dt_sim_s: float = 0.1, agent_period_s: float = 0.5,
+                 truck: str = "clemson_amt", **overrides: Any) -> None:
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        sc, self.scenario_name = _scenario_from(scenario, overrides)
+        self.core = ACCBatch(num_envs, sc, reward=reward, z0_m=z0_m,
+                             sensor_range_m=sensor_range_m, dt_sim_s=dt_sim_s,
+                             agent_period_s=agent_period_s, truck=truck)
+        self.num_envs = num_envs
+        self.scenario = sc
+        self.single_observation_space = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),),
+                                                   dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.torque_filter = None
+        self._rngs = [np.random.default_rng(i) for i in range(num_envs)]
+        self._needs_reset = np.ones(num_envs, dtype=bool)
+        self._pins: dict[str, np.ndarray] = {}
+
+    def _reset_rows(self, rows: np.ndarray) -> None:
+        for r in rows:
+            self.core.reset_row(int(r), self._rngs[r])
+            for key, attr in (("mass_kg", "mass"), ("initial_gap_m", "lead_offset")):
+                if key in self._pins:
+                    getattr(self.core, attr)[r] = self._pins[key][r]
+        self._needs_reset[rows] = False
+
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None:
+            seeds = seed if isinstance(seed, list) else [seed + i for i in range(self.num_envs)]
+            self._rngs = [np.random.default_rng(s) for s in seeds]
+        self._pins = {}
+        for key in ("mass_kg", "initial_gap_m"):
+            if options and key in options:
+                vals = np.broadcast_to(np.asarray(options[key], dtype=float), (self.num_envs,))
+                if not np.all(np.isfinite(vals) & (vals > 0)):
+                    raise ConfigError(f"{key} must be finite and > 0, got {vals.tolist()}")
+                self._pins[key] = vals.copy()
+        self._reset_rows(np.arange(self.num_envs))
+        return self.core.observe(), {}
+
+    def step(self, actions: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        a = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
+        if self.torque_filter is None and not np.all(np.isfinite(a)):
+            raise ConfigError("actions are not finite")
+        resetting = self._needs_reset.copy()
+        self.core.torque_filter = self.torque_filter
+        reward, collision, info = self.core.step(a, self._rngs)
+        terminated = collision.copy()
+        truncated = ~terminated & self.core.truncated()
+        # rows that ended last step restart now; their transition is discarded (next-step mode)
+        if resetting.any():
+            self._reset_rows(np.flatnonzero(resetting))
+            reward[resetting] = 0.0
+            terminated[resetting] = truncated[resetting] = False
+            info["_reset"] = resetting
+        self._needs_reset = terminated | truncated
+        return self.core.observe(), reward, terminated, truncated, info
