@@ -274,8 +274,10 @@ class TruckModel:
         above the grid the last cell's slope in speed is extended (clamping would make high-rpm
         gears look cheap and mislead any fuel-optimal gear choice).
 
-        Hand-written instead of scipy's RegularGridInterpolator: that one costs ~50 us per call
-        on one point, which dominated the env step (see benchmarks/bench_env.py)."""
+        Hand-written instead of scipy's RegularGridInterpolator: the env calls it with one
+        point per physics step, where this is about 3x faster (benchmarks/bench_env.py); on
+        large batches the two are on par.
+        """
         w = np.maximum(np.asarray(w_e, dtype=float), self._fm_w[0])
         t = _clip(np.asarray(engine_torque, dtype=float), self._fm_t[0], self._fm_t[-1])
         i = _clip(np.searchsorted(self._fm_w, w, side="right") - 1, 0, len(self._fm_w) - 2)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.acc import ACCBatch, TruckACCEnv
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,9 @@ class PIDGains:
 class PIDController:
     """Two-mode PID ACC that drives `TruckACCEnv` through its action interface."""
 
-    def __init__(self, env: TruckACCEnv, gains: PIDGains | None = None) -> None:
+    def __init__(self, env: TruckACCEnv | ACCBatch, gains: PIDGains | None = None) -> None:
+        """`env` supplies the truck model, periods and observation scaling (a scalar env or
+        the batched core of a vector env)."""
         self.env = env
         self.g = gains or PIDGains()
         self.truck = env.truck

@@ -143,6 +143,13 @@ class ACCBatch:
         a = np.asarray(a, dtype=float)
         return np.where(a < -1.0 / 3.0, -1, np.where(a > 1.0 / 3.0, 1, 0))
 
+    def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
+        """Physical values behind one observation (what a model-based controller reads)."""
+        o = np.asarray(obs, dtype=float)
+        return {"v_host": o[0] * V_SCALE, "v_rel": o[1] * V_SCALE, "gap": o[2] * self.z_sr,
+                "gear": int(round(o[3] * 4.5 + 5.5)), "mass": o[4] * 2500.0 + 7500.0,
+                "grade": o[5] * GRADE_SCALE, "v_set": o[6] * V_SCALE, "in_range": o[7] > 0.5}
+
     # ------------------------------------------------------------------ state
     def grade_at(self, x: np.ndarray) -> np.ndarray:
         g = self.scenario.grade
@@ -372,10 +379,7 @@ class TruckACCEnv(gym.Env):
 
     def decode_observation(self, obs: np.ndarray) -> dict[str, float]:
         """Physical values behind an observation (what a model-based controller reads)."""
-        o = np.asarray(obs, dtype=float)
-        return {"v_host": o[0] * V_SCALE, "v_rel": o[1] * V_SCALE, "gap": o[2] * self.z_sr,
-                "gear": int(round(o[3] * 4.5 + 5.5)), "mass": o[4] * 2500.0 + 7500.0,
-                "grade": o[5] * GRADE_SCALE, "v_set": o[6] * V_SCALE, "in_range": o[7] > 0.5}
+        return self.core.decode_observation(obs)
 
     def _scalar_filter(self, state: FollowState, proposed: np.ndarray) -> np.ndarray:
         s = FollowState(*(float(np.asarray(x).reshape(-1)[0]) for x in (
