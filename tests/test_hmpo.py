@@ -1,0 +1,330 @@
+"""Hybrid MPO maths on tiny cases: E-step dual, gear enumeration, M-step KL bounds, Retrace."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import Categorical, Normal, kl_divergence
+
+from safeacc.agents import losses as L
+from safeacc.agents.hmpo import Duals, HMPOConfig, HMPOController, HMPOLearner
+from safeacc.agents.networks import Actor, Critic
+from safeacc.agents.replay import SequenceReplay
+from safeacc.errors import ConfigError
+
+torch.set_default_dtype(torch.float32)
+
+
+def _candidates(seed: int = 0, n: int = 6, s: int = 5):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(n * 3, s, generator=g, dtype=torch.float64) * 3.0
+    logp_gear = torch.log_softmax(torch.randn(s, 3, generator=g, dtype=torch.float64), -1)
+    return q, L.hybrid_log_prior(logp_gear, n), logp_gear
+
+
+# ---------------------------------------------------------------------------- E-step
+@pytest.mark.parametrize("eta0", [0.3, 1.0, 7.0])
+def test_temperature_dual_gradient_is_eps_minus_kl(eta0: float) -> None:
+    q, log_prior, _ = _candidates()
+    eps = 0.1
+    eta = torch.tensor(eta0, dtype=torch.float64, requires_grad=True)
+    g = L.temperature_dual(q, log_prior, eta, eps)
+    (grad,) = torch.autograd.grad(g, eta)
+    w = L.e_step_weights(q, log_prior, eta)
+    analytic = eps - L.nonparametric_kl(w, log_prior).mean()
+    assert float(grad) == pytest.approx(float(analytic), rel=1e-9, abs=1e-12)
+
+
+def test_temperature_dual_with_mask_uses_only_masked_states() -> None:
+    q, log_prior, _ = _candidates(s=6)
+    mask = torch.tensor([True, False, True, True, False, True])
+    eta = torch.tensor(0.8, dtype=torch.float64, requires_grad=True)
+    (grad,) = torch.autograd.grad(L.temperature_dual(q, log_prior, eta, 0.1, mask), eta)
+    kl = L.nonparametric_kl(L.e_step_weights(q, log_prior, eta), log_prior)
+    assert float(grad) == pytest.approx(0.1 - float(kl[mask].mean()), rel=1e-9)
+
+
+def test_temperature_dual_stable_for_huge_q() -> None:
+    q, log_prior, _ = _candidates()
+    eta = torch.tensor(1e-3, dtype=torch.float64, requires_grad=True)
+    g = L.temperature_dual(q * 1e4, log_prior, eta, 0.1)  # exp(1e7) without log-sum-exp
+    g.backward()
+    assert torch.isfinite(g) and torch.isfinite(eta.grad)
+
+
+def test_gear_enumeration_weights_sum_to_one() -> None:
+    q, log_prior, logp_gear = _candidates(n=4, s=7)
+    w = L.e_step_weights(q, log_prior, torch.tensor(0.5, dtype=torch.float64))
+    assert torch.allclose(w.sum(0), torch.ones(7, dtype=torch.float64))
+    marginal_gear = w.reshape(4, 3, 7).sum(0)
+    assert torch.allclose(marginal_gear.sum(0), torch.ones(7, dtype=torch.float64))
+    assert torch.allclose(torch.exp(log_prior).sum(0), torch.ones(7, dtype=torch.float64))
+
+
+def test_gear_independent_q_keeps_the_prior_gear_distribution() -> None:
+    q, log_prior, logp_gear = _candidates(n=4, s=7)
+    q_no_gear = q.reshape(4, 3, 7)[:, :1].expand(4, 3, 7).reshape(12, 7)
+    w = L.e_step_weights(q_no_gear, log_prior, torch.tensor(0.5, dtype=torch.float64))
+    assert torch.allclose(w.reshape(4, 3, 7).sum(0).T, logp_gear.exp(), atol=1e-12)
+
+
+def test_infinite_temperature_returns_the_prior() -> None:
+    q, log_prior, _ = _candidates()
+    w = L.e_step_weights(q, log_prior, torch.tensor(1e9, dtype=torch.float64))
+    assert torch.allclose(w, log_prior.exp(), atol=1e-8)
+    assert float(L.nonparametric_kl(w, log_prior).max()) < 1e-8
+
+
+# ---------------------------------------------------------------------------- M-step
+def test_decoupled_kls_match_torch_distributions() -> None:
+    m0, s0 = torch.tensor([0.2, -0.5]), torch.tensor([0.3, 0.9])
+    m1, s1 = torch.tensor([0.5, -0.1]), torch.tensor([0.2, 1.4])
+    kl_mean, kl_std = L.gaussian_kl_decoupled(m0, s0, m1, s1)
+    assert torch.allclose(kl_mean, kl_divergence(Normal(m0, s0), Normal(m1, s0)))
+    assert torch.allclose(kl_std, kl_divergence(Normal(m0, s0), Normal(m0, s1)))
+    p0 = torch.log_softmax(torch.tensor([[0.1, 2.0, -1.0]]), -1)
+    p1 = torch.log_softmax(torch.tensor([[1.0, 0.0, 0.5]]), -1)
+    assert torch.allclose(L.categorical_kl(p0, p1),
+                          kl_divergence(Categorical(logits=p0), Categorical(logits=p1)))
+
+
+def test_normal_log_prob_matches_torch() -> None:
+    x, m, s = torch.tensor([0.3, 2.0]), torch.tensor([0.0, 1.5]), torch.tensor([0.5, 0.1])
+    assert torch.allclose(L.normal_log_prob(x, m, s), Normal(m, s).log_prob(x))
+
+
+def test_m_step_respects_kl_bounds_on_a_toy_problem() -> None:
+    """A bandit whose best torque (0.5) and gear (+1) are far from the initial policy: the
+    unconstrained MLE would jump there, the duals must hold each KL within its bound. The
+    multipliers start at Table 1's 10 and have to move both ways (alpha_mean down, alpha_std
+    up) to make the bounds active but satisfied."""
+    torch.manual_seed(0)
+    S, N = 32, 50
+    cfg = HMPOConfig(init_temperature=0.1)
+    obs = torch.randn(S, 4)
+    actor = Actor(4, (32, 32), init_std=0.3)
+    target = Actor(4, (32, 32), init_std=0.3)
+    target.load_state_dict(actor.state_dict())
+    duals = Duals(cfg)
+    opt = torch.optim.Adam(actor.parameters(), lr=3e-3)
+    dual_opt = torch.optim.Adam(duals.parameters(), lr=0.05)
+    gear_bonus = torch.tensor([0.0, 0.5, 3.0])
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        t_mean, t_std, t_logits = target(obs)
+        t_logp = torch.log_softmax(t_logits, -1)
+        u = t_mean + t_std * torch.randn(N, S, generator=gen)
+        q = (-20.0 * (u.clamp(-1, 1) - 0.5) ** 2).unsqueeze(1) + gear_bonus.view(1, 3, 1)
+    log_prior = L.hybrid_log_prior(t_logp, N)
+    w = L.e_step_weights(q.reshape(3 * N, S), log_prior, torch.tensor(0.05))
+    bounds = {"mean": cfg.epsilon_mean, "std": cfg.epsilon_std, "gear": cfg.epsilon_gear}
+    for _ in range(1000):
+        mean, std, logits = actor(obs)
+        m = L.m_step_losses(w.reshape(N, 3, S), u, t_mean, t_std, t_logp, mean, std,
+                            torch.log_softmax(logits, -1))
+        loss = m["loss_mean"] + m["loss_std"] + m["loss_gear"]
+        for k, eps in bounds.items():
+            penalty, dual = L.kl_penalty_and_dual_loss(m[f"kl_{k}"], duals.value(f"alpha_{k}"),
+                                                       eps)
+            loss = loss + penalty + dual
+        opt.zero_grad()
+        dual_opt.zero_grad()
+        loss.backward()
+        opt.step()
+        dual_opt.step()
+    with torch.no_grad():
+        mean, std, logits = actor(obs)
+        kl_mean, kl_std = L.gaussian_kl_decoupled(t_mean, t_std, mean, std)
+        kl = {"mean": kl_mean.mean(), "std": kl_std.mean(),
+              "gear": L.categorical_kl(t_logp, torch.log_softmax(logits, -1)).mean()}
+        # moved towards the optimum...
+        assert float(mean.mean()) > float(t_mean.mean()) + 0.1
+        assert float(torch.softmax(logits, -1)[:, 2].mean()) > float(t_logp.exp()[:, 2].mean())
+        for k, eps in bounds.items():  # ...each KL active and (approximately) within its bound
+            assert 0.5 * eps < float(kl[k]) < 1.1 * eps, (k, float(kl[k]))
+        assert float(duals.value("alpha_mean")) < 10.0 < float(duals.value("alpha_std"))
+
+
+def test_duals_stay_positive() -> None:
+    duals = Duals(HMPOConfig())
+    with torch.no_grad():
+        for p in duals.parameters():
+            p.fill_(-1e4)
+        for name in Duals.NAMES:
+            assert float(duals.value(name)) > 0.0
+        assert float(duals.value("alpha_gear")) == pytest.approx(1e-8)
+    assert float(Duals(HMPOConfig()).value("alpha_mean").detach()) == pytest.approx(10.0, rel=1e-6)
+
+
+# ---------------------------------------------------------------------------- Retrace
+def _nstep(rewards, discounts, bootstrap):
+    g = bootstrap
+    for r, d in zip(reversed(rewards), reversed(discounts), strict=True):
+        g = r + d * g
+    return g
+
+
+def test_retrace_is_the_n_step_return_on_policy_with_lambda_one() -> None:
+    g = torch.Generator().manual_seed(0)
+    B, T, gamma = 3, 15, 0.99
+    r = torch.randn(B, T, generator=g, dtype=torch.float64)
+    q_taken = torch.randn(B, T, generator=g, dtype=torch.float64)
+    v_last = torch.randn(B, generator=g, dtype=torch.float64)
+    # on policy the expected value at s_{t+1} seen along the sampled path is Q(s_{t+1}, a_{t+1})
+    v_next = torch.cat([q_taken[:, 1:], v_last[:, None]], 1)
+    disc = torch.full((B, T), gamma, dtype=torch.float64)
+    valid = torch.ones(B, T, dtype=torch.bool)
+    ret = L.retrace_targets(r, disc, q_taken, v_next, torch.zeros(B, T, dtype=torch.float64),
+                            valid, lambda_=1.0)
+    for b in range(B):
+        for t in range(T):
+            expect = _nstep(r[b, t:].tolist(), [gamma] * (T - t), float(v_last[b]))
+            assert float(ret[b, t]) == pytest.approx(expect, rel=1e-12)
+
+
+def test_retrace_termination_and_window_end() -> None:
+    g = torch.Generator().manual_seed(1)
+    T, gamma = 6, 0.9
+    r = torch.randn(2, T, generator=g, dtype=torch.float64)
+    q_taken = torch.randn(2, T, generator=g, dtype=torch.float64)
+    v_next = torch.cat([q_taken[:, 1:], torch.randn(2, 1, generator=g, dtype=torch.float64)], 1)
+    disc = torch.full((2, T), gamma, dtype=torch.float64)
+    valid = torch.ones(2, T, dtype=torch.bool)
+    disc[0, 3] = 0.0  # row 0 terminates at step 3: no bootstrap
+    valid[0, 4:] = False
+    valid[1, 4:] = False  # row 1 is truncated after step 3: bootstrap from V(s_4) alone
+    v_next[1, 3] = 5.0
+    ret = L.retrace_targets(r, disc, q_taken, v_next, torch.zeros(2, T, dtype=torch.float64),
+                            valid)
+    assert float(ret[0, 0]) == pytest.approx(_nstep(r[0, :4].tolist(), [gamma] * 3 + [0.0], 0.0))
+    assert float(ret[1, 0]) == pytest.approx(_nstep(r[1, :4].tolist(), [gamma] * 4, 5.0))
+
+
+def test_retrace_matches_a_naive_recursion_off_policy() -> None:
+    rng = np.random.default_rng(2)
+    B, T, gamma, lam = 4, 7, 0.97, 0.9
+    r, q, v = (rng.normal(size=(B, T)) for _ in range(3))
+    log_rho = rng.normal(size=(B, T))
+    valid = np.ones((B, T), bool)
+    valid[1, 5:] = False
+    disc = np.full((B, T), gamma)
+    disc[2, 2] = 0.0
+    valid[2, 3:] = False
+    ret = L.retrace_targets(*(torch.tensor(x) for x in (r, disc, q, v, log_rho, valid)), lam)
+    c = lam * np.minimum(1.0, np.exp(log_rho))
+    for b in range(B):
+        def q_ret(t: int, b: int = b) -> float:
+            corr = 0.0
+            if t + 1 < T and valid[b, t + 1]:
+                corr = c[b, t + 1] * (q_ret(t + 1) - q[b, t + 1])
+            return r[b, t] + disc[b, t] * (v[b, t] + corr)
+        for t in range(T):
+            if valid[b, t]:
+                assert float(ret[b, t]) == pytest.approx(q_ret(t), rel=1e-10)
+
+
+def test_retrace_importance_weights_are_truncated_in_log_space() -> None:
+    T = 3
+    ones = torch.ones(1, T, dtype=torch.float64)
+    valid = torch.ones(1, T, dtype=torch.bool)
+    q_taken = torch.zeros(1, T, dtype=torch.float64)
+    big = L.retrace_targets(ones, ones * 0.5, q_taken, ones * 0, torch.full((1, T), 800.0,
+                            dtype=torch.float64), valid)  # exp(800) overflows; min(1, .) = 1
+    on = L.retrace_targets(ones, ones * 0.5, q_taken, ones * 0, torch.zeros(1, T,
+                           dtype=torch.float64), valid)
+    assert torch.isfinite(big).all() and torch.allclose(big, on)
+
+
+# ---------------------------------------------------------------------------- networks, learner
+def test_critic_enumeration_matches_forward() -> None:
+    torch.manual_seed(0)
+    critic = Critic(8, (16, 16, 16))
+    obs, u = torch.randn(5, 8), torch.randn(4, 5) * 2.0
+    q = critic.enumerate_gears(obs, u)
+    ref = torch.stack([torch.stack([critic(obs, u[n], torch.full((5,), k)) for k in range(3)])
+                       for n in range(4)])
+    assert torch.allclose(q, ref, atol=1e-6)
+    with torch.no_grad():  # the in-place path
+        assert torch.allclose(critic.enumerate_gears(obs, u), ref, atol=1e-6)
+
+
+def _tiny_config(**kw) -> HMPOConfig:
+    base = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5,
+                num_envs=2, replay_capacity=1000, min_replay=10, target_update_period=3)
+    return HMPOConfig(**{**base, **kw})
+
+
+def _filled_replay(learner: HMPOLearner, cfg: HMPOConfig, steps: int = 60) -> SequenceReplay:
+    rng = np.random.default_rng(0)
+    replay = SequenceReplay(cfg.num_envs, cfg.replay_capacity, 8, cfg.retrace_steps, seed=0)
+    obs = rng.uniform(-1, 1, size=(cfg.num_envs, 8)).astype(np.float32)
+    for _ in range(steps):
+        out = learner.act(obs)
+        nxt = np.clip(obs + 0.05 * rng.normal(size=obs.shape), -2, 2).astype(np.float32)
+        term = rng.random(cfg.num_envs) < 0.05
+        replay.add(obs, out.torque, out.gear, out.log_prob(out.torque), -np.abs(out.torque),
+                   term, rng.random(cfg.num_envs) < 0.05, nxt)
+        obs = nxt
+    return replay
+
+
+def test_act_log_prob_matches_torch_distributions() -> None:
+    cfg = _tiny_config()
+    learner = HMPOLearner(8, cfg, seed=3)
+    out = learner.act(np.random.default_rng(0).uniform(-1, 1, (6, 8)).astype(np.float32))
+    expect = (Normal(torch.tensor(out.mean), torch.tensor(out.std)).log_prob(
+        torch.tensor(out.torque)) + Categorical(logits=torch.tensor(out.logits)).log_prob(
+        torch.tensor(out.gear).long())).numpy()
+    assert np.allclose(out.log_prob(out.torque), expect, atol=1e-5)
+    act = out.env_action()
+    assert act.shape == (6, 2) and act.dtype == np.float32
+    assert np.all(np.abs(act[:, 0]) <= 1) and set(act[:, 1]) <= {-1.0, 0.0, 1.0}
+
+
+def test_update_is_finite_deterministic_and_moves_targets_periodically() -> None:
+    cfg = _tiny_config()
+    runs = []
+    for _ in range(2):
+        learner = HMPOLearner(8, cfg, seed=7)
+        replay = _filled_replay(learner, cfg)
+        stats = [learner.update(replay.sample(cfg.batch_size)) for _ in range(cfg.
+                                                                          target_update_period)]
+        runs.append((learner, stats))
+    (a, sa), (b, sb) = runs
+    for k in sa[-1]:
+        assert math.isfinite(float(sa[-1][k])), k
+        assert float(sa[-1][k]) == float(sb[-1][k]), k
+    for pa, pt in zip(a.actor.parameters(), a.target_actor.parameters(), strict=True):
+        assert torch.equal(pa, pt)  # copied at step == target_update_period
+    assert a.steps == cfg.target_update_period
+
+
+def test_controller_is_deterministic_mean_and_argmax() -> None:
+    cfg = _tiny_config()
+    learner = HMPOLearner(8, cfg, seed=0)
+    ctrl = HMPOController(learner.actor)
+    obs = np.zeros(8, np.float32)
+    ctrl.reset(obs, {})
+    a1, a2 = ctrl.act(obs, {}), ctrl.act(obs, {})
+    assert a1.shape == (2,) and a1.dtype == np.float32 and np.array_equal(a1, a2)
+    with torch.no_grad():
+        mean, _, logits = learner.actor(torch.zeros(1, 8))
+    assert a1[0] == pytest.approx(float(mean[0]), abs=1e-6)
+    assert a1[1] == float(logits[0].argmax()) - 1.0
+
+
+def test_config_validation_and_round_trip() -> None:
+    cfg = HMPOConfig()
+    assert (cfg.epsilon, cfg.epsilon_mean, cfg.epsilon_std, cfg.epsilon_gear) == (
+        0.1, 0.1, 0.001, 0.1)
+    assert (cfg.actor_lr, cfg.critic_lr, cfg.gamma, cfg.retrace_steps) == (1e-4, 1e-5, 0.99, 15)
+    assert HMPOConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match="gamma"):
+        HMPOConfig(gamma=1.5)
+    with pytest.raises(ConfigError, match="unknown"):
+        HMPOConfig.from_dict({"learning_rate": 1.0})
+    with pytest.raises(ConfigError, match="replay_action"):
+        HMPOConfig(replay_action="both")
