@@ -16,7 +16,11 @@ Barriers
   mu = h'' = a_l + F_r/m_eq - T_t/(m_eq r_w) >= -k1 h - k2 h', i.e.
   T_t <= r_w (m_eq (a_l + k1 h + k2 h') + F_r), with the truck model's own m_eq and F_r.
   The condition is imposed at each 0.1 s sample (continuous-time condition, zero-order hold),
-  exactly as the paper writes it.
+  exactly as the paper writes it. Because the env integrates semi-implicit Euler
+  (x += (v + a dt) dt) the continuous condition lets the gap shrink by up to 0.5 a dt^2 per
+  step while riding h = 0; with `step_guard=True` (default) the bound is also capped by the
+  one-step condition z(k+1) >= z0 + margin on the env's exact update (`step_guard=False` is
+  the bare paper condition).
 * ``"stopping"``: h_s = z - z0 - D_h(v_h) + v_l^2 / (2 b_l), where D_h is the truck's
   worst-case stopping distance at T_min computed from the model (speed dependent, see
   `StoppingFilter`) and b_l the lead's maximum deceleration. It is enforced as a discrete-time
@@ -77,6 +81,58 @@ def solve_qp(proposed: ArrayLike, bound: ArrayLike, t_min: ArrayLike, t_max: Arr
     return np.where(ok, out, t_min)
 
 
+def lead_step(v_lead: ArrayLike, a_lead: ArrayLike, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(speed, distance) of the lead after dt at constant a_l, stopping at 0 (exact)."""
+    v_l = np.maximum(np.asarray(v_lead, dtype=float), 0.0)
+    a_l = np.asarray(a_lead, dtype=float)
+    v_end = v_l + a_l * dt
+    stops = v_end < 0.0
+    d_stop = v_l**2 / (2.0 * np.abs(np.where(stops, a_l, 1.0)))
+    v_l1 = np.maximum(v_end, 0.0)
+    return v_l1, np.where(stops, d_stop, 0.5 * (v_l + v_l1) * dt)
+
+
+def step_gap_bound(truck: TruckModel, state: FollowState, z0: float, margin: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-step guard z(k+1) >= z0 + margin on the env's semi-implicit Euler step: returns
+    (torque bound, largest next host speed V_g, whether V_g >= 0)."""
+    dt = float(state.dt_s)
+    _, d_l = lead_step(state.v_lead_mps, state.lead_accel_mps2, dt)
+    v_g = (np.asarray(state.gap_m, dtype=float) + d_l - z0 - margin) / dt
+    return _speed_to_torque(truck, state, v_g), v_g, v_g >= 0.0
+
+
+def _speed_to_torque(truck: TruckModel, state: FollowState, v_next: ArrayLike) -> np.ndarray:
+    """Largest T_t with max(0, v + a(T) dt) <= v_next (v_next >= 0): r_w (m_eq a + F_r)."""
+    dt = float(state.dt_s)
+    v_h = np.asarray(state.v_host_mps, dtype=float)
+    m_eq = truck.equivalent_mass(v_h, state.gear, state.mass_kg)
+    f_r = truck.resistance(v_h, state.mass_kg, state.grade)
+    return truck.r_w * (m_eq * (np.asarray(v_next, dtype=float) - v_h) / dt + f_r)
+
+
+@dataclass(frozen=True)
+class ScalarResult:
+    """`FilterResult` of one state, as plain Python floats and bools."""
+
+    applied_nm: float
+    proposed_nm: float
+    bound_nm: float
+    t_min_nm: float
+    t_max_nm: float
+    h: float
+    feasible: bool
+    intervened: bool
+
+
+def _lead_step_scalar(v_l: float, a_l: float, dt: float) -> tuple[float, float]:
+    v_l = max(v_l, 0.0)
+    v_end = v_l + a_l * dt
+    if v_end < 0.0:
+        return 0.0, v_l * v_l / (2.0 * abs(a_l))
+    return v_end, 0.5 * (v_l + v_end) * dt
+
+
 class BarrierFilter:
     """Common part of the torque filters: limits, QP clip, intervention flags.
 
@@ -111,6 +167,33 @@ class BarrierFilter:
         """Only the applied torque (the env's `torque_filter` signature, batched)."""
         return self(state, proposed).applied_nm
 
+    def filter_scalar(self, state: FollowState, proposed: float) -> ScalarResult:
+        """`__call__` for one state in plain floats (the env's 0.1 s hot path, ~4x faster);
+        the same maths, checked against the batched path in the tests."""
+        v = float(state.v_host_mps)
+        t_lo, t_hi = self.truck.traction_limits(v, int(state.gear), float(state.mass_kg))
+        t_min, t_max = float(t_lo), float(t_hi)
+        bound, h, ok = self._bound_scalar(state)
+        feasible = ok and bound >= t_min
+        p = float(proposed)
+        if feasible and p == p:  # p == p: not NaN
+            applied = min(max(p, t_min), min(bound, t_max))
+        else:
+            applied = t_min
+        intervened = not math.isfinite(p) or abs(applied - min(max(p, t_min), t_max)) \
+            > INTERVENTION_TOL_NM
+        return ScalarResult(applied, p, bound, t_min, t_max, h, feasible, intervened)
+
+    def _bound_scalar(self, state: FollowState) -> tuple[float, float, bool]:
+        b, h, ok = self.torque_bound(state)
+        return float(b), float(h), bool(ok)
+
+    def _meq_fr(self, state: FollowState) -> tuple[float, float]:
+        tm = self.truck
+        v, m = float(state.v_host_mps), float(state.mass_kg)
+        return (float(tm.equivalent_mass(v, int(state.gear), m)),
+                float(tm.resistance(v, m, float(state.grade))))
+
 
 class ECBFFilter(BarrierFilter):
     """The paper's exponential CBF: mu >= -k1 (z - z0) - k2 (v_l - v_h), exact model m_eq, F_r.
@@ -120,8 +203,13 @@ class ECBFFilter(BarrierFilter):
     name = "ecbf"
 
     def __init__(self, truck: TruckModel | None = None, z0_m: float = 5.0,
-                 k1: ArrayLike = 0.2, k2: ArrayLike = 5.0) -> None:
+                 k1: ArrayLike = 0.2, k2: ArrayLike = 5.0, step_guard: bool = True,
+                 margin_m: float = 0.02) -> None:
         super().__init__(truck, z0_m)
+        if not (np.isfinite(margin_m) and margin_m >= 0):
+            raise ConfigError(f"margin must be a finite number >= 0, got {margin_m}")
+        self.step_guard = bool(step_guard)
+        self.margin = float(margin_m)
         k1a, k2a = np.asarray(k1, dtype=float), np.asarray(k2, dtype=float)
         if not (np.all(np.isfinite(k1a)) and np.all(np.isfinite(k2a))
                 and np.all(k1a > 0) and np.all(k2a > 0)):
@@ -147,7 +235,29 @@ class ECBFFilter(BarrierFilter):
         f_r = tm.resistance(v_h, state.mass_kg, state.grade)
         rhs = np.asarray(state.lead_accel_mps2, dtype=float) + self.k1 * h + self.k2 * h_dot
         bound = tm.r_w * (m_eq * rhs + f_r)
-        return bound, h, np.ones(np.shape(bound), dtype=bool)
+        if not self.step_guard:
+            return bound, h, np.ones(np.shape(bound), dtype=bool)
+        b_g, _, ok = step_gap_bound(tm, state, self.z0, self.margin)
+        return np.where(ok, np.minimum(bound, b_g), -np.inf), h, ok
+
+    def _bound_scalar(self, state: FollowState) -> tuple[float, float, bool]:
+        if not (isinstance(self.k1, float) and isinstance(self.k2, float)):
+            return super()._bound_scalar(state)
+        r_w = self.truck.r_w
+        m_eq, f_r = self._meq_fr(state)
+        v_h, v_l, a_l = float(state.v_host_mps), float(state.v_lead_mps), \
+            float(state.lead_accel_mps2)
+        z = float(state.gap_m)
+        h = z - self.z0
+        bound = r_w * (m_eq * (a_l + self.k1 * h + self.k2 * (v_l - v_h)) + f_r)
+        if not self.step_guard:
+            return bound, h, True
+        dt = float(state.dt_s)
+        _, d_l = _lead_step_scalar(v_l, a_l, dt)
+        v_g = (z + d_l - self.z0 - self.margin) / dt
+        if v_g < 0.0:
+            return -math.inf, h, False
+        return min(bound, r_w * (m_eq * (v_g - v_h) / dt + f_r)), h, True
 
 
 @dataclass(frozen=True)
@@ -172,18 +282,19 @@ class StoppingFilter(BarrierFilter):
     and equivalent mass; `decel_safety` < 1 covers what lies between grid speeds.
 
     Per step the filter requires v_h(k+1) <= V* with V* the largest speed for which
-    h_s(k+1) >= (1 - alpha dt) h_s(k) and z(k+1) >= z0 on the env's update
+    h_s(k+1) >= (1 - alpha dt) h_s(k) and z(k+1) >= z0 + margin on the env's update
     v' = max(0, v + a dt), x' = x + v' dt, lead moving with its measured a_l over the step.
     Full braking satisfies both whenever h_s(k) >= 0 (the lead's term v_l^2/(2 b_l) + x_l never
     decreases when a_l >= -b_l, and braking at >= b(v) reduces D_h by more than v' dt), so the
     set {h_s >= 0} is forward invariant for the plant as long as the lead brakes at most b_l and
-    mass and grade stay in their cell over the stopping horizon. `margin_m` tightens every
-    step's budget (robustness against a_l measured wrongly)."""
+    mass and grade stay in their cell over the stopping horizon. `margin_m` moves the barrier's
+    boundary to z0 + margin (default 2 cm): it absorbs rounding and a mis-timed a_l
+    (0.5 |delta a_l| dt^2 per step) so the gap itself stays >= z0."""
 
     name = "stopping"
 
     def __init__(self, truck: TruckModel | None = None, z0_m: float = 5.0, alpha: float = 1.0,
-                 lead_decel_mps2: float = 5.0, margin_m: float = 0.0,
+                 lead_decel_mps2: float = 5.0, margin_m: float = 0.02,
                  mass_step_kg: float = 50.0, grade_step: float = 0.005, du_mps: float = 0.05,
                  v_top_mps: float = 60.0, decel_safety: float = 0.99,
                  cache_size: int = 2048) -> None:
@@ -318,11 +429,11 @@ class StoppingFilter(BarrierFilter):
         bi, di, ui = b[rows, i], d[rows, i], self.u[i]
         disc = (bi * dt) ** 2 + ui**2 + 2.0 * bi * (r - di)
         v = -bi * dt + np.sqrt(np.maximum(disc, 0.0))
-        return np.where(r >= 0.0, np.maximum(v, 0.0), -1.0)
+        return np.where(r >= -1e-9, np.maximum(v, 0.0), -1.0)  # -1e-9: rounding only
 
     # ------------------------------------------------------------ the constraint
     def barrier(self, state: FollowState) -> np.ndarray:
-        """h_s = z - z0 - D_h(v_h) + v_l^2 / (2 b_l) [m]."""
+        """h_s = z - (z0 + margin) - D_h(v_h) + v_l^2 / (2 b_l) [m]."""
         mass = np.asarray(state.mass_kg, dtype=float)
         grade = np.asarray(state.grade, dtype=float)
         b, d, _, rows = self._rows(mass, grade, float(state.dt_s))
@@ -336,8 +447,8 @@ class StoppingFilter(BarrierFilter):
                                     np.shape(state.gap_m))
         rows = np.broadcast_to(rows, shape)
         v_h = np.broadcast_to(v_h, shape)
-        return (np.asarray(state.gap_m, dtype=float) - self.z0 - self._d_of_v(v_h, b, d, rows)
-                + v_l**2 / (2.0 * self.b_l))
+        return (np.asarray(state.gap_m, dtype=float) - self.z0 - self.margin
+                - self._d_of_v(v_h, b, d, rows) + v_l**2 / (2.0 * self.b_l))
 
     def torque_bound(self, state: FollowState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """T_t <= r_w (m_eq (V* - v_h)/dt + F_r), V* the largest safe next speed."""
@@ -349,32 +460,50 @@ class StoppingFilter(BarrierFilter):
         h = self._h(state, b, d, rows)
         rows = np.broadcast_to(rows, h.shape)
         z = np.asarray(state.gap_m, dtype=float)
-        v_h = np.asarray(state.v_host_mps, dtype=float)
-        v_l = np.maximum(np.asarray(state.v_lead_mps, dtype=float), 0.0)
-        a_l = np.asarray(state.lead_accel_mps2, dtype=float)
-        v_l1 = np.maximum(v_l + a_l * dt, 0.0)
-        # lead displacement over the step; exact also if it would stop inside the step
-        stops = (v_l + a_l * dt) < 0.0
-        d_stop = v_l**2 / (2.0 * np.abs(np.where(stops, a_l, 1.0)))
-        d_l = np.where(stops, d_stop, 0.5 * (v_l + v_l1) * dt)
+        v_l1, d_l = lead_step(state.v_lead_mps, state.lead_accel_mps2, dt)
         gamma = min(self.alpha * dt, 1.0)
         room = z + d_l - self.z0 - self.margin
         r = room + v_l1**2 / (2.0 * self.b_l) - (1.0 - gamma) * h
         v_star = np.minimum(self._inverse(r, b, d, g, rows, dt), room / dt)
-        ok = v_star >= 0.0
-        m_eq = tm.equivalent_mass(v_h, state.gear, mass)
-        f_r = tm.resistance(v_h, mass, grade)
-        bound = tm.r_w * (m_eq * (v_star - v_h) / dt + f_r)
+        ok = v_star >= -1e-12
+        v_star = np.maximum(v_star, 0.0)
+        bound = _speed_to_torque(tm, state, v_star)
         return np.where(ok, bound, -np.inf), h, ok
+
+    def _bound_scalar(self, state: FollowState) -> tuple[float, float, bool]:
+        dt = float(state.dt_s)
+        fm, fg = float(state.mass_kg) / self.dm, float(state.grade) / self.dg
+        im, ig = math.floor(fm), math.floor(fg)
+        t = self._table(im, ig, fm == im, fg == ig, dt)
+        n, du = self.n, self.du
+        v_h = max(float(state.v_host_mps), 0.0)
+        i = min(int(v_h / du), n - 2)
+        d_h = float(t.d[i]) + (v_h * v_h - (i * du) ** 2) / (2.0 * float(t.b[i]))
+        v_l, a_l, z = float(state.v_lead_mps), float(state.lead_accel_mps2), float(state.gap_m)
+        z_safe = self.z0 + self.margin
+        h = z - z_safe - d_h + max(v_l, 0.0) ** 2 / (2.0 * self.b_l)
+        v_l1, d_l = _lead_step_scalar(v_l, a_l, dt)
+        room = z + d_l - z_safe
+        r = room + v_l1 * v_l1 / (2.0 * self.b_l) - (1.0 - min(self.alpha * dt, 1.0)) * h
+        if r < -1e-9 or room < -1e-12 * dt:
+            return -math.inf, h, False
+        j = min(max(int(np.searchsorted(t.g[: n - 1], r, side="right")) - 1, 0), n - 2)
+        bj, uj = float(t.b[j]), j * du
+        disc = (bj * dt) ** 2 + uj * uj + 2.0 * bj * (r - float(t.d[j]))
+        v_star = max(min(-bj * dt + math.sqrt(max(disc, 0.0)), room / dt), 0.0)
+        m_eq, f_r = self._meq_fr(state)
+        return self.truck.r_w * (m_eq * (v_star - float(state.v_host_mps)) / dt + f_r), h, True
 
 
 def make_filter(barrier: str = "ecbf", truck: TruckModel | None = None, z0_m: float = 5.0,
-                k1: float = 0.2, k2: float = 5.0, **kwargs: Any) -> BarrierFilter:
-    """A filter by barrier name; `kwargs` go to the stopping barrier (alpha, lead_decel_mps2...)."""
+                k1: ArrayLike = 0.2, k2: ArrayLike = 5.0, **kwargs: Any) -> BarrierFilter:
+    """A filter by barrier name; `kwargs` go to the barrier (ECBF: step_guard, margin_m;
+    stopping: alpha, lead_decel_mps2, margin_m, ...)."""
     if barrier == "ecbf":
-        if kwargs:
-            raise ConfigError(f"ecbf barrier takes no options {sorted(kwargs)}")
-        return ECBFFilter(truck, z0_m, k1, k2)
+        bad = set(kwargs) - {"step_guard", "margin_m"}
+        if bad:
+            raise ConfigError(f"ecbf barrier takes no options {sorted(bad)}")
+        return ECBFFilter(truck, z0_m, k1, k2, **kwargs)
     if barrier == "stopping":
         return StoppingFilter(truck, z0_m, **kwargs)
     raise ConfigError(f"unknown barrier '{barrier}' (known: {', '.join(BARRIERS)})")
@@ -429,12 +558,11 @@ class SafetyFilter(gym.Wrapper):
         self.env.unwrapped.torque_filter = self._on_physics_step
 
     def _on_physics_step(self, state: FollowState, proposed: float) -> float:
-        r = self.filter(state, proposed)
-        applied = float(r.applied_nm)
+        r = self.filter.filter_scalar(state, proposed)
         self.records.append(PhysicsStepRecord(
-            state, float(proposed), applied, float(r.bound_nm), float(r.t_min_nm),
-            float(r.t_max_nm), float(r.h), bool(r.feasible), bool(r.intervened)))
-        return applied
+            state, r.proposed_nm, r.applied_nm, r.bound_nm, r.t_min_nm, r.t_max_nm, r.h,
+            r.feasible, r.intervened))
+        return r.applied_nm
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self._install()

@@ -1,0 +1,251 @@
+"""Stress test of the safety layer: a random explorer drives `TruckACCEnv` over many cycles and
+masses and we count every 0.1 s physics step with a gap below z0 (SPEC 5, 8).
+
+One task = one episode of one (cycle, mass): the env draws a random initial gap, the policy
+proposes uniformly random torque and gear actions (`random`) or full traction with random gears
+(`throttle`, the harshest explorer: it rides the barrier), and the episode runs until the cycle
+ends or a collision terminates it. Tasks are seeded from (seed, cycle, mass, episode), so
+results do not depend on the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.cycles import SHIPPED
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.errors import ConfigError
+from safeacc.safety.ecbf import BARRIERS, SafetyFilter
+
+POLICIES = ("random", "throttle")
+FILTERS = ("ecbf", "stopping", "none")
+DEFAULT_MASSES = tuple(float(m) for m in range(5000, 10001, 1000))
+URBAN_CYCLES = ("udds", "artemis_urban", "ftp75")
+MAX_EXAMPLES = 10
+
+
+def v_set_for(cycle: str) -> float:
+    """15 m/s for urban cycles, 25 m/s otherwise (the paper's scenarios)."""
+    parts = [p.strip().lower() for p in str(cycle).split("+")]
+    return 15.0 if all(p in URBAN_CYCLES for p in parts) else 25.0
+
+
+@dataclass(frozen=True)
+class StressConfig:
+    """What to run; `filter` "ecbf" uses `barrier`, "stopping" is short for the stopping barrier."""
+
+    filter: str = "ecbf"
+    barrier: str = "ecbf"
+    policy: str = "random"
+    episodes: int = 1
+    seed: int = 0
+    cycles: tuple[str, ...] = SHIPPED
+    masses: tuple[float, ...] = DEFAULT_MASSES
+    gap_range_m: tuple[float, float] = (5.5, 300.0)
+    k1: float = 0.2
+    k2: float = 5.0
+    barrier_kwargs: dict[str, float] = field(default_factory=dict)
+    max_env_steps: int | None = None
+    z0_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.filter not in FILTERS:
+            raise ConfigError(f"filter must be one of {', '.join(FILTERS)}, got '{self.filter}'")
+        if self.barrier not in BARRIERS:
+            raise ConfigError(f"barrier must be one of {', '.join(BARRIERS)}, "
+                              f"got '{self.barrier}'")
+        if self.policy not in POLICIES:
+            raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got '{self.policy}'")
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if not self.cycles or not self.masses:
+            raise ConfigError("need at least one cycle and one mass")
+        lo, hi = self.gap_range_m
+        if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi):
+            raise ConfigError(f"gap range must be 0 < low <= high, got {self.gap_range_m}")
+        if self.max_env_steps is not None and self.max_env_steps < 1:
+            raise ConfigError("max_env_steps must be >= 1")
+
+    @property
+    def effective_barrier(self) -> str | None:
+        if self.filter == "none":
+            return None
+        return "stopping" if self.filter == "stopping" else self.barrier
+
+
+@dataclass
+class EpisodeStats:
+    """Counts of one episode (per physics step where the name says so)."""
+
+    task: int
+    cycle: str
+    mass_kg: float
+    initial_gap_m: float = 0.0
+    sim_steps: int = 0
+    env_steps: int = 0
+    violations: int = 0
+    collisions: int = 0
+    interventions: int = 0
+    infeasible: int = 0
+    min_gap_m: float = float("inf")
+    examples: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _tasks(cfg: StressConfig) -> list[tuple[int, str, float, int]]:
+    out = []
+    for ci, cyc in enumerate(cfg.cycles):
+        for mi, m in enumerate(cfg.masses):
+            for ep in range(cfg.episodes):
+                out.append((len(out), cyc, float(m), ci * 1_000_000 + mi * 1000 + ep))
+    return out
+
+
+def _example(rec: Any, gap_after: float) -> dict[str, Any]:
+    s = rec.state
+    return {"gap_m": float(s.gap_m), "gap_after_m": float(gap_after),
+            "v_host_mps": float(s.v_host_mps), "v_lead_mps": float(s.v_lead_mps),
+            "a_lead_mps2": float(s.lead_accel_mps2), "mass_kg": float(s.mass_kg),
+            "gear": int(s.gear), "grade": float(s.grade), "h": rec.h,
+            "bound_nm": rec.bound_nm, "t_min_nm": rec.t_min_nm, "proposed_nm": rec.proposed_nm,
+            "applied_nm": rec.applied_nm, "feasible": rec.feasible}
+
+
+def run_episode(cfg: StressConfig, task: tuple[int, str, float, int]) -> EpisodeStats:
+    """One seeded episode of the stress run."""
+    tid, cycle, mass, key = task
+    env = TruckACCEnv("highway-eval", cycle=cycle, mass_kg=mass, initial_gap_m=cfg.gap_range_m,
+                      v_set_mps=v_set_for(cycle), lead_noise_std_mps=0.0, z0_m=cfg.z0_m)
+    barrier = cfg.effective_barrier
+    wrapped = (SafetyFilter(env, cfg.k1, cfg.k2, barrier, **cfg.barrier_kwargs)
+               if barrier is not None else None)
+    runner = wrapped if wrapped is not None else env
+    ss = np.random.SeedSequence([int(cfg.seed), int(key)])
+    env_seed, pol_seed = ss.generate_state(2)
+    rng = np.random.default_rng(int(pol_seed))
+    _, info = runner.reset(seed=int(env_seed))
+    st = EpisodeStats(tid, cycle, mass, initial_gap_m=float(info["gap"]))
+    z0 = env.z0
+    while True:
+        a = rng.uniform(-1.0, 1.0, 2)
+        if cfg.policy == "throttle":
+            a[0] = 1.0
+        _, _, terminated, truncated, info = runner.step(a.astype(np.float32))
+        st.env_steps += 1
+        st.sim_steps += int(info["sim_steps"])
+        st.violations += int(info["violations"])
+        st.collisions += int(info["collision"])
+        st.min_gap_m = min(st.min_gap_m, float(info["min_gap_m"]))
+        saf = info.get("safety")
+        if saf:
+            st.interventions += saf["interventions"]
+            st.infeasible += saf["infeasible"]
+        if info["violations"] and len(st.examples) < MAX_EXAMPLES:
+            st.examples.append(_violation_example(wrapped, info, z0))
+        if terminated or truncated or (cfg.max_env_steps and st.env_steps >= cfg.max_env_steps):
+            break
+    return st
+
+
+def _violation_example(wrapped: SafetyFilter | None, info: dict[str, Any], z0: float
+                       ) -> dict[str, Any]:
+    """The physics step that first took the gap below z0 in this env step."""
+    if wrapped is None or not wrapped.records:
+        return {"gap_after_m": float(info["gap"]), "v_host_mps": float(info["v_host"]),
+                "v_lead_mps": float(info["v_lead"]), "a_lead_mps2": float(info["a_lead"]),
+                "mass_kg": float(info["mass_kg"]), "gear": int(info["gear"]),
+                "time_s": float(info["time_s"])}
+    recs = wrapped.records
+    after = [float(r.state.gap_m) for r in recs[1:]] + [float(info["gap"])]
+    k = next((i for i, g in enumerate(after) if g < z0), len(recs) - 1)
+    ex = _example(recs[k], after[k])
+    ex["time_s"] = float(info["time_s"]) - 0.1 * (len(recs) - 1 - k)
+    return ex
+
+
+def _run_tasks(cfg: StressConfig, tasks: list[tuple[int, str, float, int]]
+               ) -> list[EpisodeStats]:
+    return [run_episode(cfg, t) for t in tasks]
+
+
+def run_stress(cfg: StressConfig, workers: int = 1,
+               progress: Callable[[EpisodeStats], None] | None = None) -> dict[str, Any]:
+    """Run every task (in `workers` processes if > 1) and aggregate a JSON-able summary."""
+    tasks = _tasks(cfg)
+    t0 = time.perf_counter()
+    results: list[EpisodeStats] = []
+    if workers > 1 and len(tasks) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn" if mp.get_start_method(True) == "spawn" else "fork")
+        with ctx.Pool(workers) as pool:
+            for st in pool.imap_unordered(_episode_entry, [(cfg, t) for t in tasks]):
+                results.append(st)
+                if progress:
+                    progress(st)
+    else:
+        for t in tasks:
+            st = run_episode(cfg, t)
+            results.append(st)
+            if progress:
+                progress(st)
+    wall = time.perf_counter() - t0
+    results.sort(key=lambda s: s.task)
+    return summarise(cfg, results, wall)
+
+
+def _episode_entry(args: tuple[StressConfig, tuple[int, str, float, int]]) -> EpisodeStats:
+    return run_episode(*args)
+
+
+def summarise(cfg: StressConfig, results: Sequence[EpisodeStats], wall_s: float
+              ) -> dict[str, Any]:
+    """Totals, per-cycle and per-mass breakdowns and the first violation examples."""
+    keys = ("sim_steps", "env_steps", "violations", "collisions", "interventions", "infeasible")
+
+    def total(rs: Sequence[EpisodeStats]) -> dict[str, Any]:
+        d: dict[str, Any] = {k: int(sum(getattr(r, k) for r in rs)) for k in keys}
+        d["min_gap_m"] = float(min((r.min_gap_m for r in rs), default=float("inf")))
+        d["episodes"] = len(rs)
+        return d
+
+    out: dict[str, Any] = {"config": {k: v for k, v in asdict(cfg).items()},
+                           "barrier": cfg.effective_barrier, **total(results)}
+    out["wall_time_s"] = wall_s
+    out["sim_steps_per_s"] = out["sim_steps"] / wall_s if wall_s > 0 else float("nan")
+    out["per_cycle"] = {c: total([r for r in results if r.cycle == c]) for c in cfg.cycles}
+    out["per_mass"] = {f"{m:g}": total([r for r in results if r.mass_kg == m])
+                       for m in cfg.masses}
+    ex = []
+    for r in results:
+        for e in r.examples:
+            ex.append({"cycle": r.cycle, "episode_task": r.task, **e})
+    out["violation_examples"] = ex[:50]
+    return out
+
+
+def write_json_atomic(obj: Any, path: str | Path) -> None:
+    """Write JSON to a temp file next to `path`, then os.replace (never a half-written file)."""
+    import json
+    import os
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default) + "\n")
+    os.replace(tmp, p)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
