@@ -73,12 +73,15 @@ class RunSettings:
 
 
 # ---------------------------------------------------------------------------- environments
-def make_env(scenario: str, safety: str, max_episode_steps: int = 0) -> Any:
+def make_env(scenario: str, safety: str, max_episode_steps: int = 0, **overrides: Any) -> Any:
     """The training env: ECBF-filtered with the paper reward, or unfiltered with the shaping
-    (-1 below z0, -10 on collision) or the paper reward."""
+    (-1 below z0, -10 on collision) or the paper reward. `overrides` go to TruckACCEnv."""
     from safeacc.envs import TruckACCEnv
 
-    env: Any = TruckACCEnv(scenario, reward="shaping" if safety == "reward-shaping" else "paper")
+    if safety not in SAFETY_MODES:
+        raise ConfigError(f"safety must be one of {', '.join(SAFETY_MODES)}, got '{safety}'")
+    env: Any = TruckACCEnv(scenario, reward="shaping" if safety == "reward-shaping" else "paper",
+                           **overrides)
     if safety == "ecbf":
         from safeacc.safety import SafetyFilter
 
@@ -373,10 +376,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ console
     def _say(self, text: str) -> None:
-        if self.show_progress:
-            from rich.console import Console
+        """One status line on stderr (resume notices; shown even with --no-progress)."""
+        from rich.console import Console
 
-            Console(stderr=True).print(text)
+        Console(stderr=True).print(text, soft_wrap=True)
 
     def _print_episode(self, row: dict[str, Any]) -> None:
         if self.show_progress and self._console is not None:

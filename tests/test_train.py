@@ -1,0 +1,176 @@
+"""`safeacc train`: ECBF smoke run, checkpoints (weights_only, atomic, corrupted files), exact
+resume after a kill, progress.csv and TensorBoard output, CLI errors."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from safeacc import cli
+from safeacc.agents.hmpo import HMPOConfig, load_checkpoint, load_controller
+from safeacc.errors import CheckpointError
+from safeacc.train import CSV_COLUMNS, RunSettings, Trainer, make_env
+
+TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5, num_envs=2,
+            replay_capacity=2_000, min_replay=40, steps_per_iteration=10,
+            updates_per_iteration=2, max_episode_steps=70, log_every=5, torch_threads=1,
+            target_update_period=10)
+TINY_SET = [f"--set={k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+            for k, v in TINY.items()]
+# close, slow start behind a stationary lead: an unfiltered random policy runs into it
+CLOSE = functools.partial(make_env, initial_gap_m=(8.0, 15.0))
+
+
+def _train(out: Path, steps: int, safety: str = "ecbf", resume: bool = False,
+           checkpoint_every: int = 100, factory=CLOSE, seed: int = 0) -> Trainer:
+    settings = RunSettings(safety=safety, scenarios=("urban-train", "highway-train"),
+                           profile="test", steps=steps, seed=seed,
+                           checkpoint_every=checkpoint_every)
+    trainer = Trainer(out, settings, HMPOConfig(**TINY), env_factory=factory, resume=resume,
+                      show_progress=False)
+    trainer.run()
+    return trainer
+
+
+def _rows(out: Path) -> list[dict[str, str]]:
+    with open(out / "progress.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_ecbf_smoke_run_has_zero_violations(tmp_path: Path) -> None:
+    trainer = _train(tmp_path, steps=400)
+    rows = _rows(tmp_path)
+    assert len(rows) >= 4 and list(rows[0]) == list(CSV_COLUMNS)
+    assert trainer.learner.steps > 0
+    assert all(int(r["violations"]) == 0 and int(r["collisions"]) == 0 for r in rows)
+    assert trainer.totals["violations"] == 0 and trainer.totals["collisions"] == 0
+    assert trainer.totals["interventions"] > 0  # the filter had work to do
+    assert {r["scenario"] for r in rows} == {"urban-train", "highway-train"}
+
+
+def test_without_filter_the_same_setting_violates(tmp_path: Path) -> None:
+    trainer = _train(tmp_path, steps=400, safety="reward-shaping")
+    assert trainer.totals["violations"] > 0  # so the ECBF test above is not vacuous
+    rows = _rows(tmp_path)
+    assert min(float(r["episode_return"]) for r in rows) < 0  # shaping penalties
+
+
+def test_checkpoints_load_weights_only_and_reject_bad_files(tmp_path: Path) -> None:
+    _train(tmp_path / "run", steps=200)
+    ckpts = sorted((tmp_path / "run").glob("checkpoint_*.pt"))
+    assert [p.name for p in ckpts] == ["checkpoint_000000100.pt", "checkpoint_000000200.pt"]
+    assert not list((tmp_path / "run").glob(".*.tmp"))  # atomic writes leave no temp files
+    raw = torch.load(ckpts[-1], weights_only=True)
+    assert raw["trainer"]["env_steps"] == 200 and raw["learner"]["steps"] > 0
+    assert isinstance(raw["replay"]["data"]["obs"], torch.Tensor)
+    for path in (ckpts[-1], tmp_path / "run" / "policy.pt"):
+        ctrl = load_controller(path)
+        obs = np.zeros(8, np.float32)
+        ctrl.reset(obs, {})
+        a = ctrl.act(obs, {})
+        assert a.shape == (2,) and a[1] in (-1.0, 0.0, 1.0) and np.array_equal(a, ctrl.act(
+            obs, {}))
+
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(ckpts[-1].read_bytes()[:5000])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(os.urandom(3000))
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": "safeacc-hmpo", "obj": HMPOConfig()}, pickled)  # not weights_only
+    for bad in (truncated, garbage, foreign, pickled, tmp_path / "missing.pt"):
+        with pytest.raises(CheckpointError) as exc:
+            load_controller(bad)
+        assert "\n" not in str(exc.value) and str(bad.name) in str(exc.value)
+
+
+def _comparable(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+def test_resume_after_a_kill_continues_exactly(tmp_path: Path) -> None:
+    full = _train(tmp_path / "full", steps=400)
+    # run B reached step 300, but its last checkpoint never made it to disk (killed while
+    # writing it), and a row was half written
+    _train(tmp_path / "b", steps=300)
+    (tmp_path / "b" / "checkpoint_000000300.pt").unlink()
+    rows_before = _rows(tmp_path / "b")
+    assert any(int(r["step"]) > 200 for r in rows_before)
+    with open(tmp_path / "b" / "progress.csv", "a") as fh:
+        fh.write("300,99,0,urban-tr")
+    resumed = _train(tmp_path / "b", steps=400, resume=True)
+    assert resumed.env_steps == full.env_steps == 400
+    assert resumed.learner.steps == full.learner.steps
+    assert _comparable(_rows(tmp_path / "b")) == _comparable(_rows(tmp_path / "full"))
+    for p, q in zip(resumed.learner.actor.parameters(), full.learner.actor.parameters(),
+                    strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(resumed.learner.critic.parameters(), full.learner.critic.parameters(),
+                    strict=True):
+        assert torch.equal(p, q)
+
+
+def test_tensorboard_scalars_are_written(tmp_path: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    _train(tmp_path, steps=200)
+    acc = EventAccumulator(str(tmp_path / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("loss/critic", "loss/policy", "dual/eta", "dual/alpha_mean", "dual/alpha_std",
+                "dual/alpha_gear", "kl/mean", "kl/std", "kl/gear", "kl/q_pi", "q/replayed",
+                "episode/mpg", "episode/violations"):
+        assert tag in tags, tag
+
+
+def test_cli_kill_minus_9_and_resume(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = ["train", "--safety", "ecbf", "--steps", "600", "--checkpoint-every", "100",
+            "--out", str(out), "--no-progress", *TINY_SET]
+    proc = subprocess.Popen([sys.executable, "-m", "safeacc.cli", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(out.glob("checkpoint_00000020*.pt")):
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = max(int(p.stem.split("_")[1]) for p in out.glob("checkpoint_*.pt"))
+    assert 200 <= killed_at < 600
+    assert cli.main([*args, "--resume"]) == 0
+    rows = _rows(out)
+    steps = [int(r["step"]) for r in rows]
+    episodes = [int(r["episode"]) for r in rows]
+    assert steps == sorted(steps) and episodes == list(range(len(rows)))
+    assert torch.load(out / "policy.pt", weights_only=True)["trainer"]["env_steps"] == 600
+    assert load_checkpoint(sorted(out.glob("checkpoint_*.pt"))[-1])["trainer"][
+        "env_steps"] == 600
+
+
+def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    base = ["train", "--out", str(out), "--no-progress"]
+    assert cli.main([*base, "--resume"]) == 2  # nothing to resume
+    assert cli.main([*base, "--set", "no_such_field=1"]) == 2
+    assert cli.main([*base, "--set", "batch_size=abc"]) == 2
+    assert cli.main([*base, "--scenario", "moon-train"]) == 2
+    assert cli.main([*base, "--set", "gamma=2"]) == 2
+    assert cli.main([*base, "--steps", "30", *TINY_SET]) == 0
+    assert cli.main([*base, "--steps", "30"]) == 2  # exists already, no --resume
+    assert cli.main([*base, "--resume", "--safety", "none"]) == 2  # differs from the run
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.startswith("safeacc: error:")]
+    assert len(lines) == 7
+    assert any("already holds a training run" in x for x in lines)
+    assert any("moon-train" in x for x in lines)
