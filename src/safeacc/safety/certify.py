@@ -448,3 +448,69 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
 def _first(min_gap: np.ndarray, closing: np.ndarray) -> float | None:
     j = int(np.argmin(np.abs(closing)))
     return None if np.isnan(min_gap[j]) else float(min_gap[j])
+
+
+# ---------------------------------------------------------------- plot
+def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None:
+    """h(t) at the worst admissible initial state, and the certified regions (plant and, for the
+    ECBF, Algorithm 1) over initial (gap, closing speed); written atomically."""
+    import os
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    regions = [("plant (TruckModel + filter, lead stops)", cert.plant)]
+    if cert.alg1 is not None:
+        regions.append(("Algorithm 1 (virtual double integrator)", cert.alg1))
+    fig, axes = plt.subplots(1, 1 + len(regions), figsize=(5.2 * (1 + len(regions)), 4.4))
+    ax = axes[0]
+    tr = cert.plant_worst_trace
+    ini = tr["initial"]
+    ax.plot(tr["t_s"], tr["h_m"], "C0", lw=1.4,
+            label=f"plant, z0={ini['gap_m']:g} m, closing {ini['closing_mps']:g} m/s, "
+                  f"gear req {ini['gear_request']}")
+    if cert.alg1_worst_trace is not None:
+        a = cert.alg1_worst_trace
+        ax.plot(a["t_s"], a["h_m"], "C1--", lw=1.2,
+                label=f"Alg. 1, z0={a['initial']['gap_m']:g} m, "
+                      f"closing {a['initial']['closing_mps']:g} m/s")
+    ax.axhline(0.0, color="k", lw=0.8)
+    lo = min(min(tr["h_m"]), 0.0)
+    ax.set_ylim(max(lo * 1.1, -4 * clip_m), max(max(tr["h_m"]) * 1.1, 1.0))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("h = z - z0 [m]")
+    verdict = "CERTIFIED" if cert.certified else "NOT certified"
+    gains = (f"K=[{cert.params.get('k1', 0):g}, {cert.params.get('k2', 0):g}]"
+             if cert.barrier == "ecbf" else "stopping barrier")
+    ax.set_title(f"{gains}: {verdict}, min h {cert.min_h_m:.2f} m", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    for ax, (title, reg) in zip(axes[1:], regions, strict=True):
+        ext = [reg.closing_mps[0], reg.closing_mps[-1], reg.gaps_m[0], reg.gaps_m[-1]]
+        im = ax.imshow(np.clip(reg.min_h_m, -clip_m, clip_m), origin="lower", aspect="auto",
+                       extent=ext, cmap="RdYlGn", vmin=-clip_m, vmax=clip_m)
+        cc, gg = np.meshgrid(reg.closing_mps, reg.gaps_m)
+        if reg.safe.any() and (~reg.safe).any():
+            ax.contour(cc, gg, reg.safe.astype(float), levels=[0.5], colors="k",
+                       linewidths=1.2)
+        if reg.admissible.any() and (~reg.admissible).any():
+            ax.contour(cc, gg, reg.admissible.astype(float), levels=[0.5], colors="b",
+                       linewidths=1.0, linestyles="--")
+        ax.set_xlabel("initial closing speed v_h - v_l [m/s]")
+        ax.set_ylabel("initial gap [m]")
+        ax.set_title(f"{title}\nblack: safe boundary, blue dashed: admissible set", fontsize=9)
+        fig.colorbar(im, ax=ax, label=f"min h [m] (clipped at +-{clip_m:g})")
+    wc = cert.worst_case
+    fig.suptitle(f"safeacc certify: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
+                 f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2, "
+                 f"dt {wc.dt_s:g} s", fontsize=10)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{os.getpid()}{out.suffix}")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out)

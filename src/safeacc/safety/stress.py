@@ -13,7 +13,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -227,25 +226,3 @@ def summarise(cfg: StressConfig, results: Sequence[EpisodeStats], wall_s: float
             ex.append({"cycle": r.cycle, "episode_task": r.task, **e})
     out["violation_examples"] = ex[:50]
     return out
-
-
-def write_json_atomic(obj: Any, path: str | Path) -> None:
-    """Write JSON to a temp file next to `path`, then os.replace (never a half-written file)."""
-    import json
-    import os
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default) + "\n")
-    os.replace(tmp, p)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
