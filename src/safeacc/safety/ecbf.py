@@ -260,14 +260,34 @@ class ECBFFilter(BarrierFilter):
         return min(bound, r_w * (m_eq * (v_g - v_h) / dt + f_r)), h, True
 
 
-@dataclass(frozen=True)
-class _StopTable:
-    """Worst-case stopping distance on a uniform speed grid u_i = i du for one (mass, grade)
-    cell: on [u_i, u_i+1] the truck decelerates at least b_i, D(u_i) = d_i."""
+class _TableStore:
+    """Stopping-distance tables of one dt, stacked in growing arrays (one row per (mass,
+    grade) cell) so a batch gathers rows by index without copying tables.
 
-    b: np.ndarray  # (n,) guaranteed deceleration per cell [m/s^2]
-    d: np.ndarray  # (n,) stopping distance at the cell's lower node [m]
-    g: np.ndarray  # (n,) d + u dt for the inverse (filled per dt)
+    Row arrays on the uniform speed grid u_i = i du: on [u_i, u_i+1] the truck decelerates at
+    least b_i, D(u_i) = d_i, and g_i = d_i + u_i dt (for the inverse)."""
+
+    def __init__(self, n: int, dt: float, max_rows: int) -> None:
+        self.n, self.dt, self.max_rows = n, dt, max_rows
+        self.index: dict[int, int] = {}
+        self.b = np.empty((16, n))
+        self.d = np.empty((16, n))
+        self.g = np.empty((16, n))
+
+    def clear(self) -> None:
+        self.index.clear()
+
+    def add(self, code: int, b: np.ndarray, d: np.ndarray, u: np.ndarray) -> int:
+        row = len(self.index)
+        if row >= len(self.b):  # grow geometrically
+            for name in ("b", "d", "g"):
+                old = getattr(self, name)
+                new = np.empty((2 * len(old), self.n))
+                new[: len(old)] = old
+                setattr(self, name, new)
+        self.b[row], self.d[row], self.g[row] = b, d, d + u * self.dt
+        self.index[code] = row
+        return row
 
 
 class StoppingFilter(BarrierFilter):
@@ -295,9 +315,9 @@ class StoppingFilter(BarrierFilter):
 
     def __init__(self, truck: TruckModel | None = None, z0_m: float = 5.0, alpha: float = 1.0,
                  lead_decel_mps2: float = 5.0, margin_m: float = 0.02,
-                 mass_step_kg: float = 50.0, grade_step: float = 0.005, du_mps: float = 0.05,
+                 mass_step_kg: float = 50.0, grade_step: float = 0.005, du_mps: float = 0.1,
                  v_top_mps: float = 60.0, decel_safety: float = 0.99,
-                 cache_size: int = 2048) -> None:
+                 cache_size: int = 4096) -> None:
         super().__init__(truck, z0_m)
         checks = [(alpha > 0, "alpha must be > 0"), (lead_decel_mps2 > 0, "lead_decel must be > 0"),
                   (margin_m >= 0, "margin must be >= 0"), (mass_step_kg > 0, "mass step > 0"),
@@ -316,7 +336,7 @@ class StoppingFilter(BarrierFilter):
         self.u = np.arange(self.n) * self.du
         self.safety = float(decel_safety)
         self._corner_cache: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
-        self._cell_cache: OrderedDict[tuple[int, int, float], _StopTable] = OrderedDict()
+        self._stores: dict[float, _TableStore] = {}
         self._cache_size = int(cache_size)
         self._samples = self._sample_speeds()
 
@@ -361,42 +381,60 @@ class StoppingFilter(BarrierFilter):
             self._corner_cache.popitem(last=False)
         return b
 
-    def _table(self, im: int, ig: int, exact_m: bool, exact_g: bool, dt: float) -> _StopTable:
-        key = (im * 2 + int(exact_m), ig * 2 + int(exact_g), dt)
-        hit = self._cell_cache.get(key)
-        if hit is not None:
-            self._cell_cache.move_to_end(key)
-            return hit
+    @staticmethod
+    def _code(im: Any, ig: Any, exact_m: Any, exact_g: Any) -> Any:
+        """One integer per (mass cell, grade cell, on-node flags): works on ints and arrays."""
+        return ((im * 8192 + (ig + 4096)) * 2 + exact_m) * 2 + exact_g
+
+    def _build(self, store: _TableStore, code: int) -> int:
+        exact_g, rest = code % 2, code // 2
+        exact_m, rest = rest % 2, rest // 2
+        im, ig = rest // 8192, rest % 8192 - 4096
         ms = (im,) if exact_m else (im, im + 1)
         gs = (ig,) if exact_g else (ig, ig + 1)
         b = np.min([self._corner(a, c) for a in ms for c in gs], axis=0)
-        u = self.u
-        seg = np.diff(u**2) / (2.0 * b[:-1])
-        d = np.concatenate([[0.0], np.cumsum(seg)])
-        tab = _StopTable(b, d, d + u * dt)
-        self._cell_cache[key] = tab
-        if len(self._cell_cache) > self._cache_size:
-            self._cell_cache.popitem(last=False)
-        return tab
+        d = np.concatenate([[0.0], np.cumsum(np.diff(self.u**2) / (2.0 * b[:-1]))])
+        return store.add(code, b, d, self.u)
+
+    def _store(self, dt: float) -> _TableStore:
+        st = self._stores.get(dt)
+        if st is None:
+            st = self._stores[dt] = _TableStore(self.n, dt, self._cache_size)
+        return st
+
+    def _row(self, mass: float, grade: float, dt: float) -> tuple[_TableStore, int]:
+        """Store and row of one state's (mass, grade) cell (built on first use)."""
+        fm, fg = mass / self.dm, grade / self.dg
+        im, ig = math.floor(fm), math.floor(fg)
+        code = self._code(im, ig, int(fm == im), int(fg == ig))
+        st = self._store(dt)
+        row = st.index.get(code)
+        if row is None:
+            if len(st.index) >= st.max_rows:
+                st.clear()
+            row = self._build(st, code)
+        return st, row
 
     def _rows(self, mass: np.ndarray, grade: np.ndarray, dt: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Stacked (b, d, g) tables and the row index of every state."""
-        if mass.ndim == 0 and grade.ndim == 0:  # one state: skip the unique/stack machinery
-            fm, fg = float(mass) / self.dm, float(grade) / self.dg
-            im, ig = math.floor(fm), math.floor(fg)
-            t = self._table(im, ig, fm == im, fg == ig, dt)
-            return t.b[None], t.d[None], t.g[None], np.zeros((), dtype=np.int64)
+        """The stacked (b, d, g) tables and the row index of every state."""
+        if mass.ndim == 0 and grade.ndim == 0:
+            st, row = self._row(float(mass), float(grade), dt)
+            return st.b, st.d, st.g, np.asarray(row, dtype=np.int64)
         fm, fg = mass / self.dm, grade / self.dg
         im, ig = np.floor(fm).astype(np.int64), np.floor(fg).astype(np.int64)
-        em, eg = fm == im, fg == ig
-        keys = np.stack(np.broadcast_arrays(im, ig, em, eg), axis=-1).reshape(-1, 4)
-        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-        tabs = [self._table(int(a), int(b), bool(c), bool(d), dt) for a, b, c, d in uniq]
-        shape = np.broadcast_shapes(np.shape(im), np.shape(ig))
-        rows = inv.reshape(shape)
-        return (np.stack([t.b for t in tabs]), np.stack([t.d for t in tabs]),
-                np.stack([t.g for t in tabs]), rows)
+        codes = self._code(im, ig, (fm == im).astype(np.int64), (fg == ig).astype(np.int64))
+        uniq, inv = np.unique(codes, return_inverse=True)
+        st = self._store(dt)
+        missing = [c for c in uniq.tolist() if c not in st.index]
+        if len(st.index) + len(missing) > st.max_rows:
+            st.clear()  # bounded memory: start over (rows of this batch are rebuilt below)
+            missing = uniq.tolist()
+        for c in missing:
+            self._build(st, c)
+        rowmap = np.fromiter((st.index[c] for c in uniq.tolist()), dtype=np.int64,
+                             count=len(uniq))
+        return st.b, st.d, st.g, rowmap[inv].reshape(np.shape(codes))
 
     def stopping_distance(self, v: ArrayLike, mass: ArrayLike, grade: ArrayLike = 0.0,
                           dt: float = 0.1) -> np.ndarray:
@@ -417,14 +455,17 @@ class StoppingFilter(BarrierFilter):
                  rows: np.ndarray, dt: float) -> np.ndarray:
         """Largest v >= 0 with D(v) + v dt <= r (-1 where even v = 0 is too fast)."""
         n = self.n
-        if len(g) == 1:
-            i = np.searchsorted(g[0, : n - 1], r, side="right") - 1
-        else:  # one search over all rows: offset each row into its own value range
-            off = float(2 ** 22)
-            gflat = (np.minimum(g[:, : n - 1], off / 2)
-                     + np.arange(len(g))[:, None] * off).ravel()
-            q = np.minimum(r, off / 2 - 1.0) + rows * off
-            i = np.searchsorted(gflat, q, side="right") - 1 - rows * (n - 1)
+        if rows.ndim == 0:
+            i = np.searchsorted(g[int(rows), : n - 1], r, side="right") - 1
+        else:  # bisection on each state's own row: largest i with g[row, i] <= r
+            lo = np.zeros(rows.shape, dtype=np.int64)
+            hi = np.full(rows.shape, n - 1, dtype=np.int64)
+            for _ in range(int(math.ceil(math.log2(n)))):
+                mid = (lo + hi) // 2
+                below = g[rows, mid] <= r
+                lo = np.where(below, mid, lo)
+                hi = np.where(below, hi, mid)
+            i = lo
         i = np.clip(i, 0, n - 2)
         bi, di, ui = b[rows, i], d[rows, i], self.u[i]
         disc = (bi * dt) ** 2 + ui**2 + 2.0 * bi * (r - di)
@@ -472,13 +513,12 @@ class StoppingFilter(BarrierFilter):
 
     def _bound_scalar(self, state: FollowState) -> tuple[float, float, bool]:
         dt = float(state.dt_s)
-        fm, fg = float(state.mass_kg) / self.dm, float(state.grade) / self.dg
-        im, ig = math.floor(fm), math.floor(fg)
-        t = self._table(im, ig, fm == im, fg == ig, dt)
+        st, row = self._row(float(state.mass_kg), float(state.grade), dt)
+        tb, td, tg = st.b[row], st.d[row], st.g[row]
         n, du = self.n, self.du
         v_h = max(float(state.v_host_mps), 0.0)
         i = min(int(v_h / du), n - 2)
-        d_h = float(t.d[i]) + (v_h * v_h - (i * du) ** 2) / (2.0 * float(t.b[i]))
+        d_h = float(td[i]) + (v_h * v_h - (i * du) ** 2) / (2.0 * float(tb[i]))
         v_l, a_l, z = float(state.v_lead_mps), float(state.lead_accel_mps2), float(state.gap_m)
         z_safe = self.z0 + self.margin
         h = z - z_safe - d_h + max(v_l, 0.0) ** 2 / (2.0 * self.b_l)
@@ -487,9 +527,9 @@ class StoppingFilter(BarrierFilter):
         r = room + v_l1 * v_l1 / (2.0 * self.b_l) - (1.0 - min(self.alpha * dt, 1.0)) * h
         if r < -1e-9 or room < -1e-12 * dt:
             return -math.inf, h, False
-        j = min(max(int(np.searchsorted(t.g[: n - 1], r, side="right")) - 1, 0), n - 2)
-        bj, uj = float(t.b[j]), j * du
-        disc = (bj * dt) ** 2 + uj * uj + 2.0 * bj * (r - float(t.d[j]))
+        j = min(max(int(np.searchsorted(tg[: n - 1], r, side="right")) - 1, 0), n - 2)
+        bj, uj = float(tb[j]), j * du
+        disc = (bj * dt) ** 2 + uj * uj + 2.0 * bj * (r - float(td[j]))
         v_star = max(min(-bj * dt + math.sqrt(max(disc, 0.0)), room / dt), 0.0)
         m_eq, f_r = self._meq_fr(state)
         return self.truck.r_w * (m_eq * (v_star - float(state.v_host_mps)) / dt + f_r), h, True
