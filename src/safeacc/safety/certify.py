@@ -171,8 +171,9 @@ def ecbf_admissible(k1: Any, k2: Any, h0: Any, h_dot0: Any) -> np.ndarray:
     k1, k2, h0, h_dot0 = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                for x in (k1, k2, h0, h_dot0)))
     disc = k2**2 - 4.0 * k1
-    p_fast = np.where(disc >= 0, 0.5 * (k2 + np.sqrt(np.maximum(disc, 0.0))), np.inf)
-    cascade = np.where(np.isfinite(p_fast), h_dot0 + p_fast * h0 >= -1e-12, True)
+    real = disc >= 0
+    p_fast = 0.5 * (k2 + np.sqrt(np.maximum(disc, 0.0)))
+    cascade = ~real | (h_dot0 + p_fast * h0 >= -1e-12)
     return (h0 >= 0) & cascade
 
 
@@ -300,6 +301,7 @@ class Certificate:
     plant_worst_trace: dict[str, list[float]]
     alg1: Region | None = None
     alg1_worst_trace: dict[str, list[float]] | None = None
+    plant_safe_trace: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -323,7 +325,8 @@ class Certificate:
             "plant": {"certified": self.plant.certified, "min_h_m": self.min_h_m,
                       "worst_initial": self.plant_worst_trace["initial"],
                       "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
-                      "region": self.plant.to_dict()},
+                      "region": self.plant.to_dict(),
+                      "edge_trace": self.plant_safe_trace},
         }
         if self.alg1 is not None and self.alg1_worst_trace is not None:
             a = self.alg1
@@ -383,9 +386,21 @@ def certify(barrier: str = "ecbf", k1: float = 0.2, k2: float = 5.0,
                    "h_m": np.round(tr.h_m[worst_gear], 4).tolist(),
                    "v_host_mps": np.round(tr.v_host_mps[worst_gear], 4).tolist(),
                    "v_lead_mps": np.round(tr.v_lead_mps[worst_gear], 4).tolist()}
+    # for the plot: the smallest safe start at zero closing speed (the edge of the region)
+    j0 = int(np.argmin(np.abs(closing)))
+    g_safe = plant.min_safe_gap()[j0]
+    safe_trace = None
+    if np.isfinite(g_safe):
+        ts = plant_rollout(filt, wc, g_safe, closing[j0], np.asarray(gears), horizon_s,
+                           trace=True)
+        k = int(np.argmin(ts.min_h_m))
+        safe_trace = {"initial": {"gap_m": float(g_safe), "closing_mps": float(closing[j0]),
+                                  "gear_request": int(gears[k])},
+                      "t_s": np.round(ts.t_s, 3).tolist(), "h_m": np.round(ts.h_m[k], 4).tolist()}
     params = {"k1": float(k1), "k2": float(k2)} if barrier == "ecbf" else {
         k: float(v) for k, v in barrier_kwargs.items()}
     cert = Certificate(barrier, params, wc, mu_lo, mu_hi, plant, plant_trace)
+    cert.plant_safe_trace = safe_trace
     if barrier == "ecbf":
         a1 = algorithm1(k1, k2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
         a_min = a1.min_h_m
@@ -469,19 +484,26 @@ def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None
     ax = axes[0]
     tr = cert.plant_worst_trace
     ini = tr["initial"]
-    ax.plot(tr["t_s"], tr["h_m"], "C0", lw=1.4,
-            label=f"plant, z0={ini['gap_m']:g} m, closing {ini['closing_mps']:g} m/s, "
-                  f"gear req {ini['gear_request']}")
+    ax.plot(tr["t_s"], tr["h_m"], "C3", lw=1.4,
+            label=f"plant, worst admissible start: gap {ini['gap_m']:g} m, closing "
+                  f"{ini['closing_mps']:g} m/s, gear req {ini['gear_request']}")
+    top = max(tr["h_m"])
+    if cert.plant_safe_trace is not None:
+        e = cert.plant_safe_trace
+        ax.plot(e["t_s"], e["h_m"], "C2", lw=1.4,
+                label=f"plant, smallest safe gap at closing {e['initial']['closing_mps']:g}"
+                      f" m/s: {e['initial']['gap_m']:g} m (gear req "
+                      f"{e['initial']['gear_request']})")
+        top = max(top, max(e["h_m"]))
     if cert.alg1_worst_trace is not None:
         a = cert.alg1_worst_trace
         ax.plot(a["t_s"], a["h_m"], "C1--", lw=1.2,
-                label=f"Alg. 1, z0={a['initial']['gap_m']:g} m, "
+                label=f"Alg. 1, worst admissible start: gap {a['initial']['gap_m']:g} m, "
                       f"closing {a['initial']['closing_mps']:g} m/s")
     ax.axhline(0.0, color="k", lw=0.8)
-    lo = min(min(tr["h_m"]), 0.0)
-    ax.set_ylim(max(lo * 1.1, -4 * clip_m), max(max(tr["h_m"]) * 1.1, 1.0))
+    ax.set_ylim(-clip_m, top * 1.1 + 1.0)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("h = z - z0 [m]")
+    ax.set_ylabel(f"h = z - z0 [m] (axis cut at -{clip_m:g})")
     verdict = "CERTIFIED" if cert.certified else "NOT certified"
     gains = (f"K=[{cert.params.get('k1', 0):g}, {cert.params.get('k2', 0):g}]"
              if cert.barrier == "ecbf" else "stopping barrier")
