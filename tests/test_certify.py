@@ -161,6 +161,7 @@ def test_gain_search_shapes() -> None:
     assert {r["k1"] for r in rows} == {0.2, 1.0} and {r["k2"] for r in rows} == {2.0, 5.0}
     for r in rows:
         assert isinstance(r["plant_certified"], bool) and np.isfinite(r["plant_min_h_m"])
+        assert isinstance(r["plant_certified_zero_closing"], bool)
     assert any(r["plant_certified"] for r in rows)
 
 

@@ -419,8 +419,10 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
                 truck: TruckModel | None = None, gaps_m: np.ndarray | None = None,
                 closing_mps: np.ndarray | None = None, gears: tuple[int, ...] = (1, 4, 7, 10),
                 horizon_s: float = 30.0, t_inf_s: float = 60.0) -> list[dict[str, Any]]:
-    """Which (k1, k2) on a grid are certified (Algorithm 1 and plant) for the worst case; the
-    plant runs every gain in one batch on a coarser grid of initial conditions."""
+    """Which (k1, k2) on a grid are certified (Algorithm 1 and plant) for the worst case, over
+    the admissible part of a coarse grid of initial (gap, closing) and on its zero-closing
+    column alone (steady following: host and lead at top speed, then the lead brakes, the
+    paper's narrative); the plant runs every gain in one batch."""
     tm = truck or TruckModel()
     wc = wc or default_worst_case(tm)
     gaps = np.asarray(np.arange(wc.z0_m, 150.0 + 1e-9, 5.0) if gaps_m is None else gaps_m,
@@ -445,16 +447,22 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
                          np.broadcast_to(C[None, :, :, None], shape).ravel(),
                          np.broadcast_to(gq, shape).ravel(), horizon_s)
     plant_min = roll.min_h_m.reshape(shape).min(axis=-1)
+    j0 = int(np.argmin(np.abs(closing)))  # the steady-following column (closing ~ 0)
     rows = []
     for n in range(len(K1)):
         a = adm[n]
         p_min = float(np.min(np.where(a, plant_min[n], np.inf)))
         a_min = float(np.min(np.where(a, a1[n], np.inf)))
+        p0 = float(np.min(np.where(a[:, j0], plant_min[n][:, j0], np.inf)))
+        a0 = float(np.min(np.where(a[:, j0], a1[n][:, j0], np.inf)))
         reg = Region(gaps, closing, plant_min[n], plant_min[n] >= -H_TOL_M, a)
         rows.append({"k1": float(K1[n]), "k2": float(K2[n]),
                      "algorithm1_certified": bool(a_min >= -H_TOL_M),
                      "algorithm1_min_h_m": a_min,
+                     "algorithm1_certified_zero_closing": bool(a0 >= -H_TOL_M),
                      "plant_certified": bool(p_min >= -H_TOL_M), "plant_min_h_m": p_min,
+                     "plant_certified_zero_closing": bool(p0 >= -H_TOL_M),
+                     "plant_min_h_m_zero_closing": p0,
                      "plant_safe_fraction": float(reg.safe[a].mean()) if a.any() else 0.0,
                      "min_safe_gap_m_at_zero_closing": _first(reg.min_safe_gap(), closing)})
     return rows

@@ -149,8 +149,10 @@ def certify_main(args: argparse.Namespace) -> int:
         _print_search(rows, wc)
         if args.json:
             ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
-            write_json_atomic({"worst_case": wc.__dict__, "gains": rows, "certified": ok},
-                              args.json)
+            ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
+                   and r["plant_certified_zero_closing"]]
+            write_json_atomic({"worst_case": wc.__dict__, "gains": rows, "certified": ok,
+                               "certified_zero_closing": ok0}, args.json)
         return 0
     gaps, closing = default_grid(wc, args.gap_max, args.gap_step, args.closing_step)
     cert = certify(args.barrier, args.k1, args.k2, wc, tm, gaps, closing,
@@ -203,15 +205,18 @@ def _print_search(rows: list[dict[str, Any]], wc: Any) -> None:
     from rich.table import Table
 
     t = Table(title=f"gain search: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
-                    f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2")
-    for c in ("k1", "k2", "Alg.1", "Alg.1 min h [m]", "plant", "plant min h [m]",
-              "safe frac", "min safe gap @0 [m]"):
+                    f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2 "
+                    "(grid: admissible starts; @0: zero closing speed only)")
+    for c in ("k1", "k2", "Alg.1 grid", "Alg.1 @0", "plant grid", "plant @0",
+              "plant min h @0 [m]", "safe frac", "min safe gap @0 [m]"):
         t.add_column(c, justify="right")
+    yes = {True: "yes", False: "no"}
     for r in rows:
         g = r["min_safe_gap_m_at_zero_closing"]
-        t.add_row(f"{r['k1']:g}", f"{r['k2']:g}", "yes" if r["algorithm1_certified"] else "no",
-                  f"{r['algorithm1_min_h_m']:.2f}", "yes" if r["plant_certified"] else "no",
-                  f"{r['plant_min_h_m']:.2f}", f"{r['plant_safe_fraction']:.2f}",
+        t.add_row(f"{r['k1']:g}", f"{r['k2']:g}", yes[r["algorithm1_certified"]],
+                  yes[r["algorithm1_certified_zero_closing"]], yes[r["plant_certified"]],
+                  yes[r["plant_certified_zero_closing"]],
+                  f"{r['plant_min_h_m_zero_closing']:.2f}", f"{r['plant_safe_fraction']:.2f}",
                   "-" if g is None else f"{g:g}")
     Console().print(t)
 
