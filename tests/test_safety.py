@@ -347,3 +347,25 @@ def test_wrapper_no_intervention_when_far() -> None:
     saf = info["safety"]
     assert not saf["intervened"] and saf["interventions"] == 0 and saf["feasible"]
     assert saf["applied_torque_nm"] == pytest.approx(saf["proposed_torque_nm"])
+
+
+@pytest.mark.parametrize("barrier", ["ecbf", "stopping"])
+def test_vector_wrapper_matches_scalar(barrier: str) -> None:
+    from safeacc.envs.vector import TruckACCVecEnv
+    from safeacc.safety import SafetyFilterVec
+
+    kw = dict(cycle="artemis_urban", mass_kg=10000.0, initial_gap_m=8.0, v_set_mps=15.0)
+    vec = SafetyFilterVec(TruckACCVecEnv(3, "highway-eval", **kw), barrier=barrier)
+    vec.reset(seed=0)
+    one = SafetyFilter(TruckACCEnv("highway-eval", **kw), barrier=barrier)
+    one.reset(seed=0)
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        a = np.array([1.0, rng.uniform(-1, 1)], dtype=np.float32)
+        _, _, _, _, iv = vec.step(np.tile(a, (3, 1)))
+        _, _, _, _, i1 = one.step(a)
+        sv, s1 = iv["safety"], i1["safety"]
+        np.testing.assert_allclose(sv["applied_torque_nm"], s1["applied_torque_nm"], atol=1e-6)
+        assert np.all(sv["interventions"] == s1["interventions"])
+        np.testing.assert_allclose(sv["replay_action"][0], s1["replay_action"], atol=1e-6)
+        assert np.all(sv["h"] == pytest.approx(s1["h"], abs=1e-9))

@@ -11,10 +11,11 @@ from safeacc.safety.ecbf import (
     ECBFFilter,
     FilterResult,
     SafetyFilter,
+    SafetyFilterVec,
     StoppingFilter,
     make_filter,
     solve_qp,
 )
 
 __all__ = ["BARRIERS", "BarrierFilter", "ECBFFilter", "FilterResult", "SafetyFilter",
-           "StoppingFilter", "make_filter", "solve_qp"]
+           "SafetyFilterVec", "StoppingFilter", "make_filter", "solve_qp"]

@@ -647,3 +647,67 @@ class SafetyFilter(gym.Wrapper):
             "replay_action": replay,
             "physics_steps": len(recs),
         }
+
+
+class SafetyFilterVec(gym.vector.VectorWrapper):
+    """The same filter for `TruckACCVecEnv`: one batched filter call per physics step for all
+    rows; info["safety"] holds arrays (num_envs,) with the keys of `SafetyFilter` (physics
+    steps after a row's collision are not counted)."""
+
+    def __init__(self, env: gym.vector.VectorEnv, k1: float = 0.2, k2: float = 5.0,
+                 barrier: str = "ecbf", replay_action: str = "applied",
+                 z0_m: float | None = None, **barrier_kwargs: Any) -> None:
+        super().__init__(env)
+        core = getattr(env.unwrapped, "core", None)
+        if core is None or not hasattr(env.unwrapped, "torque_filter"):
+            raise ConfigError("SafetyFilterVec needs a TruckACCVecEnv-like env")
+        if replay_action not in REPLAY_ACTIONS:
+            raise ConfigError(f"replay_action must be one of {REPLAY_ACTIONS}, got "
+                              f"'{replay_action}'")
+        self.core = core
+        self.replay_action = replay_action
+        self.barrier = barrier
+        self.filter = make_filter(barrier, core.truck, core.z0 if z0_m is None else z0_m,
+                                  k1, k2, **barrier_kwargs)
+        self.results: list[FilterResult] = []
+        env.unwrapped.torque_filter = self._on_physics_step
+
+    def _on_physics_step(self, state: FollowState, proposed: np.ndarray) -> np.ndarray:
+        r = self.filter(state, proposed)
+        self.results.append(r)
+        return r.applied_nm
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        self.results = []
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        info = dict(info)
+        info["safety"] = self._summary(np.asarray(actions, dtype=float), info)
+        return obs, reward, terminated, truncated, info
+
+    def _summary(self, actions: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        res = self.results
+        n = self.core.n
+        a = actions.reshape(n, 2)
+        if not res:
+            z = np.zeros(n)
+            return {"barrier": self.barrier, "interventions": z.astype(int),
+                    "infeasible": z.astype(int), "intervened": z.astype(bool)}
+        steps = np.asarray(info.get("sim_steps", np.full(n, len(res))))
+        live = np.arange(len(res))[:, None] < steps[None, :]  # (k, n)
+        applied = np.stack([np.broadcast_to(r.applied_nm, (n,)) for r in res])
+        inter = np.stack([np.broadcast_to(r.intervened, (n,)) for r in res]) & live
+        infeas = np.stack([~np.broadcast_to(r.feasible, (n,)) for r in res]) & live
+        h = np.where(live, np.stack([np.broadcast_to(r.h, (n,)) for r in res]), np.inf)
+        mean_applied = (applied * live).sum(axis=0) / np.maximum(live.sum(axis=0), 1)
+        last = np.maximum(steps - 1, 0)
+        bound = np.stack([np.broadcast_to(r.bound_nm, (n,)) for r in res])[last, np.arange(n)]
+        applied_action = self.core.torque_to_action(mean_applied)
+        replay = (np.stack([applied_action, a[:, 1]], axis=1) if self.replay_action == "applied"
+                  else a).astype(np.float32)
+        return {"barrier": self.barrier,
+                "proposed_torque_nm": np.broadcast_to(res[0].proposed_nm, (n,)).copy(),
+                "applied_torque_nm": mean_applied, "intervened": inter.any(axis=0),
+                "interventions": inter.sum(axis=0), "infeasible": infeas.sum(axis=0),
+                "h": h.min(axis=0), "bound_nm": bound, "feasible": ~infeas.any(axis=0),
+                "applied_action": applied_action, "replay_action": replay,
+                "physics_steps": steps}
