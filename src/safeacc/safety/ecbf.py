@@ -8,7 +8,8 @@ one-variable QP of the paper's equation (16),
 has the exact solution `clip(T_a, T_min, min(bound, T_max))`; when `bound < T_min` it is
 infeasible and the filter applies T_min (full braking). The maths here depends only on the
 truck model (`safeacc.truck`) and is batch-first like it: every field of a `FollowState` may be
-an array. `SafetyFilter` at the bottom plugs a filter into `TruckACCEnv` as a Gymnasium wrapper.
+an array. `SafetyFilter` at the bottom plugs a filter into `TruckACCEnv` as a Gymnasium
+wrapper.
 
 Barriers
 --------
@@ -21,11 +22,14 @@ Barriers
   step while riding h = 0; with `step_guard=True` (default) the bound is also capped by the
   one-step condition z(k+1) >= z0 + margin on the env's exact update (`step_guard=False` is
   the bare paper condition).
-* ``"stopping"``: h_s = z - z0 - D_h(v_h) + v_l^2 / (2 b_l), where D_h is the truck's
-  worst-case stopping distance at T_min computed from the model (speed dependent, see
+* ``"stopping"``: h_s = z - (z0 + margin) - D_h(v_h) + v_l^2 / (2 b_l), where D_h is the
+  truck's worst-case stopping distance at T_min computed from the model (speed dependent, see
   `StoppingFilter`) and b_l the lead's maximum deceleration. It is enforced as a discrete-time
   first-order CBF on the env's own semi-implicit Euler step, h_s(k+1) >= (1 - alpha dt) h_s(k),
-  plus the one-step gap condition z(k+1) >= z0, so it holds exactly for the simulated plant.
+  plus the one-step gap condition z(k+1) >= z0 + margin, so it holds exactly for the plant.
+
+`SafetyFilterVec` does the same for `TruckACCVecEnv` (one batched call per physics step).
+See docs/safety.md for the choices and the measured numbers.
 """
 
 from __future__ import annotations
