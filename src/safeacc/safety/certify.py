@@ -131,10 +131,12 @@ class Alg1Result:
 
     @property
     def min_h_m(self) -> np.ndarray:
+        """Minimum of h over the rollout [m]."""
         return self.h_m.min(axis=-1)
 
     @property
     def h_final_m(self) -> np.ndarray:
+        """h at t_inf (the paper's criterion: positive at infinity) [m]."""
         return self.h_m[..., -1]
 
 
@@ -256,6 +258,7 @@ class Region:
 
     @property
     def certified(self) -> bool:
+        """Every admissible grid point stays safe."""
         return bool(np.all(self.safe[self.admissible]))
 
     def worst(self) -> tuple[int, int]:
@@ -276,6 +279,7 @@ class Region:
         return out
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-able grid, masks and summary numbers."""
         adm = self.admissible
         return {
             "gaps_m": self.gaps_m.tolist(), "closing_mps": self.closing_mps.tolist(),
@@ -306,13 +310,16 @@ class Certificate:
 
     @property
     def certified(self) -> bool:
+        """Plant check and (ECBF) Algorithm 1 both certified on their admissible sets."""
         return self.plant.certified and (self.alg1 is None or self.alg1.certified)
 
     @property
     def min_h_m(self) -> float:
+        """Smallest min h of the plant check over the admissible starts [m]."""
         return float(np.min(np.where(self.plant.admissible, self.plant.min_h_m, np.inf)))
 
     def to_dict(self) -> dict[str, Any]:
+        """Everything as JSON-able values (keys: certified, min_h_m, plant, algorithm1...)."""
         wc = self.worst_case
         d: dict[str, Any] = {
             "certified": self.certified,

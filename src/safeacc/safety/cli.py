@@ -91,6 +91,7 @@ def _add_barrier_args(p: argparse.ArgumentParser) -> None:
 
 # ---------------------------------------------------------------- certify
 def register_certify(sub: argparse._SubParsersAction) -> None:
+    """Add `safeacc certify`."""
     p = sub.add_parser("certify", help="certify barrier gains: Algorithm 1 and a plant-level "
                                        "worst case over initial (gap, closing speed)")
     p.add_argument("--barrier", choices=("ecbf", "stopping"), default="ecbf")
@@ -138,6 +139,7 @@ def _worst_case(args: argparse.Namespace) -> Any:
 
 
 def certify_main(args: argparse.Namespace) -> int:
+    """Run the certification (or the gain search), print the verdict, write JSON / plot."""
     from safeacc.safety.certify import certify, default_grid, gain_search, plot_certificate
 
     tm, wc = _worst_case(args)
@@ -223,6 +225,7 @@ def _print_search(rows: list[dict[str, Any]], wc: Any) -> None:
 
 # ---------------------------------------------------------------- stress
 def register_stress(sub: argparse._SubParsersAction) -> None:
+    """Add `safeacc stress`."""
     from safeacc.cycles import SHIPPED
     from safeacc.safety.stress import DEFAULT_MASSES, FILTERS, POLICIES
 
@@ -254,6 +257,7 @@ def register_stress(sub: argparse._SubParsersAction) -> None:
 
 
 def stress_main(args: argparse.Namespace) -> int:
+    """Run the stress test with a progress bar, print the counts, write JSON; 1 on --check."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
