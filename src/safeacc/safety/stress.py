@@ -163,7 +163,7 @@ def _violation_example(wrapped: SafetyFilter | None, info: dict[str, Any], z0: f
     after = [float(r.state.gap_m) for r in recs[1:]] + [float(info["gap"])]
     k = next((i for i, g in enumerate(after) if g < z0), len(recs) - 1)
     ex = _example(recs[k], after[k])
-    ex["time_s"] = float(info["time_s"]) - 0.1 * (len(recs) - 1 - k)
+    ex["time_s"] = float(info["time_s"]) - recs[k].state.dt_s * (len(recs) - 1 - k)  # gap < z0
     return ex
 
 
