@@ -45,3 +45,15 @@ def write_cycle(tmp_path: Path) -> Callable[..., Path]:
         return _write(tmp_path / name, ts, speeds)
 
     return make
+
+
+@pytest.fixture(autouse=True)
+def _restore_denormals():
+    """Training sets torch's flush-denormal mode (a process-wide FPU flag, faster Adam on CPU);
+    hypothesis refuses to draw floats under it, so put it back after every test."""
+    yield
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_flush_denormal(False)
