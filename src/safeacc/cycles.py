@@ -217,7 +217,8 @@ class CycleBatch:
     def speed(self, t: np.ndarray) -> np.ndarray:
         k, tau = self._at(t)
         r = self._rows
-        return self.speed_mps[r, k] + self._slope[r, k] * tau
+        # rounding at a segment that ends at 0 could give -3e-12 m/s: clamp
+        return np.maximum(self.speed_mps[r, k] + self._slope[r, k] * tau, 0.0)
 
     def acceleration(self, t: np.ndarray) -> np.ndarray:
         k, _ = self._at(t)
