@@ -328,3 +328,20 @@ def test_config_validation_and_round_trip() -> None:
         HMPOConfig.from_dict({"learning_rate": 1.0})
     with pytest.raises(ConfigError, match="replay_action"):
         HMPOConfig(replay_action="both")
+
+
+def test_policy_warmup_trains_only_the_critic() -> None:
+    cfg = _tiny_config(policy_warmup_updates=3)
+    learner = HMPOLearner(8, cfg, seed=1)
+    replay = _filled_replay(learner, cfg)
+    actor0 = [p.clone() for p in learner.actor.parameters()]
+    critic0 = [p.clone() for p in learner.critic.parameters()]
+    for _ in range(3):
+        learner.update(replay.sample(cfg.batch_size))
+    assert all(torch.equal(a, b) for a, b in zip(actor0, learner.actor.parameters(),
+                                                 strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(critic0, learner.critic.parameters(),
+                                                     strict=True))
+    learner.update(replay.sample(cfg.batch_size))
+    assert not all(torch.equal(a, b) for a, b in zip(actor0, learner.actor.parameters(),
+                                                     strict=True))

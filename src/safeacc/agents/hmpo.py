@@ -61,6 +61,7 @@ class HMPOConfig:
     dual_lr: float = 1e-2
     grad_clip: float = 40.0
     target_update_period: int = 100  # learner steps between hard copies to the targets
+    policy_warmup_updates: int = 0  # learner steps that train only the critic (not in paper)
     # --- Retrace critic
     retrace_steps: int = 15
     retrace_lambda: float = 1.0
@@ -107,7 +108,8 @@ class HMPOConfig:
                      "log_every", "keep_checkpoints"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
-        for name in ("min_replay", "updates_per_iteration", "max_episode_steps"):
+        for name in ("min_replay", "updates_per_iteration", "max_episode_steps",
+                     "policy_warmup_updates"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         need(self.replay_action in ("applied", "proposed"),
@@ -294,12 +296,13 @@ class HMPOLearner:
         policy_loss = (m["loss_mean"] + m["loss_std"] + m["loss_gear"]
                        + pen_mean + pen_std + pen_gear)
         dual_loss = loss_eta + dual_mean + dual_std + dual_gear
-        self.actor_opt.zero_grad(set_to_none=True)
-        self.dual_opt.zero_grad(set_to_none=True)
-        (policy_loss + dual_loss).backward()
-        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
-        self.actor_opt.step()
-        self.dual_opt.step()
+        if self.steps >= c.policy_warmup_updates:  # the critic alone learns first
+            self.actor_opt.zero_grad(set_to_none=True)
+            self.dual_opt.zero_grad(set_to_none=True)
+            (policy_loss + dual_loss).backward()
+            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
+            self.actor_opt.step()
+            self.dual_opt.step()
 
         # ---- targets: periodic hard copy
         self.steps += 1
