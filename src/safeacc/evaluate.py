@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,6 +14,7 @@ from safeacc.controllers import Controller
 from safeacc.cycles import load_cycle
 from safeacc.envs.acc import SCENARIOS, TruckACCEnv
 from safeacc.errors import ConfigError
+from safeacc.io import atomic_savefig, atomic_write_text
 from safeacc.metrics import EpisodeMetrics
 
 TRACE_KEYS = ("time_s", "gap", "v_host", "v_lead", "v_set", "gear", "in_range",
@@ -78,22 +77,6 @@ def run_batch(vec: Any, act: Callable[[np.ndarray], np.ndarray], *, seed: int = 
             [{k: np.asarray(v) for k, v in tr.items()} for tr in traces])
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write then rename, so a kill never leaves a half-written result."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
                others: dict[str, dict[str, np.ndarray]] | None = None, z_sr: float = 350.0
                ) -> None:
@@ -126,12 +109,8 @@ def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
         a.legend(loc="upper right", fontsize=8)
     ax[0].set_title(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110)
+    atomic_savefig(fig, path)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def make_env(args: argparse.Namespace) -> TruckACCEnv:

@@ -29,6 +29,7 @@ from scipy.linalg import expm
 
 from safeacc.cycles import SHIPPED, load_cycle
 from safeacc.errors import ConfigError
+from safeacc.io import atomic_savefig
 from safeacc.safety.ecbf import BarrierFilter, ECBFFilter, StoppingFilter, make_filter
 from safeacc.truck import FollowState, TruckModel
 
@@ -484,8 +485,6 @@ def _first(min_gap: np.ndarray, closing: np.ndarray) -> float | None:
 def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None:
     """h(t) at the worst admissible initial state, and the certified regions (plant and, for the
     ECBF, Algorithm 1) over initial (gap, closing speed); written atomically."""
-    import os
-    from pathlib import Path
 
     import matplotlib
 
@@ -545,9 +544,5 @@ def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None
                  f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2, "
                  f"dt {wc.dt_s:g} s", fontsize=10)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{os.getpid()}{out.suffix}")
-    fig.savefig(tmp, dpi=110)
+    atomic_savefig(fig, path)
     plt.close(fig)
-    os.replace(tmp, out)

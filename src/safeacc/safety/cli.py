@@ -5,31 +5,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from safeacc.errors import ConfigError
+from safeacc.io import atomic_write_text
 
 
 # ---------------------------------------------------------------- output helpers
 def write_json_atomic(obj: Any, path: str | Path) -> None:
     """JSON to a temp file in the target directory, then os.replace (never half-written)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_jsonable(obj), f, indent=1, allow_nan=True)
-            f.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(_jsonable(obj), indent=1, allow_nan=True) + "\n")
 
 
 def _jsonable(o: Any) -> Any:
