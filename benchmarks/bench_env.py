@@ -14,25 +14,13 @@ import argparse
 import os
 import platform
 import sys
-import time
-from collections.abc import Callable
 
 import numpy as np
+from common import rate  # benchmarks/common.py (scripts run from benchmarks/)
 from scipy.interpolate import RegularGridInterpolator
 
 from safeacc.envs import TruckACCEnv
 from safeacc.truck import RPM_TO_RAD_S, TruckModel
-
-
-def rate(fn: Callable[[], int], seconds: float) -> float:
-    """Calls `fn` (which returns how many units it did) until `seconds` pass; units per second."""
-    fn()  # warm-up
-    done, t0 = 0, time.perf_counter()
-    while True:
-        done += fn()
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return done / dt
 
 
 def bench_env(random_actions: bool, seconds: float) -> float:

@@ -15,10 +15,9 @@ import argparse
 import os
 import platform
 import sys
-import time
-from collections.abc import Callable
 
 import numpy as np
+from common import rate  # benchmarks/common.py (scripts run from benchmarks/)
 from scipy.optimize import minimize
 
 from safeacc.safety import ECBFFilter, StoppingFilter
@@ -26,17 +25,6 @@ from safeacc.safety.ecbf import BarrierFilter
 from safeacc.truck import FollowState, TruckModel
 
 SIZES = (1, 64, 1024, 65536)
-
-
-def rate(fn: Callable[[], int], seconds: float) -> float:
-    """Calls `fn` (which returns how many units it did) until `seconds` pass; units per second."""
-    fn()  # warm-up (fills the stopping barrier's table cache too)
-    done, t0 = 0, time.perf_counter()
-    while True:
-        done += fn()
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return done / dt
 
 
 def states(tm: TruckModel, n: int, seed: int = 0) -> tuple[FollowState, np.ndarray]:
