@@ -189,7 +189,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"controller ({', '.join(CONTROLLERS)}, ...)")
     p.add_argument("--checkpoint", metavar="PATH", help="policy checkpoint (rl controllers)")
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
-                   help="safety filter around the controller (default: none for pid)")
+                   help="safety filter at every physics step (default: ecbf for rl "
+                   "controllers, none for pid)")
     add_env_arguments(p)
     p.add_argument("--json", metavar="OUT.json", help="write the metrics as one JSON object")
     p.add_argument("--plot", metavar="OUT.png", help="plot gap, speeds and gear over time")
