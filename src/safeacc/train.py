@@ -33,23 +33,29 @@ from safeacc.errors import CheckpointError, ConfigError
 
 SAFETY_MODES = ("ecbf", "reward-shaping", "none")
 
-# A profile = run defaults + config overrides. `paper` keeps every HMPOConfig default.
+# A profile = run defaults + HMPOConfig overrides (the config defaults are Table 1's values).
+# Both profiles raise the critic lr from Table 1's 1e-5 to 1e-4 and let the critic learn alone
+# for the first updates: measured in docs/agent.md, 1e-5 needs far more updates than two CPU
+# cores give in an hour, and without the warm-up the gear head commits before Q means much.
 PROFILES: dict[str, dict[str, Any]] = {
     "quick": {
         "steps": 12_000, "checkpoint_every": 4_000, "scenarios": ("highway-train",),
         "config": {"num_envs": 2, "max_episode_steps": 1_000, "min_replay": 1_000,
-                   "replay_capacity": 100_000, "updates_per_iteration": 4, "log_every": 25},
+                   "replay_capacity": 100_000, "critic_lr": 1e-4, "policy_warmup_updates": 200,
+                   "log_every": 25},
     },
     "paper": {
-        "steps": 250_000, "checkpoint_every": 25_000,
-        "scenarios": ("urban-train", "highway-train"), "config": {},
+        "steps": 300_000, "checkpoint_every": 25_000,
+        "scenarios": ("urban-train", "highway-train"),
+        "config": {"critic_lr": 1e-4, "policy_warmup_updates": 2_000},
     },
 }
 
 CSV_COLUMNS = (
     "step", "episode", "env", "scenario", "episode_steps", "episode_return", "mpg",
     "violations", "collisions", "interventions", "infeasible", "mean_inrange_gap_m",
-    "min_gap_m", "shifts", "terminated", "learner_updates", "total_violations",
+    "min_gap_m", "shifts", "inrange_fraction", "speed_error_out_of_range_mps", "terminated",
+    "learner_updates", "total_violations",
     "total_collisions", "wall_time_s",
 )
 
@@ -61,7 +67,7 @@ class RunSettings:
     safety: str = "ecbf"
     scenarios: tuple[str, ...] = ("urban-train", "highway-train")
     profile: str = "paper"
-    steps: int = 250_000
+    steps: int = 300_000
     seed: int = 0
     checkpoint_every: int = 25_000
     agent: str = "hmpo"
@@ -257,6 +263,8 @@ class Trainer:
             "interventions": s["interventions"], "infeasible": s["infeasible"],
             "mean_inrange_gap_m": f"{s['mean_inrange_gap_m']:.6g}",
             "min_gap_m": f"{s['min_gap_m']:.6g}", "shifts": s["shifts"],
+            "inrange_fraction": f"{s['inrange_fraction']:.4f}",
+            "speed_error_out_of_range_mps": f"{s['mean_speed_error_out_of_range_mps']:.4g}",
             "terminated": int(terminated), "learner_updates": self.learner.steps,
             "total_violations": self.totals["violations"],
             "total_collisions": self.totals["collisions"],

@@ -74,7 +74,7 @@ class HMPOConfig:
     # --- training loop
     num_envs: int = 4
     steps_per_iteration: int = 16  # env steps of each env between learner phases
-    updates_per_iteration: int = 8  # learner updates per phase (replay ratio ~ 32)
+    updates_per_iteration: int = 4  # learner updates per phase (replay ratio ~ 15)
     max_episode_steps: int = 0  # 0 = run the drive cycle to its end
     torch_threads: int = 2
     log_every: int = 50  # learner updates between TensorBoard scalars
