@@ -1,10 +1,9 @@
 """Training throughput of hybrid MPO (not a test).
 
 Prints one table: learner updates/s for the paper config (3x256 actor and critic, 16
-sequences x 15 steps, 20 torque samples x 3 gears per state) with 1 and 2 torch threads, with
-and without flushing denormals; and env steps/s of the collection phase (acting + env + replay)
-with the ECBF filter and without. Then profiles one learner update with cProfile and prints
-the top entries.
+sequences x 15 steps, 20 torque samples x 3 gears per state) with 1 and 2 torch threads, and
+env steps/s of the collection phase (acting + env + replay) with the ECBF filter and without.
+Then profiles one learner update with cProfile and prints the top entries.
 
     .venv/bin/python benchmarks/bench_train.py [--seconds S] [--no-profile]
 """
@@ -44,11 +43,10 @@ def _filled(config: HMPOConfig, steps: int = 2_000) -> tuple[HMPOLearner, Sequen
     return learner, replay
 
 
-def updates_per_s(config: HMPOConfig, threads: int, flush: bool, seconds: float) -> float:
+def updates_per_s(config: HMPOConfig, threads: int, seconds: float) -> float:
     torch.set_num_threads(threads)
-    torch.set_flush_denormal(flush)
     learner, replay = _filled(config)
-    for _ in range(20):  # warm up, and let Adam's moments decay into the denormal range
+    for _ in range(20):  # warm up
         learner.update(replay.sample(config.batch_size))
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -72,7 +70,6 @@ def env_steps_per_s(safety: str, seconds: float, out: str) -> float:
 
 def profile_update(config: HMPOConfig, threads: int) -> str:
     torch.set_num_threads(threads)
-    torch.set_flush_denormal(True)
     learner, replay = _filled(config)
     for _ in range(5):
         learner.update(replay.sample(config.batch_size))
@@ -100,10 +97,8 @@ def main() -> None:
     table.add_column("setting")
     table.add_column("rate", justify="right")
     for threads in (1, 2):
-        for flush in (False, True):
-            r = updates_per_s(config, threads, flush, args.seconds)
-            table.add_row("learner updates/s", f"{threads} thread(s), flush denormals {flush}",
-                          f"{r:.1f}")
+        r = updates_per_s(config, threads, args.seconds)
+        table.add_row("learner updates/s", f"{threads} torch thread(s)", f"{r:.1f}")
     with tempfile.TemporaryDirectory() as tmp:
         for safety in ("ecbf", "none"):
             r = env_steps_per_s(safety, args.seconds, os.path.join(tmp, safety))
@@ -117,7 +112,7 @@ def main() -> None:
           f"replayed ~{c.updates_per_iteration * c.batch_size * c.retrace_steps / per_iter:.0f}"
           " times")
     if not args.no_profile:
-        print("\ncProfile of one learner update (2 threads, denormals flushed):")
+        print("\ncProfile of one learner update (2 threads):")
         print(profile_update(config, 2))
 
 

@@ -210,7 +210,6 @@ class Trainer:
         self.out, self.settings, self.config = Path(out), settings, config
         self.show_progress = show_progress
         torch.set_num_threads(config.torch_threads)
-        torch.set_flush_denormal(True)  # denormals in Adam's moments cost ~1.5x on CPU
         factory = env_factory or make_env
         self.slots = [EnvSlot(i, settings, config.max_episode_steps, factory)
                       for i in range(config.num_envs)]

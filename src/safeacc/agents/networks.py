@@ -76,26 +76,12 @@ class Critic(nn.Module):
     def enumerate_gears(self, obs: torch.Tensor, torques: torch.Tensor) -> torch.Tensor:
         """Q for N torque samples at every state, each with all three gears.
 
-        obs [S, D], torques [N, S] -> Q [N, 3, S]. The first layer is linear in its input, so
-        its obs part is computed once per state and the gear part is a per-gear bias."""
-        first: nn.Linear = self.body[0]  # type: ignore[assignment]
-        w_obs = first.weight[:, : self.obs_dim]
-        w_u = first.weight[:, self.obs_dim]
-        w_gear = first.weight[:, self.obs_dim + 1:]  # [H, 3]
+        obs [S, D], torques [N, S] -> Q [N, 3, S], as one flat batch of N*3*S rows. (Splitting
+        the first layer into a per-state and a per-action part was measured: the broadcast
+        sums over [N, 3, S, H] cost more than the small first-layer matmul they save.)"""
         N, S = torques.shape
-        H = w_u.shape[0]
-        h_su = torch.addmm(first.bias, obs, w_obs.T).unsqueeze(0) + (
-            torques.clamp(-1.0, 1.0).unsqueeze(-1) * w_u)  # [N, S, H]
-        h = (h_su.unsqueeze(1) + w_gear.T.reshape(1, NUM_GEARS, 1, H)).reshape(-1, H)
-        # the rest on a contiguous 2-D tensor [N*3*S, H]; in place when no gradient is needed
-        inplace = not torch.is_grad_enabled()
-        for layer in list(self.body)[1:]:
-            if isinstance(layer, nn.Tanh) and inplace:
-                h = h.tanh_()
-            elif isinstance(layer, nn.ELU) and inplace:
-                h = F.elu(h, inplace=True)
-            elif isinstance(layer, nn.ReLU) and inplace:
-                h = h.relu_()
-            else:
-                h = layer(h)
-        return self.out(h).reshape(N, NUM_GEARS, S)
+        o = obs.unsqueeze(0).unsqueeze(0).expand(N, NUM_GEARS, S, obs.shape[-1])
+        u = torques.unsqueeze(1).expand(N, NUM_GEARS, S)
+        g = torch.arange(NUM_GEARS, device=obs.device).view(1, NUM_GEARS, 1).expand(N, -1, S)
+        q = self(o.reshape(-1, obs.shape[-1]), u.reshape(-1), g.reshape(-1))
+        return q.reshape(N, NUM_GEARS, S)
