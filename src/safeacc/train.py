@@ -34,20 +34,18 @@ from safeacc.errors import CheckpointError, ConfigError
 SAFETY_MODES = ("ecbf", "reward-shaping", "none")
 
 # A profile = run defaults + HMPOConfig overrides (the config defaults are Table 1's values).
-# Both profiles raise the critic lr from Table 1's 1e-5 to 1e-4 and let the critic learn alone
-# for the first updates: measured in docs/agent.md, 1e-5 needs far more updates than two CPU
-# cores give in an hour, and without the warm-up the gear head commits before Q means much.
+# Both profiles raise the critic lr from Table 1's 1e-5 to 1e-4: measured (docs/agent.md), at
+# 1e-5 the critic needs far more updates than two CPU cores give in an hour.
 PROFILES: dict[str, dict[str, Any]] = {
     "quick": {
         "steps": 12_000, "checkpoint_every": 4_000, "scenarios": ("highway-train",),
         "config": {"num_envs": 2, "max_episode_steps": 1_000, "min_replay": 1_000,
-                   "replay_capacity": 100_000, "critic_lr": 1e-4, "policy_warmup_updates": 200,
-                   "log_every": 25},
+                   "replay_capacity": 100_000, "critic_lr": 1e-4, "log_every": 25},
     },
     "paper": {
         "steps": 300_000, "checkpoint_every": 25_000,
         "scenarios": ("urban-train", "highway-train"),
-        "config": {"critic_lr": 1e-4, "policy_warmup_updates": 2_000},
+        "config": {"critic_lr": 1e-4},
     },
 }
 
