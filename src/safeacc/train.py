@@ -20,7 +20,6 @@ import csv
 import io
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from safeacc.errors import CheckpointError, ConfigError
+from safeacc.io import atomic_write_text
 
 SAFETY_MODES = ("ecbf", "reward-shaping", "none")
 
@@ -156,15 +156,6 @@ class EnvSlot:
 
 
 # ---------------------------------------------------------------------------- output files
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def _truncate_progress(path: Path, max_step: int) -> int:
     """Keep progress.csv rows with step <= max_step (drops what came after the checkpoint and
     a half-written last line); returns the rows kept."""
@@ -184,7 +175,7 @@ def _truncate_progress(path: Path, max_step: int) -> int:
     writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic_write(path, buf.getvalue())
+    atomic_write_text(path, buf.getvalue())
     return len(rows)
 
 
@@ -233,7 +224,7 @@ class Trainer:
         else:
             if resume:
                 self._say("[yellow]no checkpoint yet: starting the run from step 0")
-            _atomic_write(self.progress_path, ",".join(CSV_COLUMNS) + "\n")
+            atomic_write_text(self.progress_path, ",".join(CSV_COLUMNS) + "\n")
         self._write_config()
         from torch.utils.tensorboard import SummaryWriter
 
@@ -243,7 +234,7 @@ class Trainer:
     def _write_config(self) -> None:
         from safeacc import __version__
 
-        _atomic_write(self.out / "config.json", json.dumps(
+        atomic_write_text(self.out / "config.json", json.dumps(
             {"safeacc_version": __version__, "run": self.settings.to_dict(),
              "agent": self.config.to_dict()}, indent=2) + "\n")
 
