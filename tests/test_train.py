@@ -174,3 +174,47 @@ def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert len(lines) == 7
     assert any("already holds a training run" in x for x in lines)
     assert any("moon-train" in x for x in lines)
+
+
+def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
+    """demo_steps / bc_updates: the PID drives first (rows marked 'pid', no violations), its
+    steps are in the replay with log mu = DEMO_LOG_MU, and the cloned actor's mean torque is
+    close to the PID's on those states (much closer than the untrained actor's)."""
+    from safeacc.train import DEMO_LOG_MU
+
+    config = HMPOConfig(**{**TINY, "max_episode_steps": 0, "demo_steps": 300,
+                           "bc_updates": 300, "bc_batch_size": 16, "replay_capacity": 4_000})
+    settings = RunSettings(safety="ecbf", scenarios=("highway-train",), profile="test",
+                           steps=640, seed=0, checkpoint_every=10_000)
+    trainer = Trainer(tmp_path, settings, config, show_progress=False)
+    batch = None
+
+    def untrained_error() -> float:
+        nonlocal batch
+        batch = trainer.replay.sample(64)
+        with torch.no_grad():
+            mean, _, _ = trainer.learner.actor(torch.as_tensor(batch["obs"][:, :-1]))
+        target = np.clip(batch["torque"], -1, 1)
+        return float(np.sqrt(np.mean((mean.numpy() - target)[batch["valid"]] ** 2)))
+
+    orig = trainer.learner.clone_step
+    errors: list[float] = []
+
+    def spy(b: dict, opt: torch.optim.Optimizer) -> dict:
+        if not errors:
+            errors.append(untrained_error())
+        return orig(b, opt)
+
+    trainer.learner.clone_step = spy  # type: ignore[method-assign]
+    trainer.run()
+    rows = _rows(tmp_path)
+    demo = [r for r in rows if r["behaviour"] == "pid"]
+    assert len(demo) == 2 and all(int(r["violations"]) == 0 for r in demo)
+    assert int(demo[0]["step"]) == 600
+    assert trainer.replay.data["logmu"][:, :300].min() == DEMO_LOG_MU
+    with torch.no_grad():
+        mean, std, _ = trainer.learner.target_actor(torch.as_tensor(batch["obs"][:, :-1]))
+    target = np.clip(batch["torque"], -1, 1)
+    cloned = float(np.sqrt(np.mean((mean.numpy() - target)[batch["valid"]] ** 2)))
+    assert cloned < 0.5 * errors[0], (cloned, errors[0])
+    assert abs(float(std.mean()) - config.bc_std) < 0.5 * config.bc_std

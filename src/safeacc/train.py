@@ -54,8 +54,11 @@ CSV_COLUMNS = (
     "violations", "collisions", "interventions", "infeasible", "mean_inrange_gap_m",
     "min_gap_m", "shifts", "inrange_fraction", "speed_error_out_of_range_mps", "terminated",
     "learner_updates", "total_violations",
-    "total_collisions", "wall_time_s",
+    "total_collisions", "wall_time_s", "behaviour",
 )
+# log mu of the deterministic PID demonstrator (a delta, not a density): it makes every
+# truncated importance weight min(1, pi/mu) zero, so demonstration steps give one-step targets
+DEMO_LOG_MU = 50.0
 
 
 @dataclass
@@ -111,6 +114,7 @@ class EnvSlot:
         self.factory = factory
         self.envs: dict[str, Any] = {}
         self.episode = -1  # incremented by start_episode
+        self.behaviour = "hmpo"  # "pid" while the slot drives demonstrations
 
     def start_episode(self, episode: int) -> None:
         from safeacc.metrics import EpisodeMetrics
@@ -256,7 +260,7 @@ class Trainer:
             "terminated": int(terminated), "learner_updates": self.learner.steps,
             "total_violations": self.totals["violations"],
             "total_collisions": self.totals["collisions"],
-            "wall_time_s": f"{self.wall_time():.1f}",
+            "wall_time_s": f"{self.wall_time():.1f}", "behaviour": slot.behaviour,
         }
         with open(self.progress_path, "a", newline="") as fh:
             csv.DictWriter(fh, fieldnames=CSV_COLUMNS).writerow(row)
@@ -273,13 +277,19 @@ class Trainer:
         return self.time_offset + time.perf_counter() - self.start_time
 
     # ------------------------------------------------------------------ acting
-    def _collect_step(self) -> None:
-        """One step of every env with the behaviour policy; rows go to the replay."""
+    def _collect_step(self, demo: bool = False) -> None:
+        """One step of every env with the behaviour policy (or, with `demo`, the PID
+        baseline); rows go to the replay."""
         obs = np.stack([np.asarray(s.obs, np.float32) for s in self.slots])
-        out = self.learner.act(obs)
-        actions = out.env_action()
-        stored = out.torque.copy()
         E = len(self.slots)
+        if demo:
+            actions = np.stack([self._pid(s).act(s.obs, s.info) for s in self.slots]
+                               ).astype(np.float32)
+            stored = actions[:, 0].copy()
+            gear = (np.rint(actions[:, 1]) + 1).astype(np.int8)
+        else:
+            out = self.learner.act(obs)
+            actions, stored, gear = out.env_action(), out.torque.copy(), out.gear
         rewards = np.zeros(E, np.float32)
         term = np.zeros(E, bool)
         trunc = np.zeros(E, bool)
@@ -290,13 +300,64 @@ class Trainer:
             if (self.config.replay_action == "applied" and safety and safety.get("intervened")
                     and "applied_action" in safety):
                 stored[e] = float(safety["applied_action"])
-        self.replay.add(obs, stored, out.gear, out.log_prob(stored), rewards, term, trunc,
-                        next_obs)
+        logmu = np.full(E, DEMO_LOG_MU, np.float32) if demo else out.log_prob(stored)
+        self.replay.add(obs, stored, gear, logmu, rewards, term, trunc, next_obs)
         self.env_steps += E
         for e, slot in enumerate(self.slots):
             if term[e] or trunc[e]:
                 self._log_episode(slot, bool(term[e]))
                 slot.start_episode(slot.episode + 1)
+                if demo:
+                    self._pid(slot).reset(slot.obs, slot.info)
+
+    def _pid(self, slot: EnvSlot) -> Any:
+        """The PID demonstrator of the slot's current env (one per env: it keeps state)."""
+        from safeacc.controllers.pid import PIDController
+
+        pids = self.__dict__.setdefault("_pids", {})
+        key = (slot.index, slot.scenario)
+        if key not in pids:
+            pids[key] = PIDController(slot.env.unwrapped)
+            pids[key].reset(slot.obs, slot.info)
+        return pids[key]
+
+    def _warm_start(self, advance: Callable[[], None]) -> None:
+        """Demonstration warm start (config demo_steps / bc_updates; not in the paper): the PID
+        baseline drives every env for `demo_steps` steps under the run's safety mode, its
+        steps go to the replay (they stay there as off-policy data), the actor is cloned from
+        them, and the targets copy the clone. Learner episodes then start fresh."""
+        import torch
+
+        c = self.config
+        for slot in self.slots:
+            slot.behaviour = "pid"
+            self._pid(slot).reset(slot.obs, slot.info)
+        for _ in range(c.demo_steps):
+            self._collect_step(demo=True)
+            advance()
+        for slot in self.slots:  # cut the demonstrations in progress; log what they did
+            self._log_episode(slot, False)
+            self.replay.mark_end(slot.index)
+            slot.behaviour = "hmpo"
+            slot.start_episode(slot.episode + 1)
+        if c.bc_updates:
+            opt = torch.optim.Adam(self.learner.actor.parameters(), lr=c.bc_lr)
+            acc: dict[str, float] = {}
+            for i in range(c.bc_updates):
+                stats = self.learner.clone_step(self.replay.sample(c.bc_batch_size), opt)
+                for k, v in stats.items():
+                    acc[k] = acc.get(k, 0.0) + v
+                if (i + 1) % c.log_every == 0 or i + 1 == c.bc_updates:
+                    n = c.log_every if (i + 1) % c.log_every == 0 else (i + 1) % c.log_every
+                    for k, v in acc.items():
+                        self.writer.add_scalar(k, v / n, i + 1)
+                    last, acc = {k: v / n for k, v in acc.items()}, {}
+            n_demo = c.demo_steps * len(self.slots)
+            self._say(f"behaviour cloning: {c.bc_updates} updates on {n_demo} "
+                      f"demonstration steps, torque rmse {last['bc/torque_rmse']:.4f}, "
+                      f"gear accuracy {last['bc/gear_accuracy']:.3f}")
+            self.learner.sync_targets()
+        self.checkpoint()
 
     # ------------------------------------------------------------------ learning
     def _learn(self) -> None:
@@ -419,6 +480,10 @@ class Trainer:
         with progress:
             task = progress.add_task("train", total=s.steps, completed=self.env_steps,
                                      status="")
+            if self.env_steps == 0 and c.demo_steps > 0:
+                self._warm_start(lambda: progress.update(
+                    task, completed=min(self.env_steps, s.steps), status="PID demonstrations"))
+                next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
             while self.env_steps < s.steps:
                 t0 = time.perf_counter()
                 for _ in range(c.steps_per_iteration):

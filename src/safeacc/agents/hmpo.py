@@ -79,6 +79,13 @@ class HMPOConfig:
     torch_threads: int = 2
     log_every: int = 50  # learner updates between TensorBoard scalars
     keep_checkpoints: int = 2
+    # --- demonstration warm start (not in the paper; off by default, docs/agent.md)
+    demo_steps: int = 0  # env steps per env driven by the PID baseline before learning
+    bc_updates: int = 0  # supervised actor updates on those demonstrations
+    bc_batch_size: int = 64  # sequences per behaviour-cloning update
+    bc_lr: float = 1e-3
+    bc_std: float = 0.05  # torque std the cloned policy starts exploring with
+    bc_gear_smoothing: float = 0.05  # label smoothing of the cloned gear head (exploration)
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -99,19 +106,21 @@ class HMPOConfig:
         for name in ("epsilon", "epsilon_mean", "epsilon_std", "epsilon_gear", "init_std",
                      "min_std", "init_temperature", "init_alpha_mean", "init_alpha_std",
                      "init_alpha_gear", "actor_lr", "critic_lr", "dual_lr", "grad_clip",
-                     "reward_scale"):
+                     "reward_scale", "bc_lr", "bc_std"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
                  f"{name} must be a finite number > 0, got {v}")
         for name in ("num_samples", "target_update_period", "retrace_steps", "batch_size",
                      "replay_capacity", "num_envs", "steps_per_iteration", "torch_threads",
-                     "log_every", "keep_checkpoints"):
+                     "log_every", "keep_checkpoints", "bc_batch_size"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
         for name in ("min_replay", "updates_per_iteration", "max_episode_steps",
-                     "policy_warmup_updates"):
+                     "policy_warmup_updates", "demo_steps", "bc_updates"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        need(0.0 <= self.bc_gear_smoothing < 1.0,
+             f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
         need(self.replay_action in ("applied", "proposed"),
              f"replay_action must be 'applied' or 'proposed', got '{self.replay_action}'")
         need(self.replay_capacity >= self.num_envs * (self.retrace_steps + 1),
@@ -328,6 +337,41 @@ class HMPOLearner:
                 "retrace/c_mean": L.masked_mean(torch.exp(torch.clamp(
                     lp_u + lp_g - logmu, max=0.0)), valid),
             }
+
+    # ------------------------------------------------------------------ warm start
+    def clone_step(self, batch: dict[str, np.ndarray],
+                   optimiser: torch.optim.Optimizer) -> dict[str, float]:
+        """One behaviour-cloning step on replayed demonstrations: torque mean by least squares
+        (scaled as a Gaussian likelihood with std `bc_std`), std pulled to `bc_std`, gear head
+        by label-smoothed cross-entropy. The target actor follows at the end of cloning."""
+        c = self.config
+        T = batch["torque"].shape[1]
+        obs = torch.as_tensor(batch["obs"][:, :T])
+        valid = torch.as_tensor(batch["valid"])
+        target = torch.as_tensor(batch["torque"]).clamp(-1.0, 1.0)
+        gear = torch.as_tensor(batch["gear"]).long()
+        mean, std, logits = self.actor(obs)
+        logp = torch.log_softmax(logits, -1)
+        s = c.bc_gear_smoothing
+        ce = -((1.0 - s) * logp.gather(-1, gear.unsqueeze(-1)).squeeze(-1) + s * logp.mean(-1))
+        loss_mean = L.masked_mean((mean - target) ** 2, valid) / (2.0 * c.bc_std ** 2)
+        loss_std = L.masked_mean((std / c.bc_std - 1.0) ** 2, valid)
+        loss_gear = L.masked_mean(ce, valid)
+        loss = loss_mean + loss_std + loss_gear
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
+        optimiser.step()
+        with torch.no_grad():
+            rmse = torch.sqrt(L.masked_mean((mean - target) ** 2, valid))
+            acc = L.masked_mean((logits.argmax(-1) == gear).float(), valid)
+        return {"bc/loss": loss.item(), "bc/torque_rmse": float(rmse),
+                "bc/gear_accuracy": float(acc)}
+
+    def sync_targets(self) -> None:
+        """Copy the online networks into the targets (after a warm start)."""
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.target_critic.load_state_dict(self.critic.state_dict())
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
