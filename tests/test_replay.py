@@ -106,3 +106,18 @@ def test_bad_sizes_and_empty_sampling() -> None:
         SequenceReplay(4, 10, D, 15)
     with pytest.raises(ConfigError, match="empty"):
         SequenceReplay(E, 40, D, T).sample(1)
+
+
+def test_discounted_returns_respect_episode_ends() -> None:
+    """Return-to-go restarts after every episode end; rows close to a truncation are flagged
+    untrustworthy, rows of a terminated episode are exact."""
+    from safeacc.agents.replay import SequenceReplay
+
+    rb = SequenceReplay(1, 100, 2, 3, seed=0)
+    z = np.zeros((1, 2), np.float32)
+    for t in range(6):  # episode A: 3 steps, terminated; episode B: 3 steps, truncated
+        rb.add(z, np.zeros(1, np.float32), np.zeros(1, np.int8), np.zeros(1, np.float32),
+               np.ones(1, np.float32), np.array([t == 2]), np.array([t == 5]), z)
+    g, ok = rb.discounted_returns(0.5, horizon=2)
+    np.testing.assert_allclose(g[0], [1.75, 1.5, 1.0, 1.75, 1.5, 1.0])
+    assert ok[0].tolist() == [True, True, True, True, False, False]

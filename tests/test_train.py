@@ -178,12 +178,11 @@ def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
 
 def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
     """demo_steps / bc_updates: the PID drives first (rows marked 'pid', no violations), its
-    steps are in the replay with log mu = DEMO_LOG_MU, and the cloned actor's mean torque is
+    steps are in the replay with the demonstrator's log mu, and the cloned actor's mean torque is
     close to the PID's on those states (much closer than the untrained actor's)."""
-    from safeacc.train import DEMO_LOG_MU
-
     config = HMPOConfig(**{**TINY, "max_episode_steps": 0, "demo_steps": 300,
-                           "bc_updates": 300, "bc_batch_size": 16, "replay_capacity": 4_000})
+                           "bc_updates": 300, "bc_batch_size": 16,
+                           "critic_pretrain_updates": 50, "replay_capacity": 4_000})
     settings = RunSettings(safety="ecbf", scenarios=("highway-train",), profile="test",
                            steps=640, seed=0, checkpoint_every=10_000)
     trainer = Trainer(tmp_path, settings, config, show_progress=False)
@@ -211,7 +210,7 @@ def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
     demo = [r for r in rows if r["behaviour"] == "pid"]
     assert len(demo) == 2 and all(int(r["violations"]) == 0 for r in demo)
     assert int(demo[0]["step"]) == 600
-    assert trainer.replay.data["logmu"][:, :300].min() == DEMO_LOG_MU
+    assert np.all(trainer.replay.data["logmu"][:, :300] == trainer.learner.demo_log_prob())
     with torch.no_grad():
         mean, std, _ = trainer.learner.target_actor(torch.as_tensor(batch["obs"][:, :-1]))
     target = np.clip(batch["torque"], -1, 1)

@@ -56,9 +56,7 @@ CSV_COLUMNS = (
     "learner_updates", "total_violations",
     "total_collisions", "wall_time_s", "behaviour",
 )
-# log mu of the deterministic PID demonstrator (a delta, not a density): it makes every
-# truncated importance weight min(1, pi/mu) zero, so demonstration steps give one-step targets
-DEMO_LOG_MU = 50.0
+
 
 
 @dataclass
@@ -300,7 +298,8 @@ class Trainer:
             if (self.config.replay_action == "applied" and safety and safety.get("intervened")
                     and "applied_action" in safety):
                 stored[e] = float(safety["applied_action"])
-        logmu = np.full(E, DEMO_LOG_MU, np.float32) if demo else out.log_prob(stored)
+        logmu = (np.full(E, self.learner.demo_log_prob(), np.float32) if demo
+                 else out.log_prob(stored))
         self.replay.add(obs, stored, gear, logmu, rewards, term, trunc, next_obs)
         self.env_steps += E
         for e, slot in enumerate(self.slots):
@@ -356,7 +355,25 @@ class Trainer:
             self._say(f"behaviour cloning: {c.bc_updates} updates on {n_demo} "
                       f"demonstration steps, torque rmse {last['bc/torque_rmse']:.4f}, "
                       f"gear accuracy {last['bc/gear_accuracy']:.3f}")
-            self.learner.sync_targets()
+        if c.critic_pretrain_updates:
+            horizon = int(math.ceil(math.log(0.05) / math.log(c.gamma))) if c.gamma < 1 else 0
+            returns, ok = self.replay.discounted_returns(c.gamma, horizon)
+            rows, ok = self.replay.rows(), ok.reshape(-1)
+            flat = {k: rows[k].reshape(-1, *rows[k].shape[2:])[ok]
+                    for k in ("obs", "torque", "gear")}
+            g = returns.reshape(-1)[ok]
+            opt = torch.optim.Adam(self.learner.critic.parameters(), lr=c.bc_lr)
+            rng = np.random.default_rng(self.settings.seed)
+            n = 16 * c.bc_batch_size
+            for i in range(c.critic_pretrain_updates):
+                k = rng.integers(0, g.shape[0], size=n)
+                loss = self.learner.fit_critic_step(flat["obs"][k], np.clip(flat["torque"][k],
+                                                    -1, 1), flat["gear"][k], g[k], opt)
+                if (i + 1) % c.log_every == 0:
+                    self.writer.add_scalar("warm_start/critic_mc_loss", loss, i + 1)
+            self._say(f"critic warm start: {c.critic_pretrain_updates} regressions on the "
+                      f"demonstrations' returns (mean {g.mean():.1f}), last loss {loss:.3f}")
+        self.learner.sync_targets()
         self.checkpoint()
 
     # ------------------------------------------------------------------ learning

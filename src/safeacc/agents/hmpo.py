@@ -86,6 +86,7 @@ class HMPOConfig:
     bc_lr: float = 1e-3
     bc_std: float = 0.05  # torque std the cloned policy starts exploring with
     bc_gear_smoothing: float = 0.05  # label smoothing of the cloned gear head (exploration)
+    critic_pretrain_updates: int = 0  # critic regressions on the demonstrations' returns
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -116,7 +117,8 @@ class HMPOConfig:
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
         for name in ("min_replay", "updates_per_iteration", "max_episode_steps",
-                     "policy_warmup_updates", "demo_steps", "bc_updates"):
+                     "policy_warmup_updates", "demo_steps", "bc_updates",
+                     "critic_pretrain_updates"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         need(0.0 <= self.bc_gear_smoothing < 1.0,
@@ -367,6 +369,26 @@ class HMPOLearner:
             acc = L.masked_mean((logits.argmax(-1) == gear).float(), valid)
         return {"bc/loss": loss.item(), "bc/torque_rmse": float(rmse),
                 "bc/gear_accuracy": float(acc)}
+
+    def demo_log_prob(self) -> float:
+        """Behaviour log-probability given to a demonstration step: the PID modelled as its
+        action plus N(0, bc_std) torque noise and the cloned gear head's label smoothing, so
+        Retrace's truncated weights pi/mu stay near 1 where the clone agrees with it."""
+        c = self.config
+        s = c.bc_gear_smoothing
+        return float(-math.log(c.bc_std) - 0.5 * L.LOG_2PI + math.log(1.0 - s + s / NUM_GEARS))
+
+    def fit_critic_step(self, obs: np.ndarray, torque: np.ndarray, gear: np.ndarray,
+                        target: np.ndarray, optimiser: torch.optim.Optimizer) -> float:
+        """One regression step of Q(s, a) on given targets (Monte-Carlo warm start)."""
+        q = self.critic(torch.as_tensor(obs), torch.as_tensor(torque),
+                        torch.as_tensor(gear).long())
+        loss = 0.5 * ((q - torch.as_tensor(target)) ** 2).mean()
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.config.grad_clip)
+        optimiser.step()
+        return loss.item()
 
     def sync_targets(self) -> None:
         """Copy the online networks into the targets (after a warm start)."""

@@ -97,6 +97,32 @@ class SequenceReplay:
             "terminated": d["terminated"][e, rows] & valid, "valid": valid,
         }
 
+    def rows(self) -> dict[str, np.ndarray]:
+        """Every filled row in logical order (oldest first): arrays [num_envs, size, ...]."""
+        order = (self.ptr - self.size + np.arange(self.size)) % self.per_env
+        return {k: v[:, order] for k, v in self.data.items()}
+
+    def discounted_returns(self, gamma: float, horizon: int = 0
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Return-to-go sum_k gamma^k r_{t+k} of every filled row within its episode
+        ([num_envs, size], logical order), and which rows it is trustworthy for: those whose
+        episode terminated, or that lie at least `horizon` steps before a truncation or cut
+        (nothing after those is known). Monte-Carlo targets for a critic warm start."""
+        d = self.rows()
+        out = np.zeros(d["reward"].shape, np.float64)
+        ok = np.zeros(d["reward"].shape, bool)
+        acc = np.zeros(self.num_envs)
+        to_end = np.full(self.num_envs, 0)
+        exact = np.zeros(self.num_envs, bool)  # the row's episode ended by termination
+        for t in range(self.size - 1, -1, -1):
+            end = d["end"][:, t] | (t == self.size - 1)
+            exact = np.where(end, d["terminated"][:, t], exact)
+            to_end = np.where(end, 0, to_end + 1)
+            acc = d["reward"][:, t] + gamma * np.where(end, 0.0, acc)
+            out[:, t] = acc
+            ok[:, t] = exact | (to_end >= horizon)
+        return out.astype(np.float32), ok
+
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """The filled rows in logical order (oldest first) as tensors, plus the sampler's RNG."""
