@@ -217,3 +217,22 @@ def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
     cloned = float(np.sqrt(np.mean((mean.numpy() - target)[batch["valid"]] ** 2)))
     assert cloned < 0.5 * errors[0], (cloned, errors[0])
     assert abs(float(std.mean()) - config.bc_std) < 0.5 * config.bc_std
+
+
+def test_resume_accepts_a_checkpoint_from_before_a_new_config_field(tmp_path: Path) -> None:
+    """A run started by an older safeacc (its saved config lacks a field added since, which
+    defaults to the old behaviour) still resumes; a really different config is refused."""
+    from safeacc.agents.hmpo import save_checkpoint
+
+    _train(tmp_path, steps=200)
+    path = tmp_path / "checkpoint_000000200.pt"
+    data = load_checkpoint(path)
+    data["config"] = {k: v for k, v in data["config"].items() if k != "critic_pretrain_updates"}
+    save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version")})
+    assert _train(tmp_path, steps=300, resume=True).env_steps == 300
+    data = load_checkpoint(tmp_path / "checkpoint_000000300.pt")
+    data["config"]["batch_size"] = 5
+    save_checkpoint(tmp_path / "checkpoint_000000300.pt",
+                    {k: v for k, v in data.items() if k not in ("format", "version")})
+    with pytest.raises(CheckpointError, match="config differs"):
+        _train(tmp_path, steps=400, resume=True)

@@ -428,7 +428,13 @@ class Trainer:
                 self._say(f"[yellow]skipping unreadable checkpoint: {exc}")
         if data is None:
             raise CheckpointError("; ".join(errors) or f"no checkpoint in {self.out}")
-        if dict(data["config"]) != self.config.to_dict():
+        from safeacc.agents.hmpo import HMPOConfig
+
+        try:  # through from_dict: a checkpoint from before a new (defaulted) field still matches
+            saved = HMPOConfig.from_dict(dict(data["config"])).to_dict()
+        except ConfigError as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
+        if saved != self.config.to_dict():
             raise CheckpointError(f"{path}: its HMPO config differs from this run's")
         self.learner.load_state_dict(data["learner"])
         self.replay.load_state_dict(data["replay"])
