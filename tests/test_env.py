@@ -418,3 +418,20 @@ def test_gear_override_reported(cycle_env):
     assert info["gear"] == 1 and info["gear_overridden"] is True
     _, _, _, _, info = env.step(act(0.0, 0.0))
     assert info["gear"] == 1 and info["gear_overridden"] is False
+
+
+def test_paper_reward_pays_for_closer_following_at_a_fuel_cost() -> None:
+    """The documented tension (docs/agent.md, scripts/reward_vs_headway.py): the PID with a
+    shorter headway earns a higher paper return and a lower MPG on urban-eval."""
+    from dataclasses import replace
+
+    from safeacc.controllers.pid import PIDController, PIDGains
+    from safeacc.evaluate import run_episode
+
+    out = {}
+    for t_h in (3.7, 1.5):
+        env = TruckACCEnv("urban-eval")
+        s, _ = run_episode(env, PIDController(env, replace(PIDGains(), t_headway_s=t_h)), seed=0)
+        out[t_h] = s
+    assert out[1.5]["episode_return"] > out[3.7]["episode_return"] + 20
+    assert out[1.5]["mpg"] < out[3.7]["mpg"] - 0.1
