@@ -214,6 +214,7 @@ class Trainer:
         self.episodes_done = 0
         self.totals = {"violations": 0, "collisions": 0, "interventions": 0}
         self.last_episode: dict[str, Any] = {}
+        self._pids: dict[tuple[int, str], Any] = {}  # PID demonstrators (warm start)
         self.stats_sum: dict[str, float] = {}
         self.stats_n = 0
         self.time_offset = 0.0
@@ -313,19 +314,17 @@ class Trainer:
         """The PID demonstrator of the slot's current env (one per env: it keeps state)."""
         from safeacc.controllers.pid import PIDController
 
-        pids = self.__dict__.setdefault("_pids", {})
         key = (slot.index, slot.scenario)
-        if key not in pids:
-            pids[key] = PIDController(slot.env.unwrapped)
-            pids[key].reset(slot.obs, slot.info)
-        return pids[key]
+        if key not in self._pids:
+            self._pids[key] = PIDController(slot.env.unwrapped)
+            self._pids[key].reset(slot.obs, slot.info)
+        return self._pids[key]
 
     def _warm_start(self, advance: Callable[[], None]) -> None:
         """Demonstration warm start (config demo_steps / bc_updates; not in the paper): the PID
         baseline drives every env for `demo_steps` steps under the run's safety mode, its
         steps go to the replay (they stay there as off-policy data), the actor is cloned from
         them, and the targets copy the clone. Learner episodes then start fresh."""
-        import torch
 
         c = self.config
         for slot in self.slots:
@@ -340,41 +339,56 @@ class Trainer:
             slot.behaviour = "hmpo"
             slot.start_episode(slot.episode + 1)
         if c.bc_updates:
-            opt = torch.optim.Adam(self.learner.actor.parameters(), lr=c.bc_lr)
-            acc: dict[str, float] = {}
-            for i in range(c.bc_updates):
-                stats = self.learner.clone_step(self.replay.sample(c.bc_batch_size), opt)
-                for k, v in stats.items():
-                    acc[k] = acc.get(k, 0.0) + v
-                if (i + 1) % c.log_every == 0 or i + 1 == c.bc_updates:
-                    n = c.log_every if (i + 1) % c.log_every == 0 else (i + 1) % c.log_every
-                    for k, v in acc.items():
-                        self.writer.add_scalar(k, v / n, i + 1)
-                    last, acc = {k: v / n for k, v in acc.items()}, {}
-            n_demo = c.demo_steps * len(self.slots)
-            self._say(f"behaviour cloning: {c.bc_updates} updates on {n_demo} "
-                      f"demonstration steps, torque rmse {last['bc/torque_rmse']:.4f}, "
-                      f"gear accuracy {last['bc/gear_accuracy']:.3f}")
+            self._clone_actor()
         if c.critic_pretrain_updates:
-            horizon = int(math.ceil(math.log(0.05) / math.log(c.gamma))) if c.gamma < 1 else 0
-            returns, ok = self.replay.discounted_returns(c.gamma, horizon)
-            rows, ok = self.replay.rows(), ok.reshape(-1)
-            flat = {k: rows[k].reshape(-1, *rows[k].shape[2:])[ok]
-                    for k in ("obs", "torque", "gear")}
-            g = returns.reshape(-1)[ok]
-            opt = torch.optim.Adam(self.learner.critic.parameters(), lr=c.bc_lr)
-            rng = np.random.default_rng(self.settings.seed)
-            n = 16 * c.bc_batch_size
-            for i in range(c.critic_pretrain_updates):
-                k = rng.integers(0, g.shape[0], size=n)
-                loss = self.learner.fit_critic_step(flat["obs"][k], np.clip(flat["torque"][k],
-                                                    -1, 1), flat["gear"][k], g[k], opt)
-                if (i + 1) % c.log_every == 0:
-                    self.writer.add_scalar("warm_start/critic_mc_loss", loss, i + 1)
-            self._say(f"critic warm start: {c.critic_pretrain_updates} regressions on the "
-                      f"demonstrations' returns (mean {g.mean():.1f}), last loss {loss:.3f}")
+            self._pretrain_critic()
         self.learner.sync_targets()
         self.checkpoint()
+
+    def _clone_actor(self) -> None:
+        """Behaviour cloning of the demonstrations in the replay (`HMPOLearner.clone_step`)."""
+        import torch
+
+        c = self.config
+        opt = torch.optim.Adam(self.learner.actor.parameters(), lr=c.bc_lr)
+        acc: dict[str, float] = {}
+        n = 0
+        for i in range(c.bc_updates):
+            for k, v in self.learner.clone_step(self.replay.sample(c.bc_batch_size), opt).items():
+                acc[k] = acc.get(k, 0.0) + v
+            n += 1
+            if (i + 1) % c.log_every == 0 or i + 1 == c.bc_updates:
+                last = {k: v / n for k, v in acc.items()}
+                for k, v in last.items():
+                    self.writer.add_scalar(k, v, i + 1)
+                acc, n = {}, 0
+        self._say(f"behaviour cloning: {c.bc_updates} updates on "
+                  f"{c.demo_steps * len(self.slots)} demonstration steps, torque rmse "
+                  f"{last['bc/torque_rmse']:.4f}, gear accuracy {last['bc/gear_accuracy']:.3f}")
+
+    def _pretrain_critic(self) -> None:
+        """Regress Q(s, a) on the demonstrations' Monte-Carlo returns, on the rows whose
+        return is known to within 5 % of the discounted tail (see `discounted_returns`)."""
+        import torch
+
+        c = self.config
+        horizon = int(math.ceil(math.log(0.05) / math.log(c.gamma))) if c.gamma < 1 else 0
+        returns, ok = self.replay.discounted_returns(c.gamma, horizon)
+        rows, ok = self.replay.rows(), ok.reshape(-1)
+        flat = {k: rows[k].reshape(-1, *rows[k].shape[2:])[ok]
+                for k in ("obs", "torque", "gear")}
+        g = returns.reshape(-1)[ok]
+        opt = torch.optim.Adam(self.learner.critic.parameters(), lr=c.bc_lr)
+        rng = np.random.default_rng(self.settings.seed)
+        n = 16 * c.bc_batch_size
+        for i in range(c.critic_pretrain_updates):
+            k = rng.integers(0, g.shape[0], size=n)
+            loss = self.learner.fit_critic_step(flat["obs"][k], np.clip(flat["torque"][k],
+                                                -1, 1), flat["gear"][k], g[k], opt)
+            if (i + 1) % c.log_every == 0:
+                self.writer.add_scalar("warm_start/critic_mc_loss", loss, i + 1)
+        self._say(f"critic warm start: {c.critic_pretrain_updates} regressions on the "
+                  f"demonstrations' returns (mean {g.mean():.1f}), last loss {loss:.3f}")
 
     # ------------------------------------------------------------------ learning
     def _learn(self) -> None:
