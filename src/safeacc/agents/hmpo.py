@@ -318,8 +318,7 @@ class HMPOLearner:
         # ---- targets: periodic hard copy
         self.steps += 1
         if self.steps % c.target_update_period == 0:
-            self.target_actor.load_state_dict(self.actor.state_dict())
-            self.target_critic.load_state_dict(self.critic.state_dict())
+            self.sync_targets()
 
         with torch.no_grad():
             kl_q = L.masked_mean(L.nonparametric_kl(weights, log_prior), mask)
@@ -391,7 +390,8 @@ class HMPOLearner:
         return loss.item()
 
     def sync_targets(self) -> None:
-        """Copy the online networks into the targets (after a warm start)."""
+        """Hard copy of the online networks into the targets (periodic, and after a warm
+        start)."""
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_critic.load_state_dict(self.critic.state_dict())
 
