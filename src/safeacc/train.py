@@ -58,7 +58,6 @@ CSV_COLUMNS = (
 )
 
 
-
 @dataclass
 class RunSettings:
     """What a run trains on and for how long (the hyperparameters are in HMPOConfig)."""
@@ -316,8 +315,7 @@ class Trainer:
 
         key = (slot.index, slot.scenario)
         if key not in self._pids:
-            self._pids[key] = PIDController(slot.env.unwrapped)
-            self._pids[key].reset(slot.obs, slot.info)
+            self._pids[key] = PIDController(slot.env.unwrapped)  # starts reset
         return self._pids[key]
 
     def _warm_start(self, advance: Callable[[], None]) -> None:
@@ -325,7 +323,6 @@ class Trainer:
         baseline drives every env for `demo_steps` steps under the run's safety mode, its
         steps go to the replay (they stay there as off-policy data), the actor is cloned from
         them, and the targets copy the clone. Learner episodes then start fresh."""
-
         c = self.config
         for slot in self.slots:
             slot.behaviour = "pid"
@@ -511,7 +508,6 @@ class Trainer:
                             TimeElapsedColumn(), TimeRemainingColumn(),
                             TextColumn("{task.fields[status]}"), console=console,
                             disable=not self.show_progress or not console.is_terminal)
-        next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
         t_env = t_learn = 0.0
         n_env = n_upd = 0
         with progress:
@@ -520,7 +516,7 @@ class Trainer:
             if self.env_steps == 0 and c.demo_steps > 0:
                 self._warm_start(lambda: progress.update(
                     task, completed=min(self.env_steps, s.steps), status="PID demonstrations"))
-                next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
+            next_ckpt = (self.env_steps // s.checkpoint_every + 1) * s.checkpoint_every
             while self.env_steps < s.steps:
                 t0 = time.perf_counter()
                 for _ in range(c.steps_per_iteration):

@@ -126,13 +126,12 @@ class SequenceReplay:
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """The filled rows in logical order (oldest first) as tensors, plus the sampler's RNG."""
-        order = (self.ptr - self.size + np.arange(self.size)) % self.per_env
         return {
             "num_envs": self.num_envs, "per_env": self.per_env, "obs_dim": self.obs_dim,
             "seq_len": self.seq_len, "size": self.size,
             "rng": _bitgen_state_to_plain(self.rng.bit_generator.state),
-            "data": {k: torch.from_numpy(np.ascontiguousarray(v[:, order]))
-                     for k, v in self.data.items()},
+            "data": {k: torch.from_numpy(np.ascontiguousarray(v))
+                     for k, v in self.rows().items()},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
