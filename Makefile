@@ -15,8 +15,7 @@ $(BIN)/.installed: pyproject.toml
 	touch $@
 
 run: $(BIN)/.installed
-	$(BIN)/safeacc evaluate --controller pid --scenario highway-eval --json $(OUT)/pid_highway.json --plot $(OUT)/pid_highway.png
-	$(BIN)/safeacc evaluate --controller pid --scenario urban-eval --json $(OUT)/pid_urban.json --plot $(OUT)/pid_urban.png
+	$(BIN)/safeacc reproduce --pretrained --out $(OUT)/reproduce
 
 test: $(BIN)/.installed
 	$(BIN)/ruff check .

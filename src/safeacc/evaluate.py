@@ -68,7 +68,7 @@ def run_batch(vec: Any, act: Callable[[np.ndarray], np.ndarray], *, seed: int = 
             raise ConfigError("controller returned a non-finite action")
         obs, reward, terminated, truncated, info = vec.step(actions)
         for i in np.flatnonzero(live):
-            row = {k: (v[i] if isinstance(v, np.ndarray) else v) for k, v in info.items()}
+            row = _row_of(info, i)
             metrics[i].update(row, float(reward[i]))
             for k in TRACE_KEYS:
                 traces[i][k].append(float(row[k]))
@@ -77,9 +77,15 @@ def run_batch(vec: Any, act: Callable[[np.ndarray], np.ndarray], *, seed: int = 
             [{k: np.asarray(v) for k, v in tr.items()} for tr in traces])
 
 
+def _row_of(info: dict[str, Any], i: int) -> dict[str, Any]:
+    """Row i of a vector env's info (nested dicts such as info["safety"] included)."""
+    return {k: (v[i] if isinstance(v, np.ndarray) and v.ndim else
+                _row_of(v, i) if isinstance(v, dict) else v) for k, v in info.items()}
+
+
 def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
-               others: dict[str, dict[str, np.ndarray]] | None = None, z_sr: float = 350.0
-               ) -> None:
+               others: dict[str, dict[str, np.ndarray]] | None = None, z_sr: float = 350.0,
+               label: str = "host") -> None:
     """Gap, host/lead speed with v_set, and gear over time, like the paper's Fig. 3.
 
     `others` adds more controllers' traces (label -> trace) to the same axes."""
@@ -88,7 +94,7 @@ def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {"host": trace, **(others or {})}
+    runs = {label: trace, **(others or {})}
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     t = trace["time_s"]
     for k, (label, tr) in enumerate(runs.items()):
@@ -186,8 +192,10 @@ def add_env_arguments(p: argparse.ArgumentParser) -> None:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="run a controller on a scenario and report metrics")
     p.add_argument("--controller", default="pid",
-                   help=f"controller ({', '.join(CONTROLLERS)}, ...)")
-    p.add_argument("--checkpoint", metavar="PATH", help="policy checkpoint (rl controllers)")
+                   help="controller: pid, rl (with --checkpoint), rl-ecbf, rl-reward-shaping")
+    p.add_argument("--checkpoint", metavar="PATH",
+                   help="policy checkpoint (rl controllers; rl-ecbf and rl-reward-shaping "
+                   "default to the shipped policies)")
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
                    help="safety filter at every physics step (default: ecbf for rl "
                    "controllers, none for pid)")
@@ -234,8 +242,26 @@ def default_filter(controller: str) -> str | None:
 
 
 def _load_rl_controllers() -> None:
-    """RL controllers register lazily: importing torch costs a second."""
+    """RL controllers register lazily: importing torch costs a second. `rl` needs
+    --checkpoint; `rl-ecbf` and `rl-reward-shaping` default to the shipped policies."""
     try:
-        from safeacc.agents import hmpo  # noqa: F401  (registers rl controllers)
-    except ImportError:
-        pass
+        from safeacc.agents.hmpo import load_controller
+    except ImportError:  # torch missing: only the PID is available
+        return
+    import torch
+
+    from safeacc.pretrained import RL_CONTROLLERS, default_checkpoint
+
+    torch.set_num_threads(1)  # one observation per forward: extra threads only spin
+
+    def factory(name: str) -> Callable[[Any, argparse.Namespace], Controller]:
+        def make(env: Any, args: argparse.Namespace) -> Controller:
+            path = getattr(args, "checkpoint", None)
+            if not path and name == "rl":
+                raise ConfigError("--controller rl needs --checkpoint PATH (a train run's "
+                                  "policy.pt or checkpoint_*.pt)")
+            return load_controller(path or default_checkpoint(name))
+        return make
+
+    for name in ("rl", *RL_CONTROLLERS):
+        CONTROLLERS.setdefault(name, factory(name))

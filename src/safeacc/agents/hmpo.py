@@ -500,6 +500,13 @@ class HMPOController:
         return np.array([float(mean[0].clamp(-1.0, 1.0)), float(logits[0].argmax()) - 1.0],
                         dtype=np.float32)
 
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """`act` for a batch of observations (n, obs_dim) in one forward pass."""
+        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)))
+        return torch.stack([mean.clamp(-1.0, 1.0), logits.argmax(-1).float() - 1.0],
+                           dim=-1).numpy().astype(np.float32)
+
 
 def load_controller(path: str | Path) -> HMPOController:
     """Load a training checkpoint's online actor as a deterministic controller."""
@@ -514,23 +521,3 @@ def load_controller(path: str | Path) -> HMPOController:
         raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "
                               f"({type(exc).__name__})") from None
     return HMPOController(actor)
-
-
-def _register_with_evaluate() -> None:
-    """Make `safeacc evaluate --controller rl --checkpoint PATH` use `load_controller`."""
-    try:
-        from safeacc.evaluate import CONTROLLERS
-    except ImportError:  # evaluate not available: nothing to register with
-        return
-
-    def _rl(env: Any, args: Any) -> HMPOController:
-        path = getattr(args, "checkpoint", None)
-        if not path:
-            raise ConfigError("--controller rl needs --checkpoint PATH (a train run's policy.pt "
-                              "or checkpoint_*.pt)")
-        return load_controller(path)
-
-    CONTROLLERS.setdefault("rl", _rl)
-
-
-_register_with_evaluate()

@@ -1,0 +1,159 @@
+"""`safeacc reproduce`, the shipped policies and the evaluate defaults that use them."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safeacc.agents.hmpo import load_checkpoint, load_controller
+from safeacc.cli import main as cli
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.errors import CheckpointError, ConfigError
+from safeacc.evaluate import run_episode
+from safeacc.pretrained import (
+    RL_CONTROLLERS,
+    checkpoint_dir,
+    read_manifest,
+    sha256_of,
+    shipped_policies,
+)
+from safeacc.reproduce import (
+    MASSES_KG,
+    Reproduction,
+    Unit,
+    evaluate_unit,
+    pretrained_sources,
+    train_sources,
+)
+from safeacc.safety import SafetyFilter
+
+ROW_KEYS = {"table", "scenario", "controller", "mass_kg", "seed", "mpg", "mean_inrange_gap_m",
+            "violations", "collisions"}
+
+
+@pytest.fixture
+def short_lead(write_cycle) -> dict:
+    """Eval overrides: a 160 s lead trace starting 150 m ahead (the real cycles take ~1 min)."""
+    speeds = np.clip(np.concatenate([np.linspace(0, 18, 40), np.full(80, 18.0),
+                                     np.linspace(18, 0, 40)]), 0, None)
+    return {"cycle": str(write_cycle(list(speeds))), "initial_gap_m": 150.0}
+
+
+def test_shipped_policies_have_provenance_and_load_weights_only() -> None:
+    entries = read_manifest()
+    assert {e.controller for e in entries} == set(RL_CONTROLLERS)
+    for e in entries:
+        e.verify()  # file present, sha256 as recorded
+        data = load_checkpoint(e.path)  # torch.load(weights_only=True) inside
+        assert data["run"]["safety"] == RL_CONTROLLERS[e.controller]
+        assert data["run"]["seed"] == e.seed
+        for key in ("command", "git_commit_started", "git_commit_shipped", "date", "env_steps"):
+            assert e.info[key], key
+        assert e.progress is not None and e.progress.is_file()
+        assert e.path.stat().st_size < 2_000_000  # small policy files, not full checkpoints
+    # the ECBF policy's own training log: never a violation or a collision
+    for e in shipped_policies("rl-ecbf"):
+        assert e.info["training"]["violations"] == 0 and e.info["training"]["collisions"] == 0
+
+
+def test_tampered_shipped_policy_is_refused(tmp_path: Path) -> None:
+    folder = tmp_path / "ck"
+    shutil.copytree(checkpoint_dir(), folder)
+    entry = shipped_policies("rl-ecbf", folder)[0]
+    with open(entry.path, "ab") as fh:
+        fh.write(b"x")
+    with pytest.raises(CheckpointError, match="sha256"):
+        shipped_policies("rl-ecbf", folder)[0].verify()
+    (folder / "manifest.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="manifest"):
+        read_manifest(folder)
+    with pytest.raises(ConfigError, match="no shipped policies"):
+        shipped_policies("pid")
+
+
+def test_evaluate_rl_ecbf_defaults_to_the_shipped_policy(tmp_path: Path, short_lead) -> None:
+    out = tmp_path / "e.json"
+    args = ["evaluate", "--cycle", short_lead["cycle"], "--initial-gap", "150", "--json"]
+    assert cli([*args[:-1], "--controller", "rl-ecbf", "--json", str(out)]) == 0
+    row = json.loads(out.read_text())
+    assert row["filter"] == "ecbf" and row["violations"] == 0 and row["collisions"] == 0
+    assert cli([*args[:-1], "--controller", "rl-reward-shaping", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["filter"] == "none"
+    assert cli(["evaluate", "--controller", "rl", "--scenario", "urban-eval"]) == 2  # needs a path
+
+
+def test_batched_units_equal_scalar_episodes(short_lead) -> None:
+    """A reproduce unit (all masses in one filtered vector env, one batched forward) gives
+    the metrics of separate `evaluate`-style episodes."""
+    ckpt = shipped_policies("rl-ecbf")[0].path
+    masses = (6000.0, 9000.0)
+    summaries, traces = evaluate_unit(Unit("rl-ecbf", 1, "highway-eval", masses, ckpt),
+                                      short_lead)
+    for mass, s, tr in zip(masses, summaries, traces, strict=True):
+        env = SafetyFilter(TruckACCEnv("highway-eval", mass_kg=mass, **short_lead))
+        ref, ref_trace = run_episode(env, load_controller(ckpt), seed=0)
+        assert s["mpg"] == pytest.approx(ref["mpg"], rel=1e-6)
+        assert s["interventions"] == ref["interventions"]
+        assert s["violations"] == ref["violations"] == 0
+        np.testing.assert_allclose(tr["gap"], ref_trace["gap"], rtol=1e-6)
+
+
+def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short_lead) -> None:
+    out = tmp_path / "rep"
+    sources = pretrained_sources(None)
+    rows = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False).run()
+    assert all(ROW_KEYS <= set(r) for r in rows)
+    t2 = [r for r in rows if r["table"] == "2"]
+    t3 = [r for r in rows if r["table"] == "3"]
+    assert {(r["controller"], r["scenario"]) for r in t2} == {
+        (c, s) for c in ("pid", *RL_CONTROLLERS) for s in ("highway-eval", "urban-eval")}
+    assert {r["mass_kg"] for r in t2} == {9000.0}
+    assert {r["mass_kg"] for r in t3} == set(MASSES_KG)
+    assert all(r["violations"] == 0 and r["collisions"] == 0
+               for r in rows if r["controller"] == "rl-ecbf")
+    for name in ("results.json", "training.json", "README.md", "training_mpg.png",
+                 "training_violations.png", "fig3_highway_seed1.png"):
+        assert (out / name).is_file(), name
+    readme = (out / "README.md").read_text()
+    assert "Table 2" in readme and "Table 3" in readme and "(9.3)" in readme
+    assert "Custom evaluation overrides" in readme  # not the paper's scenarios: said so
+    first = json.loads((out / "results.json").read_text())
+
+    again = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False)
+    again.run()
+    assert again.stats == {"evaluated": 0, "reused": 6}
+    assert json.loads((out / "results.json").read_text()) == first  # same numbers exactly
+
+    (out / "cache" / "pid_urban-eval.json").write_text("{half a fil")  # killed mid-write
+    third = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False, jobs=2)
+    third.run()
+    assert third.stats == {"evaluated": 1, "reused": 5}
+    assert json.loads((out / "results.json").read_text()) == first
+
+
+def test_reproduce_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
+    assert cli(["reproduce", "--pretrained", "--seeds", "99", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--seeds 99" in err and len(err.splitlines()) == 1
+    (tmp_path / "file").write_text("")
+    assert cli(["reproduce", "--pretrained", "--out", str(tmp_path / "file")]) == 2
+
+
+@pytest.mark.slow
+def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path: Path) -> None:
+    out = tmp_path / "rep"
+    (out / "runs" / "rl-ecbf_seed0").mkdir(parents=True)  # killed before its first checkpoint
+    (out / "runs" / "rl-ecbf_seed0" / "config.json").write_text("{}")
+    sources = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
+    assert [(s.controller, s.seed) for s in sources] == [("rl-ecbf", 0),
+                                                         ("rl-reward-shaping", 0)]
+    for s in sources:
+        assert s.checkpoint.is_file() and (s.checkpoint.parent / "done.json").is_file()
+        assert load_checkpoint(s.checkpoint)["run"]["safety"] == RL_CONTROLLERS[s.controller]
+    stamp = {s.controller: sha256_of(s.checkpoint) for s in sources}
+    again = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
+    assert {s.controller: sha256_of(s.checkpoint) for s in again} == stamp  # not retrained
