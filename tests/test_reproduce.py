@@ -157,3 +157,8 @@ def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path
     stamp = {s.controller: sha256_of(s.checkpoint) for s in sources}
     again = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
     assert {s.controller: sha256_of(s.checkpoint) for s in again} == stamp  # not retrained
+    longer = train_sources(out, "quick", seeds=1, steps=200, show_progress=False)
+    for s in longer:  # asked for more steps: the finished runs resume and go on
+        assert load_checkpoint(s.checkpoint)["trainer"]["env_steps"] >= 200
+    with pytest.raises(ConfigError, match="profile"):
+        train_sources(out, "paper", seeds=1, steps=300, show_progress=False)

@@ -554,21 +554,28 @@ def pretrained_sources(seeds: int | None) -> list[PolicySource]:
 def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
                   show_progress: bool) -> list[PolicySource]:
     """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>."""
-    from safeacc.train import Trainer, build_run, list_checkpoints
+    from safeacc.train import PROFILES, Trainer, build_run, list_checkpoints
 
+    target = steps or int(PROFILES[profile]["steps"])
     sources = []
     for controller, safety in RL_CONTROLLERS.items():
         for seed in range(seeds):
             run = out / "runs" / f"{controller}_seed{seed}"
             done = run / "done.json"
-            if not done.is_file():
+            finished = 0
+            if done.is_file():
+                try:
+                    finished = int(json.loads(done.read_text())["env_steps"])
+                except (ValueError, KeyError, TypeError):
+                    finished = 0
+            if finished < target:
                 resume = bool(list_checkpoints(run)) if run.exists() else False
                 if run.exists() and not resume:  # started, killed before its first checkpoint
                     shutil.rmtree(run)
                 args = argparse.Namespace(out=str(run), resume=resume, safety=safety,
-                                          profile=None if resume else profile, seed=seed,
-                                          scenario=None, steps=steps, checkpoint_every=None,
-                                          set=[], agent="hmpo")
+                                          profile=profile, seed=seed, scenario=None,
+                                          steps=target, checkpoint_every=None, set=[],
+                                          agent="hmpo")
                 settings, config = build_run(args)
                 if show_progress:
                     print(f"training {controller} seed {seed} ({profile}, "
