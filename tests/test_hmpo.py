@@ -284,6 +284,26 @@ def test_act_log_prob_matches_torch_distributions() -> None:
     assert np.all(np.abs(act[:, 0]) <= 1) and set(act[:, 1]) <= {-1.0, 0.0, 1.0}
 
 
+def test_gear_probability_floor_holds_and_zero_is_the_plain_softmax() -> None:
+    torch.manual_seed(0)
+    plain = Actor(8, (16, 16))
+    floored = Actor(8, (16, 16), min_gear_prob=0.01)
+    floored.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        for head in (plain.gear_head, floored.gear_head):  # a near-deterministic head
+            head.bias.copy_(torch.tensor([-30.0, 30.0, -30.0]))
+        obs = torch.randn(64, 8)
+        _, _, raw = plain(obs)
+        _, _, logp = floored(obs)
+    p = logp.exp()
+    assert torch.allclose(p.sum(-1), torch.ones(64), atol=1e-6)
+    assert p.min() >= 0.01 - 1e-7 and raw.softmax(-1).min() < 1e-20
+    assert torch.equal(logp.argmax(-1), raw.argmax(-1))  # the deterministic gear is unchanged
+    assert torch.allclose(torch.log_softmax(logp, -1), logp, atol=1e-6)  # already normalised
+    with pytest.raises(ConfigError, match="min_gear_prob"):
+        HMPOConfig(min_gear_prob=0.4)
+
+
 def test_update_is_finite_deterministic_and_moves_targets_periodically() -> None:
     cfg = _tiny_config()
     runs = []

@@ -45,6 +45,9 @@ class HMPOConfig:
     activation: str = "elu"
     init_std: float = 0.5  # initial torque std (normalised units)
     min_std: float = 1e-3
+    # floor on each gear change's probability (min_std's analogue; 0 = plain softmax). Without
+    # it the gear head collapses to "hold" early and never recovers (docs/agent.md)
+    min_gear_prob: float = 0.0
     # --- MPO (Table 1)
     gamma: float = 0.99
     num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
@@ -121,6 +124,8 @@ class HMPOConfig:
                      "critic_pretrain_updates"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
+             f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
         need(0.0 <= self.bc_gear_smoothing < 1.0,
              f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
         need(self.replay_action in ("applied", "proposed"),
@@ -221,7 +226,8 @@ class HMPOLearner:
         self.config, self.obs_dim = config, obs_dim
         c = config
         torch.manual_seed(seed)
-        self.actor = Actor(obs_dim, c.hidden_sizes, c.activation, c.init_std, c.min_std)
+        self.actor = Actor(obs_dim, c.hidden_sizes, c.activation, c.init_std, c.min_std,
+                           c.min_gear_prob)
         self.critic = Critic(obs_dim, c.hidden_sizes, c.activation)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
@@ -515,7 +521,7 @@ def load_controller(path: str | Path) -> HMPOController:
         config = HMPOConfig.from_dict(dict(data["config"]))
         learner = data["learner"]
         actor = Actor(int(learner["obs_dim"]), config.hidden_sizes, config.activation,
-                      config.init_std, config.min_std)
+                      config.init_std, config.min_std, config.min_gear_prob)
         actor.load_state_dict(learner["actor"])
     except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
         raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "

@@ -32,10 +32,15 @@ class LayerNormMLP(nn.Sequential):
 
 class Actor(nn.Module):
     """Shared torso; a Gaussian head for the normalised torque (tanh mean, softplus std) and a
-    softmax head over the three gear changes."""
+    softmax head over the three gear changes.
+
+    `min_gear_prob` is the categorical's analogue of `min_std`: every gear change keeps at
+    least this probability, pi = p_min + (1 - 3 p_min) softmax(raw), and the head returns
+    log pi as its logits (0 = the plain softmax, bit for bit)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
-                 init_std: float = 0.5, min_std: float = 1e-3) -> None:
+                 init_std: float = 0.5, min_std: float = 1e-3,
+                 min_gear_prob: float = 0.0) -> None:
         super().__init__()
         self.torso = LayerNormMLP(obs_dim, hidden, activation)
         self.mean_head = nn.Linear(hidden[-1], 1)
@@ -47,13 +52,18 @@ class Actor(nn.Module):
         # std = softplus(x) * init_std / softplus(0) + min_std, so std = init_std + min_std at 0
         self.std_scale = (init_std) / math.log(2.0)
         self.min_std = min_std
+        self.min_gear_prob = min_gear_prob
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """obs [..., D] -> torque mean [...], torque std [...], gear logits [..., 3]."""
         h = self.torso(obs)
         mean = torch.tanh(self.mean_head(h)).squeeze(-1)
         std = F.softplus(self.std_head(h)).squeeze(-1) * self.std_scale + self.min_std
-        return mean, std, self.gear_head(h)
+        logits = self.gear_head(h)
+        if self.min_gear_prob > 0.0:
+            p = self.min_gear_prob + (1.0 - NUM_GEARS * self.min_gear_prob) * logits.softmax(-1)
+            logits = p.log()
+        return mean, std, logits
 
 
 class Critic(nn.Module):
