@@ -265,8 +265,8 @@ def evaluate_unit(unit: Unit, overrides: dict[str, Any] | None = None
 
 
 REPORT_KEYS = ("mpg", "mean_inrange_gap_m", "violations", "collisions", "min_gap_m",
-               "interventions", "infeasible", "shifts", "episode_return", "fuel_kg",
-               "distance_m", "mean_speed_error_out_of_range_mps")
+               "interventions", "infeasible", "shifts", "gear_overrides", "episode_return",
+               "fuel_kg", "distance_m", "mean_speed_error_out_of_range_mps")
 
 
 def result_rows(unit: Unit, summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:

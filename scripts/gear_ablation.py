@@ -1,0 +1,90 @@
+"""How much of an HMPO policy's MPG gap to the PID is its gear choice?
+
+Drives the eval scenarios (9 t, ECBF filter) three ways: the policy as trained (its own gear
+head), the policy's torque with the PID's fuel-optimal gear logic instead of its gear head,
+and the PID. Also prints the gear head's probabilities at a steady 25 m/s cruise out of range
+(a collapsed head says "hold" with probability ~1 in every gear). Run:
+
+    python scripts/gear_ablation.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+import torch
+
+from safeacc.agents.hmpo import HMPOController, load_controller
+from safeacc.controllers.pid import PIDController
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.evaluate import run_episode
+from safeacc.pretrained import default_checkpoint
+from safeacc.safety import SafetyFilter
+
+
+class PolicyTorqueOptimalGear:
+    """The policy's torque; the gear the PID's logic picks for that torque (fuel-optimal valid
+    gear, one step per agent period, with its shift penalty and dwell)."""
+
+    def __init__(self, policy: HMPOController, env: Any) -> None:
+        self.policy, self.env = policy, env.unwrapped
+        self.pid = PIDController(self.env)
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        self.pid.reset(obs, info)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        a = self.policy.act(obs, info)
+        s = self.env.decode_observation(obs)
+        tm = self.env.truck
+        torque = float(self.env.action_to_torque(np.array([a[0]]))[0])
+        accel = float(tm.acceleration(s["v_host"], s["gear"], s["mass"], s["grade"], torque))
+        target, _ = self.pid.choose_gear(s["v_host"], s["gear"], s["mass"], s["grade"], accel)
+        step = int(np.sign(target - s["gear"]))
+        self.pid.since_shift = 0.0 if step else self.pid.since_shift + self.pid.dt
+        self.pid.last_shift = step or self.pid.last_shift
+        return np.array([a[0], float(step)], dtype=np.float32)
+
+
+def cruise_gear_probabilities(policy: HMPOController) -> dict[int, np.ndarray]:
+    """p(down, hold, up) of the gear head at 25 m/s, out of sensor range, 9 t, gears 7-10."""
+    env = TruckACCEnv("highway-eval")
+    out = {}
+    for gear in (7, 8, 9, 10):
+        env.reset(seed=0)
+        env.core.v[:] = 25.0
+        env.core.gear[:] = gear
+        obs = env.core.observe()
+        with torch.no_grad():
+            _, _, logits = policy.actor(torch.as_tensor(obs))
+        out[gear] = torch.softmax(logits, -1)[0].numpy()
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", nargs="?", default=None)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    path = args.checkpoint or default_checkpoint("rl-ecbf")
+    policy = load_controller(path)
+    print(f"{path}")
+    for gear, prob in cruise_gear_probabilities(policy).items():
+        print(f"  cruise 25 m/s in gear {gear:2d}: p(down, hold, up) = "
+              + ", ".join(f"{x:.3f}" for x in prob))
+    print(f"{'scenario':13s} {'controller':28s} {'MPG':>6s} {'Z_ir m':>7s} {'return':>7s} "
+          f"{'shifts':>6s} {'overrides':>9s}")
+    for sc in ("highway-eval", "urban-eval"):
+        for name in ("policy", "policy torque + PID gears", "PID"):
+            env = SafetyFilter(TruckACCEnv(sc))
+            ctrl: Any = {"policy": policy, "PID": PIDController(env.unwrapped)}.get(
+                name) or PolicyTorqueOptimalGear(policy, env)
+            s, _ = run_episode(env, ctrl, seed=0)
+            print(f"{sc:13s} {name:28s} {s['mpg']:6.2f} {s['mean_inrange_gap_m']:7.0f} "
+                  f"{s['episode_return']:7.0f} {s['shifts']:6d} {s['gear_overrides']:9d}")
+
+
+if __name__ == "__main__":
+    main()
