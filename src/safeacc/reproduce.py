@@ -524,7 +524,7 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
         "- Why the RL falls short here (measured on the shipped policy, docs/agent.md): its "
         "gear head collapsed to 'hold' early in training, so the truck shifts mostly when the "
         "gearbox must, at the engine's speed limits; the same torque policy with the PID's "
-        "fuel-optimal gear logic gets 16-20 % more MPG (`python scripts/gear_ablation.py "
+        "fuel-optimal gear logic gets about 20 % more MPG (`python scripts/gear_ablation.py "
         "CHECKPOINT` measures it for any policy). And the paper's reward (SPEC section 4) weighs "
         "speed tracking (0.675) and a short gap (0.325) far above fuel (0.175): the PID "
         "itself earns more reward and less MPG as its headway shortens "
