@@ -177,6 +177,17 @@ def _finite_float(text: str) -> float:
     return x
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (counts of steps, seeds, processes)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
 def add_env_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that builds an evaluation env."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), help="named scenario")

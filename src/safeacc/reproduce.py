@@ -27,7 +27,7 @@ import numpy as np
 
 from safeacc import __version__
 from safeacc.errors import ConfigError
-from safeacc.evaluate import TRACE_KEYS, plot_trace, run_batch
+from safeacc.evaluate import TRACE_KEYS, plot_trace, positive_int, run_batch
 from safeacc.io import atomic_savefig, atomic_write_text
 from safeacc.pretrained import RL_CONTROLLERS, sha256_of, shipped_policies
 
@@ -595,30 +595,20 @@ def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
 
 
 # ---------------------------------------------------------------------------- CLI
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="the paper's Tables 2 and 3 and Fig. 3, from "
                        "training runs or the shipped policies")
     p.add_argument("--profile", choices=("quick", "paper"), default="paper",
                    help="training profile (ignored with --pretrained; default paper)")
-    p.add_argument("--seeds", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
                    help="seeds per RL controller (default: 3 when training, all shipped "
                    "with --pretrained)")
-    p.add_argument("--steps", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--steps", type=positive_int, default=None, metavar="N",
                    help="env steps per training run (default: the profile's)")
     p.add_argument("--pretrained", action="store_true",
                    help="evaluate the shipped policies instead of training (about a minute)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="evaluation processes (default: the CPU count, at most 4)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=main)

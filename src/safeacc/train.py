@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from safeacc.errors import CheckpointError, ConfigError
+from safeacc.evaluate import positive_int
 from safeacc.io import atomic_write_text
 
 SAFETY_MODES = ("ecbf", "reward-shaping", "none")
@@ -544,16 +545,6 @@ class Trainer:
 
 
 # ---------------------------------------------------------------------------- CLI
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `train` sub-command."""
     p = subparsers.add_parser("train", help="train the hybrid MPO agent (ECBF filter, reward "
@@ -566,9 +557,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
                    help="quick: minutes, for smoke checks (default); paper: the paper's setting")
-    p.add_argument("--steps", type=_positive_int, default=None, help="total env steps")
+    p.add_argument("--steps", type=positive_int, default=None, help="total env steps")
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--checkpoint-every", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="env steps between checkpoints")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override an HMPO config field (repeatable), e.g. --set batch_size=32")
