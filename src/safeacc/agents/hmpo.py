@@ -500,15 +500,12 @@ class HMPOController:
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Stateless policy: nothing to reset."""
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)[None]))
-        return np.array([float(mean[0].clamp(-1.0, 1.0)), float(logits[0].argmax()) - 1.0],
-                        dtype=np.float32)
+        return self.act_batch(np.asarray(obs, np.float32)[None])[0]
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        """`act` for a batch of observations (n, obs_dim) in one forward pass."""
+        """Actions [n, 2] for observations [n, obs_dim] in one forward pass."""
         mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)))
         return torch.stack([mean.clamp(-1.0, 1.0), logits.argmax(-1).float() - 1.0],
                            dim=-1).numpy().astype(np.float32)
