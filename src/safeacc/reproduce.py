@@ -17,7 +17,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -147,9 +147,6 @@ class Reproduction:
     def run(self) -> list[dict[str, Any]]:
         """Evaluate every unit (`jobs` processes) and write results.json, training.json,
         README.md and the figures."""
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from multiprocessing import get_context
-
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
         units = self.units()
@@ -163,25 +160,10 @@ class Reproduction:
         with Progress("[bold]evaluate", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       "{task.description}", disable=not self.show_progress) as bar:
             task = bar.add_task("", total=len(units), completed=len(done))
-            if self.jobs > 1 and len(todo) > 1:
-                # spawn, not fork: a forked torch/OpenMP runtime can hang in the child
-                with ProcessPoolExecutor(min(self.jobs, len(todo)),
-                                         mp_context=get_context("spawn")) as pool:
-                    futures = {pool.submit(evaluate_unit, u, self.eval_overrides): u
-                               for u in todo}
-                    for fut in as_completed(futures):
-                        u = futures[fut]
-                        summaries, traces = fut.result()
-                        done[u.key] = summaries, self.store(u, summaries, traces)
-                        self.stats["evaluated"] += 1
-                        bar.update(task, advance=1, description=u.key)
-            else:
-                for u in todo:
-                    bar.update(task, description=u.key)
-                    summaries, traces = evaluate_unit(u, self.eval_overrides)
-                    done[u.key] = summaries, self.store(u, summaries, traces)
-                    self.stats["evaluated"] += 1
-                    bar.advance(task)
+            for u, (summaries, traces) in self._evaluate(todo):
+                done[u.key] = summaries, self.store(u, summaries, traces)
+                self.stats["evaluated"] += 1
+                bar.update(task, advance=1, description=u.key)
         rows = [r for u in units for r in result_rows(u, done[u.key][0])]
         traces = {u.key: done[u.key][1] for u in units}
         training = [training_summary(s) for s in self.sources]
@@ -194,6 +176,22 @@ class Reproduction:
         atomic_write_text(self.out / "README.md", report(rows, training, self.sources,
                                                          self.eval_overrides))
         return rows
+
+    def _evaluate(self, todo: list[Unit]) -> Iterator[tuple[Unit, Any]]:
+        """(unit, evaluate_unit result) as they finish, in `jobs` processes when it pays."""
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
+        if self.jobs < 2 or len(todo) < 2:
+            for u in todo:
+                yield u, evaluate_unit(u, self.eval_overrides)
+            return
+        # spawn, not fork: a forked torch/OpenMP runtime can hang in the child
+        with ProcessPoolExecutor(min(self.jobs, len(todo)),
+                                 mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(evaluate_unit, u, self.eval_overrides): u for u in todo}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
 
     # ------------------------------------------------------------------ figures
     def figures(self, traces: dict[str, dict[str, np.ndarray]]) -> None:
