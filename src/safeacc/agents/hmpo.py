@@ -45,8 +45,8 @@ class HMPOConfig:
     activation: str = "elu"
     init_std: float = 0.5  # initial torque std (normalised units)
     min_std: float = 1e-3
-    # floor on each gear change's probability (min_std's analogue; 0 = plain softmax). Without
-    # it the gear head collapses to "hold" early and never recovers (docs/agent.md)
+    # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
+    # shifts sampled after the gear head collapses to "hold" (docs/agent.md, session 3)
     min_gear_prob: float = 0.0
     # --- MPO (Table 1)
     gamma: float = 0.99
