@@ -4,8 +4,8 @@ evaluation scenarios (that would tune on the test set).
 Every kept checkpoint of RUN drives the run's own training scenarios (random initial gap,
 lead-speed noise, mass drawn and varied as in training) for fixed validation seeds that
 training does not use, deterministically (mean torque, likeliest gear), under the run's
-safety mode. The pick: the highest mean validation MPG among checkpoints without a
-collision. Run:
+safety mode. The pick: the fewest validation collisions, then the highest mean validation
+MPG. Run:
 
     python scripts/select_checkpoint.py RUN_DIR [--episodes 3] [--last 8]
 """
@@ -66,9 +66,10 @@ def main() -> None:
         r = validate(path, list(run["scenarios"]), run["safety"], args.episodes)
         print(f"{path.name:26s} {r['mpg']:6.2f} {r['return']:8.1f} {r['violations']:10d} "
               f"{r['collisions']:10d}", flush=True)
-        if r["collisions"] == 0 and (best is None or r["mpg"] > best[1]["mpg"]):
+        if best is None or (r["collisions"], -r["mpg"]) < (best[1]["collisions"],
+                                                            -best[1]["mpg"]):
             best = (path, r)
-    print(f"pick: {best[0].name}" if best else "pick: none (every checkpoint collided)")
+    print(f"pick: {best[0].name}")
 
 
 if __name__ == "__main__":
