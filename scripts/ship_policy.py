@@ -12,8 +12,6 @@ manifest.json and PROVENANCE.md. Run:
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import subprocess
 import sys
@@ -23,7 +21,7 @@ from pathlib import Path
 from safeacc.agents.hmpo import load_checkpoint, save_checkpoint
 from safeacc.io import atomic_write_text
 from safeacc.pretrained import MANIFEST_FORMAT, RL_CONTROLLERS, sha256_of
-from safeacc.train import list_checkpoints
+from safeacc.train import list_checkpoints, progress_csv, progress_until
 
 DEST = Path(__file__).resolve().parents[1] / "src" / "safeacc" / "data" / "checkpoints"
 
@@ -38,17 +36,10 @@ def git_commit() -> str:
 
 def truncated_log(progress: Path, max_step: int) -> tuple[str, dict[str, int]]:
     """The run's progress.csv up to `max_step`, and its violation/collision totals."""
-    with open(progress, newline="") as fh:
-        reader = csv.DictReader(fh)
-        fields = reader.fieldnames or []
-        rows = [r for r in reader if int(r["step"]) <= max_step]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
+    rows = progress_until(progress, max_step)
     totals = {k: sum(int(r[k]) for r in rows) for k in ("violations", "collisions",
                                                          "interventions")}
-    return buf.getvalue(), {"episodes": len(rows), **totals}
+    return progress_csv(rows), {"episodes": len(rows), **totals}
 
 
 def main() -> int:

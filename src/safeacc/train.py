@@ -158,11 +158,10 @@ class EnvSlot:
 
 
 # ---------------------------------------------------------------------------- output files
-def _truncate_progress(path: Path, max_step: int) -> int:
-    """Keep progress.csv rows with step <= max_step (drops what came after the checkpoint and
-    a half-written last line); returns the rows kept."""
+def progress_until(path: Path, max_step: int) -> list[dict[str, str]]:
+    """progress.csv rows with step <= max_step, without a half-written last line."""
     if not path.exists():
-        return 0
+        return []
     rows = []
     with open(path, newline="") as fh:
         for row in csv.DictReader(fh):
@@ -173,11 +172,25 @@ def _truncate_progress(path: Path, max_step: int) -> int:
                 ok = False
             if ok:
                 rows.append(row)
+    return rows
+
+
+def progress_csv(rows: list[dict[str, str]]) -> str:
+    """progress.csv text of `rows` (the columns of CSV_COLUMNS)."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
-    atomic_write_text(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def _truncate_progress(path: Path, max_step: int) -> int:
+    """Keep progress.csv rows with step <= max_step (drops what came after the checkpoint and
+    a half-written last line); returns the rows kept."""
+    if not path.exists():
+        return 0
+    rows = progress_until(path, max_step)
+    atomic_write_text(path, progress_csv(rows))
     return len(rows)
 
 
