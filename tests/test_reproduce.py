@@ -136,6 +136,32 @@ def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short
     assert json.loads((out / "results.json").read_text()) == first
 
 
+def test_package_digest_tracks_code_and_data(tmp_path: Path, monkeypatch) -> None:
+    """An edit to safeacc's code or data changes the cache fingerprint; checkpoints do not."""
+    import safeacc.reproduce as rep
+
+    pkg = tmp_path / "safeacc"
+    (pkg / "data" / "checkpoints").mkdir(parents=True)
+    (pkg / "truck.py").write_text("MASS = 1\n")
+    (pkg / "data" / "cycle.csv").write_text("time_s,speed_mps\n0,0\n")
+    (pkg / "data" / "checkpoints" / "manifest.json").write_text("{}")
+    monkeypatch.setattr(rep, "__file__", str(pkg / "reproduce.py"))
+
+    def digest() -> str:
+        rep.package_digest.cache_clear()
+        return rep.package_digest()
+
+    base = digest()
+    (pkg / "data" / "checkpoints" / "manifest.json").write_text('{"x": 1}')
+    assert digest() == base  # checkpoints are fingerprinted by their own sha256
+    (pkg / "truck.py").write_text("MASS = 2\n")
+    edited = digest()
+    assert edited != base
+    (pkg / "data" / "cycle.csv").write_text("time_s,speed_mps\n0,1\n")
+    assert digest() != edited
+    rep.package_digest.cache_clear()
+
+
 def test_reproduce_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
     assert cli(["reproduce", "--pretrained", "--seeds", "99", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
+import hashlib
 import json
 import math
 import os
@@ -58,6 +60,19 @@ PAPER_TABLE3 = {
                                 (8.6, 95.0), (8.32, 96.0)), strict=True)),
 }
 
+
+
+@functools.lru_cache(maxsize=1)
+def package_digest() -> str:
+    """sha256 over safeacc's code and data (cycles, trucks), so that editing the physics or
+    the filter invalidates the cache without anyone having to remember to delete it."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    files = sorted(p for p in root.rglob("*") if p.suffix in (".py", ".csv", ".json")
+                   and p.is_file() and "checkpoints" not in p.relative_to(root).parts)
+    for path in files:
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
 
 @dataclass(frozen=True)
 class PolicySource:
@@ -114,6 +129,7 @@ class Reproduction:
                 "seed": unit.seed, "scenario": unit.scenario, "masses": list(unit.masses),
                 "filter": EVAL_FILTER[unit.controller] or "none",
                 "checkpoint_sha256": sha256_of(unit.checkpoint) if unit.checkpoint else None,
+                "code_sha256": package_digest(),
                 "eval_overrides": {k: str(v) for k, v in self.eval_overrides.items()}}
 
     def cached(self, unit: Unit) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]] | None:
