@@ -304,6 +304,34 @@ def test_gear_probability_floor_holds_and_zero_is_the_plain_softmax() -> None:
         HMPOConfig(min_gear_prob=0.4)
 
 
+@pytest.mark.parametrize("prior", ["policy", "uniform"])
+def test_gear_prior_decides_whether_a_collapsed_gear_head_can_move(prior: str,
+                                                                    monkeypatch) -> None:
+    """With pi_old(g) as the E-step's gear prior a head that says "hold" with p ~ 1 gets
+    E-step weights that say "hold" too (absorbing); with the uniform prior the weights follow
+    Q, so the M-step is asked to move the head."""
+    cfg = _tiny_config(gear_prior=prior)
+    learner = HMPOLearner(8, cfg, seed=3)
+    replay = _filled_replay(learner, cfg)
+    with torch.no_grad():
+        for actor in (learner.actor, learner.target_actor):
+            actor.gear_head.weight.zero_()
+            actor.gear_head.bias.copy_(torch.tensor([-30.0, 30.0, -30.0]))
+    seen = []
+    m_step = L.m_step_losses
+    monkeypatch.setattr(L, "m_step_losses",
+                        lambda w, *a, **k: seen.append(w.sum(0).detach()) or m_step(w, *a, **k))
+    learner.update(replay.sample(cfg.batch_size))
+    hold = seen[0][1]  # E-step weight of "hold" per state
+    if prior == "policy":
+        assert float(hold.min()) > 1 - 1e-6
+    else:
+        assert float(hold.max()) < 0.9
+        assert torch.allclose(seen[0].sum(0), torch.ones_like(hold), atol=1e-5)
+    with pytest.raises(ConfigError, match="gear_prior"):
+        HMPOConfig(gear_prior="flat")
+
+
 def test_update_is_finite_deterministic_and_moves_targets_periodically() -> None:
     cfg = _tiny_config()
     runs = []

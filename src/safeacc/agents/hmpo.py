@@ -48,6 +48,10 @@ class HMPOConfig:
     # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
     # shifts sampled after the gear head collapses to "hold" (docs/agent.md, session 3)
     min_gear_prob: float = 0.0
+    # prior over the enumerated gears in the E-step: "policy" = pi_old(g) (MPO as written; a
+    # collapsed gear head then stays collapsed), "uniform" = 1/3 each, so the E-step's gear
+    # weights follow Q alone and the KL bound eps_gear sets how fast the head may follow
+    gear_prior: str = "policy"
     # --- MPO (Table 1)
     gamma: float = 0.99
     num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
@@ -126,6 +130,8 @@ class HMPOConfig:
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
              f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
+        need(self.gear_prior in ("policy", "uniform"),
+             f"gear_prior must be 'policy' or 'uniform', got '{self.gear_prior}'")
         need(0.0 <= self.bc_gear_smoothing < 1.0,
              f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
         need(self.replay_action in ("applied", "proposed"),
@@ -296,7 +302,9 @@ class HMPOLearner:
         # ---- E-step: weights over N torque samples x 3 gears, temperature dual
         eta = self.duals.value("temperature")
         q_flat = q_samples.reshape(N * NUM_GEARS, S)
-        log_prior = L.hybrid_log_prior(t_logp_gear, N)
+        gear_prior = (t_logp_gear if c.gear_prior == "policy"
+                      else torch.full_like(t_logp_gear, -math.log(NUM_GEARS)))
+        log_prior = L.hybrid_log_prior(gear_prior, N)
         weights = L.e_step_weights(q_flat, log_prior, eta)
         loss_eta = L.temperature_dual(q_flat, log_prior, eta, c.epsilon, mask)
 
