@@ -82,6 +82,14 @@ def test_episode_metrics_on_short_run(write_cycle):
     out = [abs(i["v_host"] - 15.0) for i in infos if not i["in_range"]]
     assert out and s["mean_speed_error_out_of_range_mps"] == pytest.approx(np.mean(out))
     assert s["interventions"] == 0 and s["infeasible"] == 0
+    # the split by sensor range (per agent step, by where the step ends) adds up
+    oor = [(i, r) for i, r in zip(infos, rewards, strict=True) if not i["in_range"]]
+    inr = [(i, r) for i, r in zip(infos, rewards, strict=True) if i["in_range"]]
+    assert s["out_of_range_agent_steps"] == len(oor) and oor and inr
+    for part, key in ((oor, "out_of_range"), (inr, "in_range")):
+        d, f = sum(i["distance_m"] for i, _ in part), sum(i["fuel_g"] for i, _ in part)
+        assert s[f"mpg_{key}"] == pytest.approx(mpg_by_hand(d, f), rel=1e-9)
+        assert s[f"reward_per_step_{key}"] == pytest.approx(np.mean([r for _, r in part]))
 
 
 def test_episode_metrics_collision_and_safety_counts(write_cycle):

@@ -32,6 +32,11 @@ class EpisodeMetrics:
     speed_error_sum: float = 0.0
     out_of_range_steps: int = 0
     reward_sum: float = 0.0
+    # the same split by sensor range (agent steps ending out of range vs in range), to show
+    # where a controller spends its fuel and earns its reward
+    out_of_range_fuel_g: float = 0.0
+    out_of_range_distance_m: float = 0.0
+    out_of_range_reward: float = 0.0
 
     def update(self, info: dict[str, Any], reward: float = 0.0) -> None:
         self.agent_steps += 1
@@ -49,6 +54,9 @@ class EpisodeMetrics:
         if not info["in_range"]:
             self.speed_error_sum += abs(info["v_host"] - info["v_set"])
             self.out_of_range_steps += 1
+            self.out_of_range_fuel_g += info["fuel_g"]
+            self.out_of_range_distance_m += info["distance_m"]
+            self.out_of_range_reward += float(reward)
         safety = info.get("safety")
         if safety:
             self.interventions += int(safety.get("interventions", 0))
@@ -56,7 +64,15 @@ class EpisodeMetrics:
 
     def summary(self) -> dict[str, float | int]:
         truck = self.truck or TruckModel()
-        mpg = float(truck.mpg(self.distance_m, self.fuel_g)) if self.fuel_g > 0 else float("nan")
+
+        def mpg_of(distance_m: float, fuel_g: float) -> float:
+            return float(truck.mpg(distance_m, fuel_g)) if fuel_g > 0 else float("nan")
+
+        def per_step(total: float, steps: int) -> float:
+            return total / steps if steps else float("nan")
+
+        mpg = mpg_of(self.distance_m, self.fuel_g)
+        in_steps = self.agent_steps - self.out_of_range_steps
         return {
             "mpg": mpg,
             "mean_inrange_gap_m": (self.inrange_gap_sum_m / self.inrange_steps
@@ -76,4 +92,12 @@ class EpisodeMetrics:
             "mean_speed_error_out_of_range_mps": (self.speed_error_sum / self.out_of_range_steps
                                                   if self.out_of_range_steps else float("nan")),
             "episode_return": self.reward_sum,
+            "out_of_range_agent_steps": self.out_of_range_steps,
+            "mpg_out_of_range": mpg_of(self.out_of_range_distance_m, self.out_of_range_fuel_g),
+            "mpg_in_range": mpg_of(self.distance_m - self.out_of_range_distance_m,
+                                   self.fuel_g - self.out_of_range_fuel_g),
+            "reward_per_step_out_of_range": per_step(self.out_of_range_reward,
+                                                     self.out_of_range_steps),
+            "reward_per_step_in_range": per_step(self.reward_sum - self.out_of_range_reward,
+                                                 in_steps),
         }

@@ -280,7 +280,9 @@ def evaluate_unit(unit: Unit, overrides: dict[str, Any] | None = None
 
 REPORT_KEYS = ("mpg", "mean_inrange_gap_m", "violations", "collisions", "min_gap_m",
                "interventions", "infeasible", "shifts", "gear_overrides", "episode_return",
-               "fuel_kg", "distance_m", "mean_speed_error_out_of_range_mps")
+               "fuel_kg", "distance_m", "mean_speed_error_out_of_range_mps", "agent_steps",
+               "out_of_range_agent_steps", "mpg_out_of_range", "mpg_in_range",
+               "reward_per_step_out_of_range", "reward_per_step_in_range")
 
 
 def result_rows(unit: Unit, summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -471,6 +473,26 @@ def report(rows: list[dict[str, Any]], training: list[dict[str, Any]],
         cells += [str(viol), str(coll)]
         lines.append("| " + " | ".join(cells) + " |")
 
+    lines += ["", "## Where the fuel goes: Table 2 split by sensor range", "",
+              "Out of range (gap > 350 m) every controller should cruise at v_set; in range it "
+              "follows. Reward per agent step is the paper's (the shaping penalties included "
+              "for reward shaping).", "",
+              "| controller | scenario | time out of range | MPG out of range | MPG in range | "
+              "reward/step out of range | reward/step in range |",
+              "|---|---|---|---|---|---|---|"]
+    for c in CONTROLLERS:
+        for sc in SCENARIOS:
+            sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
+            if not sel:
+                continue
+            frac = _stats(100 * r["out_of_range_agent_steps"] / max(r["agent_steps"], 1)
+                          for r in sel)
+            cells = [c, sc, _fmt(*frac, 0) + " %"] + [
+                _fmt(*_stats(r[k] for r in sel), d) for k, d in (
+                    ("mpg_out_of_range", 2), ("mpg_in_range", 2),
+                    ("reward_per_step_out_of_range", 3), ("reward_per_step_in_range", 3))]
+            lines.append("| " + " | ".join(cells) + " |")
+
     lines += ["", "## Table 3: highway-eval, mass sweep", "",
               "| controller | | " + " | ".join(f"{m / 1000:g} t" for m in MASSES_KG) + " |",
               "|---|---|" + "---|" * len(MASSES_KG)]
@@ -529,6 +551,17 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
             out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %"
                        f", a shortfall of {p_gain - g:.1f} points)." if g < p_gain else
                        f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %).")
+    for sc in SCENARIOS:  # out of range the reward and MPG agree: cruise at v_set, cheaply
+        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
+        rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
+        if pid and rl:
+            r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
+            m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
+            r_pid, m_pid = pid[0]["reward_per_step_out_of_range"], pid[0]["mpg_out_of_range"]
+            out.append(f"- Out of range on {sc}, RL+ECBF earns {r_rl:.3f} reward per step at "
+                       f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
+                       + (": there the policy is short of the reward's own optimum, not "
+                          "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
     sweep = [v for (c, _, _), v in g3.items() if c == "rl-ecbf"]
     if sweep:
         out.append(f"- Table 3: RL+ECBF vs PID over 5-10 t: {min(sweep):+.1f} % to "
