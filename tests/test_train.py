@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -148,7 +149,9 @@ def test_cli_kill_minus_9_and_resume(tmp_path: Path) -> None:
     proc.wait()
     killed_at = max(int(p.stem.split("_")[1]) for p in out.glob("checkpoint_*.pt"))
     assert 200 <= killed_at < 600
-    assert cli.main([*args, "--resume"]) == 0
+    # a runtime key (here log_every) may change on resume; what is learned may not
+    assert cli.main([*args, "--resume", "--set", "log_every=3"]) == 0
+    assert json.loads((out / "config.json").read_text())["agent"]["log_every"] == 3
     rows = _rows(out)
     steps = [int(r["step"]) for r in rows]
     episodes = [int(r["episode"]) for r in rows]
@@ -169,9 +172,11 @@ def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert cli.main([*base, "--steps", "30", *TINY_SET]) == 0
     assert cli.main([*base, "--steps", "30"]) == 2  # exists already, no --resume
     assert cli.main([*base, "--resume", "--safety", "none"]) == 2  # differs from the run
+    assert cli.main([*base, "--resume", "--set", "gamma=0.9"]) == 2  # changes what is learned
     err = capsys.readouterr().err
     lines = [x for x in err.splitlines() if x.startswith("safeacc: error:")]
-    assert len(lines) == 7
+    assert len(lines) == 8
+    assert any("can change only keep_checkpoints, log_every, torch_threads" in x for x in lines)
     assert any("already holds a training run" in x for x in lines)
     assert any("moon-train" in x for x in lines)
 

@@ -456,10 +456,10 @@ class Trainer:
         from safeacc.agents.hmpo import HMPOConfig
 
         try:  # through from_dict: a checkpoint from before a new (defaulted) field still matches
-            saved = HMPOConfig.from_dict(dict(data["config"])).to_dict()
+            saved = HMPOConfig.from_dict(dict(data["config"])).learning_dict()
         except ConfigError as exc:
             raise CheckpointError(f"{path}: {exc}") from None
-        if saved != self.config.to_dict():
+        if saved != self.config.learning_dict():
             raise CheckpointError(f"{path}: its HMPO config differs from this run's")
         self.learner.load_state_dict(data["learner"])
         self.replay.load_state_dict(data["replay"])
@@ -585,7 +585,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def build_run(args: argparse.Namespace) -> tuple[RunSettings, Any]:
     """RunSettings and HMPOConfig from CLI args (and, with --resume, the run's config.json)."""
-    from safeacc.agents.hmpo import HMPOConfig, parse_override
+    from safeacc.agents.hmpo import RUNTIME_KEYS, HMPOConfig, parse_override
     from safeacc.envs import get_scenario
 
     out = Path(args.out)
@@ -607,9 +607,11 @@ def build_run(args: argparse.Namespace) -> tuple[RunSettings, Any]:
                 raise ConfigError(f"--resume: --{key.rstrip('s')} {value} differs from the "
                                   f"run's {getattr(settings, key)}")
         if args.set:
-            overrides = dict(parse_override(t) for t in args.set)
-            if config.replace(**overrides).to_dict() != config.to_dict():
-                raise ConfigError("--resume: --set cannot change the config of an existing run")
+            changed = config.replace(**dict(parse_override(t) for t in args.set))
+            if changed.learning_dict() != config.learning_dict():
+                raise ConfigError("--resume: --set can change only "
+                                  f"{', '.join(sorted(RUNTIME_KEYS))} of an existing run")
+            config = changed
         if args.steps is not None:
             settings.steps = args.steps
         if args.checkpoint_every is not None:

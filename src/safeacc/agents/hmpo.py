@@ -153,8 +153,17 @@ class HMPOConfig:
             raise ConfigError(f"unknown HMPO config key(s): {', '.join(unknown)}")
         return cls(**d)
 
+    def learning_dict(self) -> dict[str, Any]:
+        """to_dict() without the RUNTIME_KEYS: what must match for a checkpoint to resume."""
+        return {k: v for k, v in self.to_dict().items() if k not in RUNTIME_KEYS}
+
     def replace(self, **changes: Any) -> HMPOConfig:
         return HMPOConfig.from_dict({**self.to_dict(), **changes})
+
+
+# config keys that change how a run executes, not what it learns: `--set` may change them
+# when resuming (e.g. fewer torch threads on a busier machine)
+RUNTIME_KEYS = frozenset({"torch_threads", "log_every", "keep_checkpoints"})
 
 
 def parse_override(text: str) -> tuple[str, Any]:
