@@ -44,7 +44,9 @@ class Scenario:
 
 
 TRAIN_MASS = (5000.0, 10000.0)
-TRAIN_GAP = (10.0, 1000.0)
+# up to the eval scenarios' 1500 m: with 10-1000 m a policy cruised out of range in low gears
+# at 4-6 MPG (the PID: 8-10); docs/agent.md, session 4
+TRAIN_GAP = (10.0, 1500.0)
 SCENARIOS: dict[str, Scenario] = {
     "urban-train": Scenario("ftp75", 15.0, TRAIN_MASS, TRAIN_GAP, 0.0, 0.5, 120.0),
     "highway-train": Scenario("hwfet+artemis_motorway_130", 25.0, TRAIN_MASS, TRAIN_GAP, 0.0,
