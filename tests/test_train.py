@@ -19,7 +19,7 @@ import torch
 
 from safeacc import cli
 from safeacc.agents.hmpo import HMPOConfig, load_checkpoint, load_controller
-from safeacc.errors import CheckpointError
+from safeacc.errors import CheckpointError, ConfigError
 from safeacc.train import CSV_COLUMNS, RunSettings, Trainer, make_env
 
 TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5, num_envs=2,
@@ -241,3 +241,31 @@ def test_resume_accepts_a_checkpoint_from_before_a_new_config_field(tmp_path: Pa
                     {k: v for k, v in data.items() if k not in ("format", "version")})
     with pytest.raises(CheckpointError, match="config differs"):
         _train(tmp_path, steps=400, resume=True)
+
+
+def test_fork_run_changes_what_is_learned_and_resumes(tmp_path: Path) -> None:
+    """scripts/fork_run.py: a new run from a checkpoint with a smaller actor lr continues with
+    it (optimiser included), keeps the log up to the checkpoint, refuses a non-empty target."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "fork_run", Path(__file__).resolve().parents[1] / "scripts" / "fork_run.py")
+    fork_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fork_run)
+
+    _train(tmp_path / "a", steps=300)
+    src = tmp_path / "a" / "checkpoint_000000200.pt"
+    new = fork_run.fork(src, tmp_path / "b", {"actor_lr": 1e-5})
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["agent"]["actor_lr"] == 1e-5
+    assert max(int(r["step"]) for r in _rows(tmp_path / "b")) <= 200
+    data = load_checkpoint(new)
+    assert data["learner"]["actor_opt"]["param_groups"][0]["lr"] == 1e-5
+    settings = RunSettings(safety="ecbf", scenarios=("urban-train", "highway-train"),
+                           profile="test", steps=300, checkpoint_every=100)
+    trainer = Trainer(tmp_path / "b", settings, HMPOConfig(**{**TINY, "actor_lr": 1e-5}),
+                      env_factory=CLOSE, resume=True, show_progress=False)
+    assert trainer.env_steps == 200
+    assert trainer.learner.actor_opt.param_groups[0]["lr"] == 1e-5
+    assert trainer.run()["env_steps"] == 300
+    with pytest.raises(ConfigError, match="not empty"):
+        fork_run.fork(src, tmp_path / "b", {})
