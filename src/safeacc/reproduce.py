@@ -568,15 +568,16 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
                    f"{max(sweep):+.1f} % MPG (paper +7.6 % to +11.6 %); RL >= PID at "
                    f"{sum(v >= 0 for v in sweep)} of {len(sweep)} masses.")
     out += [
-        "- Why the RL falls short here (measured on the shipped policy, docs/agent.md): its "
-        "gear head collapsed to 'hold' early in training, so the truck shifts mostly when the "
-        "gearbox must, at the engine's speed limits; the same torque policy with the PID's "
-        "fuel-optimal gear logic gets about 20 % more MPG (`python scripts/gear_ablation.py "
-        "CHECKPOINT` measures it for any policy). And the paper's reward (SPEC section 4) weighs "
-        "speed tracking (0.675) and a short gap (0.325) far above fuel (0.175): the PID "
-        "itself earns more reward and less MPG as its headway shortens "
-        "(`python scripts/reward_vs_headway.py`), and the fuel-optimal gears lower the "
-        "policy's return. Training on two CPU cores stopped near a million env steps.",
+        "- Why the RL falls short here (measured, docs/agent.md sessions 2-4): the paper's "
+        "reward (SPEC section 4) weighs speed tracking (0.675) and a short gap (0.325) far "
+        "above fuel (0.175). In range the policy follows much closer than the PID (Z_ir "
+        "above), which that reward pays for and which costs fuel: the PID itself earns more "
+        "reward and less MPG as its headway shortens (`python scripts/reward_vs_headway.py`). "
+        "The policy's gear head has collapsed to 'hold', so the gearbox shifts at the engine's "
+        "speed limits; `python scripts/gear_ablation.py CHECKPOINT` measures what the PID's "
+        "fuel-optimal gear logic would give its torque. And training here is short and "
+        "noisy: about a million env steps per hour-long run on two CPU cores, with eval MPG "
+        "moving by 1-2 MPG between checkpoints 50 k env steps apart.",
         "- The PID is ours (SPEC section 7, docs/pid.md), tuned to the paper's gaps; it "
         "chooses the fuel-optimal gear at every step, which makes it a strong baseline "
         "in town (7.49 MPG against the paper's 6.8).",
