@@ -435,3 +435,27 @@ def test_paper_reward_pays_for_closer_following_at_a_fuel_cost() -> None:
         out[t_h] = s
     assert out[1.5]["episode_return"] > out[3.7]["episode_return"] + 20
     assert out[1.5]["mpg"] < out[3.7]["mpg"] - 0.1
+
+
+def test_reward_variant_script_with_paper_weights_is_the_paper_reward() -> None:
+    """scripts/train_reward_variant.py changes only w_f and w_z of equations (17)/(18)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_reward_variant",
+        Path(__file__).resolve().parents[1] / "scripts" / "train_reward_variant.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    env = TruckACCEnv("highway-train", reward="shaping")
+    env.reset(seed=0)
+    core, rng, n = env.core, np.random.default_rng(0), 1
+    for _ in range(50):
+        args = (rng.uniform(0, 400, n), rng.random(n) < 0.5, rng.uniform(0, 20, n),
+                rng.uniform(0, 500, n), rng.integers(0, 2, n), rng.random(n) < 0.2,
+                rng.random(n) < 0.1)
+        paper = core.reward(*args)
+        np.testing.assert_allclose(mod.variant_reward(0.175, 0.325)(core, *args), paper)
+        less_gap = mod.variant_reward(0.175, 0.1)(core, *args)
+        expect = paper - np.where(args[1], 0.225 * 0.1 ** (args[0] / 350.0), 0.0)
+        np.testing.assert_allclose(less_gap, expect, rtol=1e-9, atol=1e-12)
