@@ -15,29 +15,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
 from safeacc.cli import main as safeacc_main
 from safeacc.envs import acc
 
 
-def variant_reward(w_f: float, w_z: float):
-    """ACCBatch.reward with w_f and w_z replaced (the paper's: 0.175 and 0.325)."""
-
-    def reward(self, z, in_range, fuel_rate, d_te, d_gear, violated, collision):
-        v_set, tm = self.scenario.v_set_mps, self.truck
-        common = (w_f * 0.1 ** (fuel_rate / tm.fuel_max_g_s)
-                  + 0.075 * 0.1 ** (d_te / tm.peak_engine_torque_nm)
-                  + 0.075 * 0.1 ** d_gear.astype(float))
-        over = np.maximum(self.v - v_set, 0.0)
-        r_in = w_z * 0.1 ** (z / self.z_sr) + 0.35 * 0.1 ** (over / v_set)
-        r_out = 0.675 * 0.1 ** (np.abs(self.v - v_set) / v_set)
-        r = common + np.where(in_range, r_in, r_out)
-        if self.reward_mode == "shaping":
-            r = r + np.where(collision, -10.0, np.where(violated, -1.0, 0.0))
-        return r
-
-    return reward
+def variant_weights(w_f: float, w_z: float) -> dict[str, float]:
+    """The paper's reward weights with w_f and w_z replaced (the paper's: 0.175 and 0.325)."""
+    return {**acc.PAPER_REWARD_WEIGHTS, "w_f": w_f, "w_z": w_z}
 
 
 def main() -> int:
@@ -47,7 +31,7 @@ def main() -> int:
     p.add_argument("--w-f", type=float, default=0.175, help="fuel weight (paper 0.175)")
     p.add_argument("--w-z", type=float, default=0.325, help="in-range gap weight (paper 0.325)")
     args = p.parse_args(argv[:split])
-    acc.ACCBatch.reward = variant_reward(args.w_f, args.w_z)
+    acc.ACCBatch.reward_weights = variant_weights(args.w_f, args.w_z)
     return safeacc_main(["train", *argv[split + 1:]])
 
 

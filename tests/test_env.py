@@ -450,12 +450,15 @@ def test_reward_variant_script_with_paper_weights_is_the_paper_reward() -> None:
     env = TruckACCEnv("highway-train", reward="shaping")
     env.reset(seed=0)
     core, rng, n = env.core, np.random.default_rng(0), 1
+    assert mod.variant_weights(0.175, 0.325) == dict(core.reward_weights)
     for _ in range(50):
         args = (rng.uniform(0, 400, n), rng.random(n) < 0.5, rng.uniform(0, 20, n),
                 rng.uniform(0, 500, n), rng.integers(0, 2, n), rng.random(n) < 0.2,
                 rng.random(n) < 0.1)
         paper = core.reward(*args)
-        np.testing.assert_allclose(mod.variant_reward(0.175, 0.325)(core, *args), paper)
-        less_gap = mod.variant_reward(0.175, 0.1)(core, *args)
+        core.reward_weights = mod.variant_weights(0.175, 0.1)
+        less_gap = core.reward(*args)
+        del core.reward_weights  # back to the class's paper weights
         expect = paper - np.where(args[1], 0.225 * 0.1 ** (args[0] / 350.0), 0.0)
         np.testing.assert_allclose(less_gap, expect, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(core.reward(*args), paper)

@@ -7,8 +7,9 @@ of them an optional `torque_filter` (the ECBF safety layer) may replace the prop
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -42,6 +43,11 @@ class Scenario:
     lead_noise_std_mps: float = 0.0
     mass_change_interval_s: float = 0.0
 
+
+# equations (17) out of range (w_v) and (18) in range (w_z, w_os), both with w_f, w_T, w_g,
+# as SPEC section 4 fixes them
+PAPER_REWARD_WEIGHTS: Mapping[str, float] = MappingProxyType(
+    {"w_v": 0.675, "w_f": 0.175, "w_T": 0.075, "w_g": 0.075, "w_z": 0.325, "w_os": 0.35})
 
 TRAIN_MASS = (5000.0, 10000.0)
 # up to the eval scenarios' 1500 m: with 10-1000 m a policy cruised out of range in low gears
@@ -85,6 +91,10 @@ class ACCBatch:
     observation and reward, used by the scalar env (n = 1) and the vector env alike.
 
     All state lives in arrays of shape (n,); rows are reset independently."""
+
+    # weights of equations (17)/(18); an experiment may swap in another mapping
+    # (scripts/train_reward_variant.py)
+    reward_weights: Mapping[str, float] = PAPER_REWARD_WEIGHTS
 
     def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper", z0_m: float = 5.0,
                  sensor_range_m: float = 350.0, dt_sim_s: float = 0.1,
@@ -292,13 +302,13 @@ class ACCBatch:
                collision: np.ndarray) -> np.ndarray:
         """Equations (17) out of range and (18) in range, weights as SPEC 4 fixes them."""
         v_set = self.scenario.v_set_mps
-        tm = self.truck
-        common = (0.175 * 0.1 ** (fuel_rate / tm.fuel_max_g_s)
-                  + 0.075 * 0.1 ** (d_te / tm.peak_engine_torque_nm)
-                  + 0.075 * 0.1 ** d_gear.astype(float))
+        tm, w = self.truck, self.reward_weights
+        common = (w["w_f"] * 0.1 ** (fuel_rate / tm.fuel_max_g_s)
+                  + w["w_T"] * 0.1 ** (d_te / tm.peak_engine_torque_nm)
+                  + w["w_g"] * 0.1 ** d_gear.astype(float))
         over = np.maximum(self.v - v_set, 0.0)
-        r_in = 0.325 * 0.1 ** (z / self.z_sr) + 0.35 * 0.1 ** (over / v_set)
-        r_out = 0.675 * 0.1 ** (np.abs(self.v - v_set) / v_set)
+        r_in = w["w_z"] * 0.1 ** (z / self.z_sr) + w["w_os"] * 0.1 ** (over / v_set)
+        r_out = w["w_v"] * 0.1 ** (np.abs(self.v - v_set) / v_set)
         r = common + np.where(in_range, r_in, r_out)
         if self.reward_mode == "shaping":
             r = r + np.where(collision, -10.0, np.where(violated, -1.0, 0.0))
