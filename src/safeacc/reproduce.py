@@ -61,7 +61,6 @@ PAPER_TABLE3 = {
 }
 
 
-
 @functools.lru_cache(maxsize=1)
 def package_digest() -> str:
     """sha256 over safeacc's code and data (cycles, trucks), so that editing the physics or
@@ -73,6 +72,7 @@ def package_digest() -> str:
     for path in files:
         h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
+
 
 @dataclass(frozen=True)
 class PolicySource:
