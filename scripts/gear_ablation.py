@@ -3,7 +3,9 @@
 Drives the eval scenarios (9 t, ECBF filter) three ways: the policy as trained (its own gear
 head), the policy's torque with the PID's fuel-optimal gear logic instead of its gear head,
 and the PID. Also prints the gear head's probabilities at a steady 25 m/s cruise out of range
-(a collapsed head says "hold" with probability ~1 in every gear). Run:
+(a collapsed head says "hold" with probability ~1 in every gear), and how the policy and the PID
+cruise when started at v_set, out of range, in each gear (what the critic can learn about a
+gear depends on how well the torque head regulates speed in it). Run:
 
     python scripts/gear_ablation.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
 """
@@ -63,6 +65,26 @@ def cruise_gear_probabilities(policy: HMPOController) -> dict[int, np.ndarray]:
     return out
 
 
+def cruise_from_gear(controller: Any, scenario: str, v0: float, gear: int,
+                     steps: int = 100, settle: int = 20) -> dict[str, float]:
+    """Start at speed v0 in `gear`, out of sensor range (9 t), and let `controller` drive
+    `steps` agent steps: settled speed, final gear, fuel rate and reward per step after
+    `settle` steps."""
+    env = TruckACCEnv(scenario, mass_kg=9000.0)
+    obs, info = env.reset(seed=0)
+    env.core.v[:] = v0
+    env.core.gear[:] = gear
+    obs = env.core.observe()[0]
+    controller.reset(obs, info)
+    rewards, fuel = [], []
+    for _ in range(steps):
+        obs, r, _, _, info = env.step(np.asarray(controller.act(obs, info), np.float32))
+        rewards.append(r)
+        fuel.append(float(info["fuel_rate_g_s"]))
+    return {"v": float(info["v_host"]), "gear": int(info["gear"]),
+            "fuel": float(np.mean(fuel[settle:])), "reward": float(np.mean(rewards[settle:]))}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", nargs="?", default=None)
@@ -74,6 +96,17 @@ def main() -> None:
     for gear, prob in cruise_gear_probabilities(policy).items():
         print(f"  cruise 25 m/s in gear {gear:2d}: p(down, hold, up) = "
               + ", ".join(f"{x:.3f}" for x in prob))
+    print("cruise started at v_set in gear g, out of range, 9 t (after 10 s: speed m/s, gear,"
+          " fuel g/s, reward per step):")
+    cruises = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
+    for sc, v0, gears in cruises:
+        for gear in gears:
+            cells = []
+            for name, ctrl in (("policy", policy), ("PID", PIDController(TruckACCEnv(sc)))):
+                c = cruise_from_gear(ctrl, sc, v0, gear)
+                cells.append(f"{name} {c['v']:5.2f} m/s g{c['gear']:<2d} {c['fuel']:5.2f} g/s "
+                             f"{c['reward']:.3f}")
+            print(f"  {sc:13s} v_set {v0:4.1f} gear {gear:2d}: " + " | ".join(cells))
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>6s} {'Z_ir m':>7s} {'return':>7s} "
           f"{'shifts':>6s} {'overrides':>9s}")
     for sc in ("highway-eval", "urban-eval"):
