@@ -168,6 +168,33 @@ def test_env_holding_25mps_burns_hand_fuel_rate(preset, write_cycle, gear):
     assert s["fuel_kg"] * 1000.0 == pytest.approx(hand["fuel"] * 10.0, rel=0.02)
     expected_mpg = (25.0 / 1609.344) / (hand["fuel"] / 1000.0 / 0.835 / 3.785411784)
     assert s["mpg"] == pytest.approx(expected_mpg, rel=0.02)
+    # steady cruise: the wheels deliver the resistance work and nothing is braked away
+    resist = float(env.truck.resistance(25.0, 9000.0))
+    assert s["traction_energy_mj"] * 1e6 == pytest.approx(resist * s["distance_m"], rel=1e-3)
+    assert s["braking_energy_mj"] == 0.0
+
+
+def test_braking_to_standstill_brakes_away_the_kinetic_energy(write_cycle):
+    """Full braking from 20 m/s: the braked wheel energy lies between the kinetic energy less
+    the most the resistances can take (at 20 m/s over the stopping distance) and the kinetic
+    energy with the rotating inertia of the starting gear."""
+    from safeacc.envs import TruckACCEnv
+    from safeacc.metrics import EpisodeMetrics
+
+    env = TruckACCEnv("highway-eval", cycle=str(write_cycle([30.0] * 60)),
+                      initial_gap_m=100000.0, v_set_mps=25.0)
+    env.reset(seed=0)
+    env.v, env.gear = 20.0, 8
+    metrics = EpisodeMetrics(truck=env.truck)
+    while env.v > 0.0:
+        _, reward, *_, info = env.step(np.array([-1.0, 0.0], dtype=np.float32))
+        metrics.update(info, reward)
+    s = metrics.summary()
+    tm = env.truck
+    ke, ke_eq = 0.5 * 9000.0 * 20.0**2, 0.5 * float(tm.equivalent_mass(20.0, 8, 9000.0)) * 400.0
+    lower = ke - float(tm.resistance(20.0, 9000.0)) * s["distance_m"]
+    assert lower < s["braking_energy_mj"] * 1e6 < ke_eq
+    assert s["traction_energy_mj"] == 0.0
 
 
 def test_idle_fuel_at_standstill(preset, truck):

@@ -37,12 +37,18 @@ class EpisodeMetrics:
     out_of_range_fuel_g: float = 0.0
     out_of_range_distance_m: float = 0.0
     out_of_range_reward: float = 0.0
+    # wheel work: what the powertrain put in (traction) and what engine braking and the
+    # service brakes took out, so stop-and-go driving shows as energy cycled, not just fuel
+    traction_energy_j: float = 0.0
+    braking_energy_j: float = 0.0
 
     def update(self, info: dict[str, Any], reward: float = 0.0) -> None:
         self.agent_steps += 1
         self.reward_sum += float(reward)
         self.distance_m += info["distance_m"]
         self.fuel_g += info["fuel_g"]
+        self.traction_energy_j += info["traction_energy_j"]
+        self.braking_energy_j += info["braking_energy_j"]
         self.sim_steps += info["sim_steps"]
         self.violations += info["violations"]
         self.collisions += int(info["collision"])
@@ -84,6 +90,8 @@ class EpisodeMetrics:
             "infeasible": self.infeasible,
             "distance_m": self.distance_m,
             "fuel_kg": self.fuel_g / 1000.0,
+            "traction_energy_mj": self.traction_energy_j / 1e6,
+            "braking_energy_mj": self.braking_energy_j / 1e6,
             "shifts": self.shifts,
             "gear_overrides": self.gear_overrides,
             "steps": self.sim_steps,

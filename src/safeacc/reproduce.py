@@ -282,7 +282,8 @@ REPORT_KEYS = ("mpg", "mean_inrange_gap_m", "violations", "collisions", "min_gap
                "interventions", "infeasible", "shifts", "gear_overrides", "episode_return",
                "fuel_kg", "distance_m", "mean_speed_error_out_of_range_mps", "agent_steps",
                "out_of_range_agent_steps", "mpg_out_of_range", "mpg_in_range",
-               "reward_per_step_out_of_range", "reward_per_step_in_range")
+               "reward_per_step_out_of_range", "reward_per_step_in_range",
+               "traction_energy_mj", "braking_energy_mj")
 
 
 def result_rows(unit: Unit, summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -476,10 +477,11 @@ def report(rows: list[dict[str, Any]], training: list[dict[str, Any]],
     lines += ["", "## Where the fuel goes: Table 2 split by sensor range", "",
               "Out of range (gap > 350 m) every controller should cruise at v_set; in range it "
               "follows. Reward per agent step is the paper's (the shaping penalties included "
-              "for reward shaping).", "",
+              "for reward shaping). Wheel energy (whole episode): what the powertrain put in "
+              "and what the brakes (engine and service) took out again.", "",
               "| controller | scenario | time out of range | MPG out of range | MPG in range | "
-              "reward/step out of range | reward/step in range |",
-              "|---|---|---|---|---|---|---|"]
+              "reward/step out of range | reward/step in range | wheel energy in / braked MJ |",
+              "|---|---|---|---|---|---|---|---|"]
     for c in CONTROLLERS:
         for sc in SCENARIOS:
             sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
@@ -491,6 +493,8 @@ def report(rows: list[dict[str, Any]], training: list[dict[str, Any]],
                 _fmt(*_stats(r[k] for r in sel), d) for k, d in (
                     ("mpg_out_of_range", 2), ("mpg_in_range", 2),
                     ("reward_per_step_out_of_range", 3), ("reward_per_step_in_range", 3))]
+            cells.append(" / ".join(_fmt(*_stats(r[k] for r in sel), 1)
+                                    for k in ("traction_energy_mj", "braking_energy_mj")))
             lines.append("| " + " | ".join(cells) + " |")
 
     lines += ["", "## Table 3: highway-eval, mass sweep", "",
@@ -562,6 +566,17 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
                        f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
                        + (": there the policy is short of the reward's own optimum, not "
                           "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
+    for sc in SCENARIOS:  # energy cycled: speed put in and braked away again
+        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
+        rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
+        if pid and rl:
+            e_in, e_out = (_stats(r[k] for r in rl)[0]
+                           for k in ("traction_energy_mj", "braking_energy_mj"))
+            out.append(f"- Wheel energy on {sc}: RL+ECBF puts {e_in:.1f} MJ in and brakes "
+                       f"{e_out:.1f} MJ away, the PID {pid[0]['traction_energy_mj']:.1f} / "
+                       f"{pid[0]['braking_energy_mj']:.1f} MJ"
+                       + ("; every MJ braked away had to be bought with fuel first."
+                          if e_out > pid[0]["braking_energy_mj"] else "."))
     sweep = [v for (c, _, _), v in g3.items() if c == "rl-ecbf"]
     if sweep:
         out.append(f"- Table 3: RL+ECBF vs PID over 5-10 t: {min(sweep):+.1f} % to "

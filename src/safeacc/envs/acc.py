@@ -220,7 +220,7 @@ class ACCBatch:
             np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0)))
         self.gear = gear
 
-        fuel_g, dist, torque_sum, te_sum = (np.zeros(n) for _ in range(4))
+        fuel_g, dist, torque_sum, te_sum, e_trac, e_brake = (np.zeros(n) for _ in range(6))
         violations, inrange_steps, n_done = (np.zeros(n, dtype=np.int64) for _ in range(3))
         inrange_sum = np.zeros(n)
         min_gap = np.full(n, np.inf)
@@ -247,6 +247,9 @@ class ACCBatch:
             fuel_g += np.where(alive, op.fuel_rate_g_s * self.dt, 0.0)
             dist += dx
             torque_sum += np.where(alive, op.traction_torque_nm, 0.0)
+            work = op.traction_torque_nm / tm.r_w * dx  # wheel work over the sub-step [J]
+            e_trac += np.maximum(work, 0.0)
+            e_brake += np.maximum(-work, 0.0)
             te_sum += np.where(alive, op.engine_torque_nm, 0.0)
             z = self.gap()
             min_gap = np.where(alive, np.minimum(min_gap, z), min_gap)
@@ -288,6 +291,7 @@ class ACCBatch:
             "gear": self.gear.copy(), "gear_overridden": overridden, "shifted": self.gear != gear0,
             "in_range": in_range, "mass_kg": self.mass.copy(), "grade": grade,
             "v_set": np.full(n, sc.v_set_mps), "fuel_g": fuel_g, "distance_m": dist,
+            "traction_energy_j": e_trac, "braking_energy_j": e_brake,
             "sim_steps": n_done, "violations": violations, "collision": collision,
             "min_gap_m": min_gap, "inrange_gap_sum_m": inrange_sum,
             "inrange_steps": inrange_steps,
