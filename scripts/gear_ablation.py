@@ -5,7 +5,8 @@ head), the policy's torque with the PID's fuel-optimal gear logic instead of its
 and the PID. Also prints the gear head's probabilities at a steady 25 m/s cruise out of range
 (a collapsed head says "hold" with probability ~1 in every gear), and how the policy and the PID
 cruise when started at v_set, out of range, in each gear (what the critic can learn about a
-gear depends on how well the torque head regulates speed in it). Run:
+gear depends on how well the torque head regulates speed in it), and, as a probe, the policy
+told it is always in its best-regulated cruise gear while the PID's logic picks the gears. Run:
 
     python scripts/gear_ablation.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
 """
@@ -48,6 +49,22 @@ class PolicyTorqueOptimalGear:
         self.pid.since_shift = 0.0 if step else self.pid.since_shift + self.pid.dt
         self.pid.last_shift = step or self.pid.last_shift
         return np.array([a[0], float(step)], dtype=np.float32)
+
+
+class GearInputFixed:
+    """The policy, told it is always in `gear` (its best-regulated cruise gear): a probe of
+    how much its torque head's dependence on the gear input costs, not a controller to use."""
+
+    def __init__(self, policy: HMPOController, gear: int) -> None:
+        self.policy, self.gear_obs = policy, (gear - 5.5) / 4.5  # the env's gear scaling
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        """Stateless."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        o = np.array(obs, dtype=np.float32)
+        o[3] = self.gear_obs
+        return self.policy.act(o, info)
 
 
 def cruise_gear_probabilities(policy: HMPOController) -> dict[int, np.ndarray]:
@@ -99,23 +116,31 @@ def main() -> None:
     print("cruise started at v_set in gear g, out of range, 9 t (after 10 s: speed m/s, gear,"
           " fuel g/s, reward per step):")
     cruises = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
+    best_gear = {}
     for sc, v0, gears in cruises:
+        best = -np.inf
         for gear in gears:
             cells = []
             for name, ctrl in (("policy", policy), ("PID", PIDController(TruckACCEnv(sc)))):
                 c = cruise_from_gear(ctrl, sc, v0, gear)
                 cells.append(f"{name} {c['v']:5.2f} m/s g{c['gear']:<2d} {c['fuel']:5.2f} g/s "
                              f"{c['reward']:.3f}")
+                if name == "policy" and c["reward"] > best:
+                    best, best_gear[sc] = c["reward"], gear
             print(f"  {sc:13s} v_set {v0:4.1f} gear {gear:2d}: " + " | ".join(cells))
-    print(f"{'scenario':13s} {'controller':28s} {'MPG':>6s} {'Z_ir m':>7s} {'return':>7s} "
+    print(f"{'scenario':13s} {'controller':40s} {'MPG':>6s} {'Z_ir m':>7s} {'return':>7s} "
           f"{'shifts':>6s} {'overrides':>9s}")
     for sc in ("highway-eval", "urban-eval"):
-        for name in ("policy", "policy torque + PID gears", "PID"):
+        fixed = f"policy told gear {best_gear[sc]} + PID gears"
+        for name in ("policy", "policy torque + PID gears", fixed, "PID"):
             env = SafetyFilter(TruckACCEnv(sc))
-            ctrl: Any = {"policy": policy, "PID": PIDController(env.unwrapped)}.get(
-                name) or PolicyTorqueOptimalGear(policy, env)
+            ctrl: Any = {
+                "policy": policy, "PID": PIDController(env.unwrapped),
+                "policy torque + PID gears": PolicyTorqueOptimalGear(policy, env),
+                fixed: PolicyTorqueOptimalGear(GearInputFixed(policy, best_gear[sc]), env),
+            }[name]
             s, _ = run_episode(env, ctrl, seed=0)
-            print(f"{sc:13s} {name:28s} {s['mpg']:6.2f} {s['mean_inrange_gap_m']:7.0f} "
+            print(f"{sc:13s} {name:40s} {s['mpg']:6.2f} {s['mean_inrange_gap_m']:7.0f} "
                   f"{s['episode_return']:7.0f} {s['shifts']:6d} {s['gear_overrides']:9d}")
 
 
