@@ -462,3 +462,44 @@ def test_reward_variant_script_with_paper_weights_is_the_paper_reward() -> None:
         expect = paper - np.where(args[1], 0.225 * 0.1 ** (args[0] / 350.0), 0.0)
         np.testing.assert_allclose(less_gap, expect, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(core.reward(*args), paper)
+
+
+@pytest.mark.parametrize("scenario", ["urban-train", "highway-train"])
+def test_moving_starts_are_drawn_valid_and_safe_for_the_filter(scenario):
+    """`initial_speed_mps`: a speed within the range and the closing-time cap, a valid gear,
+    and a start the paper's ECBF can hold: full throttle through the filter for 30 s from 40
+    random starts gives no infeasible step and no violation."""
+    from safeacc.envs.acc import INITIAL_CLOSING_TIME_S
+    from safeacc.safety import SafetyFilter
+
+    v_set = SCENARIOS[scenario].v_set_mps
+    env = SafetyFilter(TruckACCEnv(scenario, initial_speed_mps=(0.0, v_set)))
+    core = env.unwrapped.core
+    speeds, gears = [], set()
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        v, gear = info["v_host"], info["gear"]
+        assert 0.0 <= v <= min(v_set, (info["gap"] - 5.0) / INITIAL_CLOSING_TIME_S) + 1e-9
+        lo, hi = core.truck.valid_gear_range(np.array([v]))
+        assert lo[0] <= gear <= hi[0]
+        speeds.append(v)
+        gears.add(gear)
+        for _ in range(60):
+            _, _, term, trunc, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
+            assert info["safety"]["infeasible"] == 0 and info["violations"] == 0
+            if term or trunc:
+                break
+    assert max(speeds) > 0.5 * v_set and len(gears) >= 4  # the draws do spread
+
+
+def test_standstill_scenarios_draw_nothing_for_the_initial_speed():
+    """The paper's scenarios start at standstill in gear 1; gap and mass are drawn before the
+    speed, so a seed gives the same ones with or without moving starts."""
+    a = TruckACCEnv("urban-train")
+    b = TruckACCEnv("urban-train", initial_speed_mps=(0.0, 15.0))
+    _, ia = a.reset(seed=3)
+    _, ib = b.reset(seed=3)
+    assert (ia["v_host"], ia["gear"]) == (0.0, 1)
+    assert ia["gap"] == ib["gap"] and ia["mass_kg"] == ib["mass_kg"]
+    with pytest.raises(ConfigError, match="initial_speed_mps"):
+        TruckACCEnv("urban-train", initial_speed_mps=-1.0)

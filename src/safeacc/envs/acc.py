@@ -33,7 +33,11 @@ OBS_KEYS = ("v_host", "v_rel", "gap", "gear", "mass", "grade", "v_set", "in_rang
 @dataclass(frozen=True)
 class Scenario:
     """A lead cycle and the episode's conditions; a tuple (lo, hi) is drawn uniformly per
-    episode. `mass_change_interval_s` > 0 varies the mass within episodes (paper section IV)."""
+    episode. `mass_change_interval_s` > 0 varies the mass within episodes (paper section IV).
+
+    `initial_speed_mps` > 0 starts the host moving (the paper's scenarios start at standstill),
+    in a gear drawn uniformly among the valid ones, at no more than the speed that would close
+    the initial gap to z0 in `INITIAL_CLOSING_TIME_S` against a standing lead."""
 
     cycle: str
     v_set_mps: float
@@ -42,6 +46,7 @@ class Scenario:
     grade: Grade = 0.0
     lead_noise_std_mps: float = 0.0
     mass_change_interval_s: float = 0.0
+    initial_speed_mps: Range = 0.0
 
 
 # equations (17) out of range (w_v) and (18) in range (w_z, w_os), both with w_f, w_T, w_g,
@@ -49,6 +54,9 @@ class Scenario:
 PAPER_REWARD_WEIGHTS: Mapping[str, float] = MappingProxyType(
     {"w_v": 0.675, "w_f": 0.175, "w_T": 0.075, "w_g": 0.075, "w_z": 0.325, "w_os": 0.35})
 
+# a moving start closes the gap to z0 in no less than this at its initial speed; the paper's
+# ECBF gains have k2 / k1 = 25 s, so its condition then holds at the start against a standing lead
+INITIAL_CLOSING_TIME_S = 25.0
 TRAIN_MASS = (5000.0, 10000.0)
 # up to the eval scenarios' 1500 m: with 10-1000 m a policy cruised out of range in low gears
 # at 4-6 MPG (the PID: 8-10); docs/agent.md, session 4
@@ -103,6 +111,12 @@ class ACCBatch:
         _check_range(sc.mass_kg, "mass_kg", 0.0)
         _check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
         _check_range(sc.v_set_mps, "v_set_mps", 0.0)
+        speeds = sc.initial_speed_mps if isinstance(sc.initial_speed_mps, tuple) else (
+            sc.initial_speed_mps,)
+        if sc.initial_speed_mps != 0.0:
+            _check_range(sc.initial_speed_mps, "initial_speed_mps", -np.inf)
+            if min(speeds) < 0.0:
+                raise ConfigError(f"initial_speed_mps must be >= 0, got {sc.initial_speed_mps}")
         if reward not in ("paper", "shaping"):
             raise ConfigError(f"reward must be 'paper' or 'shaping', got '{reward}'")
         n_sub = agent_period_s / dt_sim_s
@@ -182,6 +196,12 @@ class ACCBatch:
         self.mass[row] = _draw(sc.mass_kg, rng)
         self.lead_offset[row] = _draw(sc.initial_gap_m, rng)
         self.prev_engine_torque[row] = np.nan
+        if sc.initial_speed_mps != 0.0:  # drawn only then: standstill starts keep their streams
+            v_lead0 = float(self.lead.speed(self.t)[row])
+            v_cap = v_lead0 + max(self.gap()[row] - self.z0, 0.0) / INITIAL_CLOSING_TIME_S
+            self.v[row] = min(_draw(sc.initial_speed_mps, rng), v_cap)
+            lo, hi = self.truck.valid_gear_range(self.v[row : row + 1])
+            self.gear[row] = int(rng.integers(lo[0], hi[0] + 1))
 
     def row_cycle(self, row: int) -> DriveCycle:
         """The lead trace of one row as a DriveCycle (noisy copy included)."""
@@ -354,14 +374,15 @@ class TruckACCEnv(gym.Env):
                  v_set_mps: float | None = None, mass_kg: Range | None = None,
                  initial_gap_m: Range | None = None, grade: Grade | None = None,
                  lead_noise_std_mps: float | None = None,
-                 mass_change_interval_s: float | None = None, reward: str = "paper",
+                 mass_change_interval_s: float | None = None,
+                 initial_speed_mps: Range | None = None, reward: str = "paper",
                  z0_m: float = 5.0, sensor_range_m: float = 350.0, dt_sim_s: float = 0.1,
                  agent_period_s: float = 0.5, truck: str = "clemson_amt",
                  render_mode: str | None = None) -> None:
         sc, self.scenario_name = _scenario_from(scenario, dict(
             cycle=cycle, v_set_mps=v_set_mps, mass_kg=mass_kg, initial_gap_m=initial_gap_m,
             grade=grade, lead_noise_std_mps=lead_noise_std_mps,
-            mass_change_interval_s=mass_change_interval_s))
+            mass_change_interval_s=mass_change_interval_s, initial_speed_mps=initial_speed_mps))
         self.core = ACCBatch(1, sc, reward=reward, z0_m=z0_m, sensor_range_m=sensor_range_m,
                              dt_sim_s=dt_sim_s, agent_period_s=agent_period_s, truck=truck)
         c = self.core
@@ -412,7 +433,8 @@ class TruckACCEnv(gym.Env):
         self.cycle = self.core.row_cycle(0)
         self._state_ready = True
         z = self.gap()
-        info = {"gap": z, "v_host": 0.0, "v_lead": float(self.cycle.speed(0.0)), "gear": 1,
+        info = {"gap": z, "v_host": self.v, "v_lead": float(self.cycle.speed(0.0)),
+                "gear": self.gear,
                 "mass_kg": self.mass, "in_range": z <= self.z_sr, "time_s": 0.0,
                 "v_set": self.scenario.v_set_mps}
         return self.core.observe()[0], info
