@@ -589,7 +589,9 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
         "above), which that reward pays for and which costs fuel: the PID itself earns more "
         "reward and less MPG as its headway shortens (`python scripts/reward_vs_headway.py`). "
         "The policy's gear head has collapsed to 'hold', so the gearbox shifts at the engine's "
-        "speed limits; `python scripts/gear_ablation.py CHECKPOINT` measures what the PID's "
+        "speed limits (a local optimum: its torque head holds v_set only in the gear it cruises "
+        "in, so the critic never sees an upshift pay; docs/agent.md session 5); "
+        "`python scripts/gear_ablation.py CHECKPOINT` measures what the PID's "
         "fuel-optimal gear logic would give its torque. And training here is short and "
         "noisy: about a million env steps per hour-long run on two CPU cores, with eval MPG "
         "moving by 1-2 MPG between checkpoints 50 k env steps apart.",
