@@ -393,3 +393,27 @@ def test_policy_warmup_trains_only_the_critic() -> None:
     learner.update(replay.sample(cfg.batch_size))
     assert not all(torch.equal(a, b) for a, b in zip(actor0, learner.actor.parameters(),
                                                      strict=True))
+
+
+def test_gear_uniform_updates_hold_the_gear_head_uniform_then_release_it() -> None:
+    """During `gear_uniform_updates` learner steps every gear change has probability 1/3 for
+    acting and learning and the gear head gets no gradient; afterwards the head decides."""
+    cfg = _tiny_config(gear_uniform_updates=3)
+    learner = HMPOLearner(8, cfg, seed=5)
+    replay = _filled_replay(learner, cfg)
+    with torch.no_grad():
+        learner.actor.gear_head.bias.copy_(torch.tensor([-5.0, 5.0, -5.0]))
+    head = [p.clone() for p in learner.actor.gear_head.parameters()]
+    obs = np.zeros((4, 8), np.float32)
+    out = learner.act(obs)
+    assert np.allclose(out.logits, 0.0)
+    for _ in range(3):
+        stats = learner.update(replay.sample(cfg.batch_size))
+        assert float(stats["kl/gear"]) == 0.0
+    for before, after in zip(head, learner.actor.gear_head.parameters(), strict=True):
+        assert torch.equal(before, after)  # Adam moves nothing that had no gradient
+    out = learner.act(obs)  # steps == 3: released
+    probs = torch.softmax(torch.as_tensor(out.logits), -1)
+    assert float(probs[:, 1].min()) > 0.99
+    with pytest.raises(ConfigError, match="gear_uniform_updates"):
+        HMPOConfig(gear_uniform_updates=-1)

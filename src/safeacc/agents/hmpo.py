@@ -52,6 +52,10 @@ class HMPOConfig:
     # collapsed gear head then stays collapsed), "uniform" = 1/3 each, so the E-step's gear
     # weights follow Q alone and the KL bound eps_gear sets how fast the head may follow
     gear_prior: str = "policy"
+    # learner updates during which every gear change has probability 1/3 (behaviour, target
+    # and E-step prior; the gear head untrained), so the critic and the torque head see every
+    # gear at every speed before the head may commit (not in the paper; docs/agent.md session 5)
+    gear_uniform_updates: int = 0
     # --- MPO (Table 1)
     gamma: float = 0.99
     num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
@@ -125,7 +129,7 @@ class HMPOConfig:
             need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
         for name in ("min_replay", "updates_per_iteration", "max_episode_steps",
                      "policy_warmup_updates", "demo_steps", "bc_updates",
-                     "critic_pretrain_updates"):
+                     "critic_pretrain_updates", "gear_uniform_updates"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
@@ -255,9 +259,15 @@ class HMPOLearner:
         self.steps = 0
 
     # ------------------------------------------------------------------ acting
+    def _set_gear_mode(self) -> None:
+        """Uniform gear changes for the first `gear_uniform_updates` learner steps."""
+        uniform = self.steps < self.config.gear_uniform_updates
+        self.actor.gear_uniform = self.target_actor.gear_uniform = uniform
+
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> ActOutput:
         """Sample the behaviour policy (online actor) for a batch of observations [E, D]."""
+        self._set_gear_mode()
         mean, std, logits = self.actor(torch.as_tensor(obs, dtype=torch.float32))
         u = mean + std * torch.randn(mean.shape, generator=self.act_gen)
         gear = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
@@ -268,6 +278,7 @@ class HMPOLearner:
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         """One learner step on B replayed sequences; returns detached diagnostics."""
         c = self.config
+        self._set_gear_mode()
         obs = torch.as_tensor(batch["obs"])  # [B, T+1, D]
         B, T1, D = obs.shape
         T = T1 - 1

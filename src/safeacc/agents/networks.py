@@ -53,6 +53,9 @@ class Actor(nn.Module):
         self.std_scale = (init_std) / math.log(2.0)
         self.min_std = min_std
         self.min_gear_prob = min_gear_prob
+        # while True the gear head is bypassed: uniform over the three gear changes (the
+        # learner sets it during `gear_uniform_updates`; not a parameter, not saved)
+        self.gear_uniform = False
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """obs [..., D] -> torque mean [...], torque std [...], gear logits [..., 3]."""
@@ -60,6 +63,8 @@ class Actor(nn.Module):
         mean = torch.tanh(self.mean_head(h)).squeeze(-1)
         std = F.softplus(self.std_head(h)).squeeze(-1) * self.std_scale + self.min_std
         logits = self.gear_head(h)
+        if self.gear_uniform:
+            return mean, std, torch.zeros_like(logits)
         if self.min_gear_prob > 0.0:
             p = self.min_gear_prob + (1.0 - NUM_GEARS * self.min_gear_prob) * logits.softmax(-1)
             logits = p.log()
