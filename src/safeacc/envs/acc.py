@@ -111,11 +111,9 @@ class ACCBatch:
         _check_range(sc.mass_kg, "mass_kg", 0.0)
         _check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
         _check_range(sc.v_set_mps, "v_set_mps", 0.0)
-        speeds = sc.initial_speed_mps if isinstance(sc.initial_speed_mps, tuple) else (
-            sc.initial_speed_mps,)
-        if sc.initial_speed_mps != 0.0:
+        if sc.initial_speed_mps != 0.0:  # 0 = standstill, the paper's start
             _check_range(sc.initial_speed_mps, "initial_speed_mps", -np.inf)
-            if min(speeds) < 0.0:
+            if np.min(sc.initial_speed_mps) < 0.0:
                 raise ConfigError(f"initial_speed_mps must be >= 0, got {sc.initial_speed_mps}")
         if reward not in ("paper", "shaping"):
             raise ConfigError(f"reward must be 'paper' or 'shaping', got '{reward}'")
@@ -434,9 +432,8 @@ class TruckACCEnv(gym.Env):
         self._state_ready = True
         z = self.gap()
         info = {"gap": z, "v_host": self.v, "v_lead": float(self.cycle.speed(0.0)),
-                "gear": self.gear,
-                "mass_kg": self.mass, "in_range": z <= self.z_sr, "time_s": 0.0,
-                "v_set": self.scenario.v_set_mps}
+                "gear": self.gear, "mass_kg": self.mass, "in_range": z <= self.z_sr,
+                "time_s": 0.0, "v_set": self.scenario.v_set_mps}
         return self.core.observe()[0], info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
