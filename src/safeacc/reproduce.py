@@ -583,7 +583,7 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
                    f"{max(sweep):+.1f} % MPG (paper +7.6 % to +11.6 %); RL >= PID at "
                    f"{sum(v >= 0 for v in sweep)} of {len(sweep)} masses.")
     out += [
-        "- Why the RL falls short here (measured, docs/agent.md sessions 2-4): the paper's "
+        "- Why the RL falls short here (measured, docs/agent.md sessions 2-5): the paper's "
         "reward (SPEC section 4) weighs speed tracking (0.675) and a short gap (0.325) far "
         "above fuel (0.175). In range the policy follows much closer than the PID (Z_ir "
         "above), which that reward pays for and which costs fuel: the PID itself earns more "
