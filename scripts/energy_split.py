@@ -13,11 +13,11 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import numpy as np
 import torch
 
 from safeacc.agents.hmpo import load_controller
 from safeacc.controllers.pid import PIDController
+from safeacc.evaluate import run_episode
 from safeacc.pretrained import default_checkpoint
 from safeacc.train import make_env
 
@@ -26,18 +26,16 @@ KEYS = ("traction_energy_j", "braking_energy_j", "fuel_g")
 
 def split_episode(env: Any, controller: Any) -> dict[str, dict[str, float]]:
     """Sums of KEYS (and fuel on pulling steps) over one episode, per sensor range."""
-    obs, info = env.reset(seed=0)
-    controller.reset(obs, info)
     sums = {r: dict.fromkeys((*KEYS, "fuel_pulling_g"), 0.0) for r in ("out", "in")}
-    done = False
-    while not done:
-        obs, _, term, trunc, info = env.step(np.asarray(controller.act(obs, info), np.float32))
+
+    def add(info: dict[str, Any]) -> None:
         part = sums["in" if info["in_range"] else "out"]
         for k in KEYS:
             part[k] += info[k]
         if info["traction_energy_j"] > info["braking_energy_j"]:
             part["fuel_pulling_g"] += info["fuel_g"]
-        done = term or trunc
+
+    run_episode(env, controller, seed=0, on_step=add)
     return sums
 
 

@@ -503,3 +503,18 @@ def test_standstill_scenarios_draw_nothing_for_the_initial_speed():
     assert ia["gap"] == ib["gap"] and ia["mass_kg"] == ib["mass_kg"]
     with pytest.raises(ConfigError, match="initial_speed_mps"):
         TruckACCEnv("urban-train", initial_speed_mps=-1.0)
+
+
+def test_run_episode_on_step_sees_every_step_and_energy_adds_up(write_cycle):
+    """`run_episode(on_step=...)` is called once per agent step with the full info; the wheel
+    energies it sees sum to the episode's metrics."""
+    from safeacc.controllers.pid import PIDController
+    from safeacc.evaluate import run_episode
+
+    env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 5 + [8.0] * 40 + [0.0] * 20)))
+    seen = []
+    summary, trace = run_episode(env, PIDController(env), seed=0, on_step=seen.append)
+    assert len(seen) == summary["agent_steps"] == len(trace["gap"])
+    assert sum(i["traction_energy_j"] for i in seen) / 1e6 == pytest.approx(
+        summary["traction_energy_mj"])
+    assert summary["traction_energy_mj"] > 0.0

@@ -32,9 +32,12 @@ def _pid(env: Any, args: argparse.Namespace) -> Controller:
 CONTROLLERS["pid"] = _pid
 
 
-def run_episode(env: Any, controller: Controller, seed: int | None = 0
+def run_episode(env: Any, controller: Controller, seed: int | None = 0,
+                on_step: Callable[[dict[str, Any]], None] | None = None
                 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Drive one episode; returns (metrics summary, per-agent-step trace arrays)."""
+    """Drive one episode; returns (metrics summary, per-agent-step trace arrays).
+
+    `on_step(info)`, if given, sees every step's full info (for analyses beyond the trace)."""
     obs, info = env.reset(seed=seed)
     controller.reset(obs, info)
     metrics = EpisodeMetrics(truck=env.unwrapped.truck)
@@ -48,6 +51,8 @@ def run_episode(env: Any, controller: Controller, seed: int | None = 0
         metrics.update(info, reward)
         for k in TRACE_KEYS:
             trace[k].append(float(info[k]))
+        if on_step is not None:
+            on_step(info)
         done = terminated or truncated
     return metrics.summary(), {k: np.asarray(v) for k, v in trace.items()}
 
