@@ -518,3 +518,26 @@ def test_run_episode_on_step_sees_every_step_and_energy_adds_up(write_cycle):
     assert sum(i["traction_energy_j"] for i in seen) / 1e6 == pytest.approx(
         summary["traction_energy_mj"])
     assert summary["traction_energy_mj"] > 0.0
+
+
+def test_random_start_script_gives_only_the_training_scenarios_moving_starts(monkeypatch):
+    """scripts/train_random_start.py: urban-train / highway-train draw speeds in [0, v_set];
+    the eval scenarios still start at standstill."""
+    import importlib.util
+    from pathlib import Path
+
+    from safeacc.envs import acc
+
+    monkeypatch.setattr(acc, "SCENARIOS", dict(acc.SCENARIOS))  # restored after the test
+    spec = importlib.util.spec_from_file_location(
+        "train_random_start",
+        Path(__file__).resolve().parents[1] / "scripts" / "train_random_start.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.use_moving_starts()
+    for name, sc in acc.SCENARIOS.items():
+        expect = (0.0, sc.v_set_mps) if name in mod.TRAINING_SCENARIOS else 0.0
+        assert sc.initial_speed_mps == expect, name
+    speeds = [TruckACCEnv("highway-train").reset(seed=s)[1]["v_host"] for s in range(10)]
+    assert max(speeds) > 0.0
+    assert TruckACCEnv("highway-eval").reset(seed=0)[1]["v_host"] == 0.0
