@@ -21,7 +21,7 @@ import torch
 
 from safeacc.agents.hmpo import HMPOController, load_controller
 from safeacc.controllers.pid import PIDController
-from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.acc import OBS_KEYS, TruckACCEnv
 from safeacc.evaluate import run_episode
 from safeacc.pretrained import default_checkpoint
 from safeacc.safety import SafetyFilter
@@ -51,19 +51,25 @@ class PolicyTorqueOptimalGear:
         return np.array([a[0], float(step)], dtype=np.float32)
 
 
+GEAR_OBS = OBS_KEYS.index("gear")
+
+
 class GearInputFixed:
     """The policy, told it is always in `gear` (its best-regulated cruise gear): a probe of
     how much its torque head's dependence on the gear input costs, not a controller to use."""
 
     def __init__(self, policy: HMPOController, gear: int) -> None:
-        self.policy, self.gear_obs = policy, (gear - 5.5) / 4.5  # the env's gear scaling
+        env = TruckACCEnv("highway-eval")  # the env's own scaling of the gear observation
+        env.reset(seed=0)
+        env.core.gear[:] = gear
+        self.policy, self.gear_obs = policy, float(env.core.observe()[0, GEAR_OBS])
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Stateless."""
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         o = np.array(obs, dtype=np.float32)
-        o[3] = self.gear_obs
+        o[GEAR_OBS] = self.gear_obs
         return self.policy.act(o, info)
 
 

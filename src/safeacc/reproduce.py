@@ -555,28 +555,29 @@ def comparison(rows: list[dict[str, Any]], g2: dict[tuple[str, str, float], floa
             out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %"
                        f", a shortfall of {p_gain - g:.1f} points)." if g < p_gain else
                        f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %).")
-    for sc in SCENARIOS:  # out of range the reward and MPG agree: cruise at v_set, cheaply
+    ranges, energies = [], []
+    for sc in SCENARIOS:  # RL+ECBF against the PID, per scenario: out of range, and energy
         pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
         rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
-        if pid and rl:
-            r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
-            m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
-            r_pid, m_pid = pid[0]["reward_per_step_out_of_range"], pid[0]["mpg_out_of_range"]
-            out.append(f"- Out of range on {sc}, RL+ECBF earns {r_rl:.3f} reward per step at "
-                       f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
-                       + (": there the policy is short of the reward's own optimum, not "
-                          "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
-    for sc in SCENARIOS:  # energy cycled: speed put in and braked away again
-        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
-        rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
-        if pid and rl:
-            e_in, e_out = (_stats(r[k] for r in rl)[0]
-                           for k in ("traction_energy_mj", "braking_energy_mj"))
-            out.append(f"- Wheel energy on {sc}: RL+ECBF puts {e_in:.1f} MJ in and brakes "
-                       f"{e_out:.1f} MJ away, the PID {pid[0]['traction_energy_mj']:.1f} / "
-                       f"{pid[0]['braking_energy_mj']:.1f} MJ"
-                       + ("; every MJ braked away had to be bought with fuel first."
-                          if e_out > pid[0]["braking_energy_mj"] else "."))
+        if not (pid and rl):
+            continue
+        # out of range the reward and MPG agree: cruise at v_set, cheaply
+        r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
+        m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
+        r_pid, m_pid = pid[0]["reward_per_step_out_of_range"], pid[0]["mpg_out_of_range"]
+        ranges.append(f"- Out of range on {sc}, RL+ECBF earns {r_rl:.3f} reward per step at "
+                      f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
+                      + (": there the policy is short of the reward's own optimum, not "
+                         "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
+        # energy cycled: speed put in and braked away again
+        e_in, e_out = (_stats(r[k] for r in rl)[0]
+                       for k in ("traction_energy_mj", "braking_energy_mj"))
+        energies.append(f"- Wheel energy on {sc}: RL+ECBF puts {e_in:.1f} MJ in and brakes "
+                        f"{e_out:.1f} MJ away, the PID {pid[0]['traction_energy_mj']:.1f} / "
+                        f"{pid[0]['braking_energy_mj']:.1f} MJ"
+                        + ("; every MJ braked away had to be bought with fuel first."
+                           if e_out > pid[0]["braking_energy_mj"] else "."))
+    out += ranges + energies
     sweep = [v for (c, _, _), v in g3.items() if c == "rl-ecbf"]
     if sweep:
         out.append(f"- Table 3: RL+ECBF vs PID over 5-10 t: {min(sweep):+.1f} % to "
