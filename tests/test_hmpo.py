@@ -404,6 +404,7 @@ def test_gear_uniform_updates_hold_the_gear_head_uniform_then_release_it() -> No
     with torch.no_grad():
         learner.actor.gear_head.bias.copy_(torch.tensor([-5.0, 5.0, -5.0]))
     head = [p.clone() for p in learner.actor.gear_head.parameters()]
+    alpha_gear = learner.duals.alpha_gear.detach().clone()
     obs = np.zeros((4, 8), np.float32)
     out = learner.act(obs)
     assert np.allclose(out.logits, 0.0)
@@ -412,6 +413,8 @@ def test_gear_uniform_updates_hold_the_gear_head_uniform_then_release_it() -> No
         assert float(stats["kl/gear"]) == 0.0
     for before, after in zip(head, learner.actor.gear_head.parameters(), strict=True):
         assert torch.equal(before, after)  # Adam moves nothing that had no gradient
+    # nor the gear multiplier: with KL 0 its dual would only decay, releasing the head unbound
+    assert torch.equal(learner.duals.alpha_gear.detach(), alpha_gear)
     out = learner.act(obs)  # steps == 3: released
     probs = torch.softmax(torch.as_tensor(out.logits), -1)
     assert float(probs[:, 1].min()) > 0.99

@@ -340,7 +340,9 @@ class HMPOLearner:
             m["kl_gear"], self.duals.value("alpha_gear"), c.epsilon_gear)
         policy_loss = (m["loss_mean"] + m["loss_std"] + m["loss_gear"]
                        + pen_mean + pen_std + pen_gear)
-        dual_loss = loss_eta + dual_mean + dual_std + dual_gear
+        dual_loss = loss_eta + dual_mean + dual_std
+        if not self.actor.gear_uniform:  # a bypassed head has KL 0: its multiplier would
+            dual_loss = dual_loss + dual_gear  # only decay, and release it unconstrained
         if self.steps >= c.policy_warmup_updates:  # the critic alone learns first
             self.actor_opt.zero_grad(set_to_none=True)
             self.dual_opt.zero_grad(set_to_none=True)

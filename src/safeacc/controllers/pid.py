@@ -20,7 +20,8 @@ from safeacc.envs.acc import ACCBatch, TruckACCEnv
 
 @dataclass(frozen=True)
 class PIDGains:
-    """Documented choices (docs/pid.md): t_h 3.6 s gives the paper's ~95 m at 25 m/s."""
+    """Documented choices (docs/pid.md): t_h 3.7 s plus a 5 m margin gives the paper's
+    ~95 m at 25 m/s."""
 
     kp_speed: float = 0.4  # (m/s^2) per (m/s) of speed error
     ki_speed: float = 0.02  # (m/s^2) per (m s^-1 s)
