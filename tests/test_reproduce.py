@@ -125,14 +125,15 @@ def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short
 
     again = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False)
     again.run()
-    assert again.stats == {"evaluated": 0, "reused": 6}
+    units = 2 * (1 + len(sources))  # PID and each shipped policy on the two eval scenarios
+    assert again.stats == {"evaluated": 0, "reused": units}
     assert json.loads((out / "results.json").read_text()) == first  # same numbers exactly
 
     (out / "cache" / "pid_urban-eval.json").write_text("{half a fil")  # killed mid-write
     (out / "cache" / "rl-ecbf_seed1_highway-eval.npz").unlink()
     third = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False, jobs=2)
     third.run()  # the two missing units in two spawned processes
-    assert third.stats == {"evaluated": 2, "reused": 4}
+    assert third.stats == {"evaluated": 2, "reused": units - 2}
     assert json.loads((out / "results.json").read_text()) == first
 
 
