@@ -1,8 +1,8 @@
 """Throughput of the safety filters (not a test).
 
 Prints one table: filter calls/s and states/s of the closed-form QP (exact clip) for the
-paper's ECBF and the stopping barrier, on one state through the env's scalar hot path
-(`filter_scalar`) and batched on 1, 64, 1024 and 65536 random states, against a generic QP
+paper's ECBF and the stopping barrier, on one state given as floats and batched on 1, 64,
+1024 and 65536 random states (the scalar env passes one-row batches), against a generic QP
 solver (scipy SLSQP on the same one-variable QP with the ECBF inequality written on mu, one
 problem per state) on the same states, measured in the same run.
 
@@ -20,9 +20,8 @@ import numpy as np
 from common import rate  # benchmarks/common.py (scripts run from benchmarks/)
 from scipy.optimize import minimize
 
-from safeacc.safety import ECBFFilter, StoppingFilter
-from safeacc.safety.ecbf import BarrierFilter
-from safeacc.truck import FollowState, TruckModel
+from safeacc.safety import BarrierFilter, ECBFFilter, FollowState, StoppingFilter
+from safeacc.truck import TruckModel
 
 SIZES = (1, 64, 1024, 65536)
 
@@ -49,7 +48,7 @@ def bench_scalar(f: BarrierFilter, s: FollowState, p: np.ndarray, seconds: float
 
     def chunk() -> int:
         for k, si in enumerate(scalars):
-            f.filter_scalar(si, float(p[k]))
+            f(si, float(p[k]))
         return len(scalars)
 
     return rate(chunk, seconds)
@@ -89,7 +88,7 @@ def bench_slsqp(f: ECBFFilter, s: FollowState, p: np.ndarray, seconds: float
     tm = f.truck
     scal = [one(s, i) for i in range(min(len(p), 64))]
     lims = [tm.traction_limits(si.v_host_mps, si.gear, si.mass_kg) for si in scal]
-    ref = [f.filter_scalar(si, float(p[k])) for k, si in enumerate(scal)]
+    ref = [f(si, float(p[k])) for k, si in enumerate(scal)]
 
     def chunk() -> int:
         for k, si in enumerate(scal):
@@ -97,7 +96,7 @@ def bench_slsqp(f: ECBFFilter, s: FollowState, p: np.ndarray, seconds: float
         return len(scal)
 
     dev = max(abs(slsqp_solve(f, si, float(p[k]), float(lims[k][0]), float(lims[k][1]))
-                  - ref[k].applied_nm) for k, si in enumerate(scal) if ref[k].feasible)
+                  - float(ref[k].applied_nm)) for k, si in enumerate(scal) if ref[k].feasible)
     return rate(chunk, seconds), dev
 
 
@@ -115,7 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     for name, f in filters.items():
         s, p = states(tm, 64)
         r = bench_scalar(f, s, p, sec)
-        rows.append((name, "closed form, scalar hot path", "1", f"{r:,.0f}", f"{r:,.0f}"))
+        rows.append((name, "closed form, float fields", "1", f"{r:,.0f}", f"{r:,.0f}"))
         for n in SIZES:
             s, p = states(tm, n)
             r = bench_batched(f, s, p, sec)

@@ -24,21 +24,23 @@ from rich.console import Console
 from rich.table import Table
 
 from safeacc.agents import HMPOConfig, HMPOLearner, SequenceReplay
-from safeacc.train import RunSettings, Trainer
+from safeacc.training import LoopConfig, RunSettings, Trainer
+
+NUM_ENVS = LoopConfig().num_envs
 
 
 def _filled(config: HMPOConfig, steps: int = 2_000) -> tuple[HMPOLearner, SequenceReplay]:
     """A learner and a replay filled with synthetic rows of the right shapes."""
     rng = np.random.default_rng(0)
     learner = HMPOLearner(8, config, seed=0)
-    replay = SequenceReplay(config.num_envs, 100_000, 8, config.retrace_steps, seed=0)
-    obs = rng.uniform(-1, 1, (config.num_envs, 8)).astype(np.float32)
+    replay = SequenceReplay(NUM_ENVS, 100_000, 8, config.retrace_steps, seed=0)
+    obs = rng.uniform(-1, 1, (NUM_ENVS, 8)).astype(np.float32)
     for _ in range(steps):
         out = learner.act(obs)
         nxt = np.clip(obs + 0.05 * rng.normal(size=obs.shape), -2, 2).astype(np.float32)
         replay.add(obs, out.torque, out.gear, out.log_prob(out.torque),
-                   rng.uniform(0, 1, config.num_envs), rng.random(config.num_envs) < 1e-3,
-                   rng.random(config.num_envs) < 1e-3, nxt)
+                   rng.uniform(0, 1, NUM_ENVS), rng.random(NUM_ENVS) < 1e-3,
+                   rng.random(NUM_ENVS) < 1e-3, nxt)
         obs = nxt
     return learner, replay
 
@@ -57,13 +59,13 @@ def updates_per_s(config: HMPOConfig, threads: int, seconds: float) -> float:
 
 def env_steps_per_s(safety: str, seconds: float, out: str) -> float:
     """Collection phase only (updates off): acting, env stepping, replay insertion."""
-    config = HMPOConfig(updates_per_iteration=0, torch_threads=1)
+    loop = LoopConfig(updates_per_iteration=0, torch_threads=1)
     settings = RunSettings(safety=safety, steps=10**9, checkpoint_every=10**9)
-    trainer = Trainer(out, settings, config, show_progress=False)
+    trainer = Trainer(out, settings, HMPOConfig(), loop, show_progress=False)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        trainer._collect_step()
-        n += config.num_envs
+        trainer.collect_step()
+        n += loop.num_envs
     trainer.writer.close()
     return n / (time.perf_counter() - t0)
 
@@ -102,14 +104,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for safety in ("ecbf", "none"):
             r = env_steps_per_s(safety, args.seconds, os.path.join(tmp, safety))
-            table.add_row("env steps/s (collect)", f"{config.num_envs} envs, safety {safety}",
+            table.add_row("env steps/s (collect)", f"{NUM_ENVS} envs, safety {safety}",
                           f"{r:.0f}")
     Console().print(table)
-    c = config
-    per_iter = c.num_envs * c.steps_per_iteration
-    print(f"paper profile: {c.updates_per_iteration} updates per {per_iter} env steps, "
+    c, lp = config, LoopConfig()
+    per_iter = lp.num_envs * lp.steps_per_iteration
+    print(f"paper profile: {lp.updates_per_iteration} updates per {per_iter} env steps, "
           f"{c.batch_size}x{c.retrace_steps} transitions per update -> each transition is "
-          f"replayed ~{c.updates_per_iteration * c.batch_size * c.retrace_steps / per_iter:.0f}"
+          f"replayed ~{lp.updates_per_iteration * c.batch_size * c.retrace_steps / per_iter:.0f}"
           " times")
     if not args.no_profile:
         print("\ncProfile of one learner update (2 threads):")

@@ -122,7 +122,7 @@ def test_plant_rollout_matches_the_env(barrier: str, write_cycle) -> None:
     done = False
     while not done:
         _, _, term, trunc, info = w.step(np.array([1.0, 0.0], dtype=np.float32))
-        h_env += [r.state.gap_m - 5.0 for r in w.records[1:]] + [info["gap"] - 5.0]
+        h_env += [float(r.state.gap_m[0]) - 5.0 for r in w.records[1:]] + [info["gap"] - 5.0]
         done = term or trunc
     filt = make_filter(barrier, TM, 5.0)
     roll = plant_rollout(filt, wc, gap0, 0.0, 10, horizon_s=30.0, trace=True)

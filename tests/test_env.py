@@ -14,7 +14,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safeacc.envs  # noqa: F401  (registers safeacc/TruckACC-v0)
 from safeacc.errors import ConfigError, UnknownNameError
-from safeacc.truck import FollowState, TruckModel
+from safeacc.safety import FollowState
+from safeacc.truck import TruckModel
 
 from safeacc.envs import SCENARIOS, TruckACCEnv  # isort: skip
 
@@ -426,7 +427,7 @@ def test_paper_reward_pays_for_closer_following_at_a_fuel_cost() -> None:
     from dataclasses import replace
 
     from safeacc.controllers.pid import PIDController, PIDGains
-    from safeacc.evaluate import run_episode
+    from safeacc.rollout import run_episode
 
     out = {}
     for t_h in (3.7, 1.5):
@@ -437,31 +438,41 @@ def test_paper_reward_pays_for_closer_following_at_a_fuel_cost() -> None:
     assert out[1.5]["mpg"] < out[3.7]["mpg"] - 0.1
 
 
-def test_reward_variant_script_with_paper_weights_is_the_paper_reward() -> None:
-    """scripts/train_reward_variant.py changes only w_f and w_z of equations (17)/(18)."""
-    import importlib.util
-    from pathlib import Path
+def _quantities(rng: np.random.Generator, n: int = 1):
+    from safeacc.envs.reward import StepQuantities
 
-    spec = importlib.util.spec_from_file_location(
-        "train_reward_variant",
-        Path(__file__).resolve().parents[1] / "scripts" / "train_reward_variant.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    env = TruckACCEnv("highway-train", reward="shaping")
-    env.reset(seed=0)
-    core, rng, n = env.core, np.random.default_rng(0), 1
-    assert mod.variant_weights(0.175, 0.325) == dict(core.reward_weights)
+    return StepQuantities(rng.uniform(0, 400, n), rng.random(n) < 0.5, rng.uniform(0, 30, n),
+                          25.0, rng.uniform(0, 20, n), rng.uniform(0, 500, n),
+                          rng.integers(0, 2, n), rng.random(n) < 0.2, rng.random(n) < 0.1,
+                          Z_SR, FUEL_MAX, TE_MAX)
+
+
+def test_reward_weights_are_env_configuration() -> None:
+    """A reward variant is a constructor argument: w_z 0.1 instead of 0.325 changes only the
+    in-range gap term of equation (18); "shaping" is the paper's plus its penalties; the
+    built-in weights and scenarios cannot be patched."""
+    from safeacc.envs.reward import VARIANTS, make_reward
+
+    rng = np.random.default_rng(0)
+    paper = TruckACCEnv("highway-train", reward="shaping").core.reward
+    less_gap = TruckACCEnv("highway-train", reward="shaping",
+                           reward_weights={"w_z": 0.1}).core.reward
+    assert dict(paper.weights) == dict(make_reward("shaping").weights)
+    assert less_gap.weights["w_z"] == 0.1 and paper.weights["w_z"] == 0.325
     for _ in range(50):
-        args = (rng.uniform(0, 400, n), rng.random(n) < 0.5, rng.uniform(0, 20, n),
-                rng.uniform(0, 500, n), rng.integers(0, 2, n), rng.random(n) < 0.2,
-                rng.random(n) < 0.1)
-        paper = core.reward(*args)
-        core.reward_weights = mod.variant_weights(0.175, 0.1)
-        less_gap = core.reward(*args)
-        del core.reward_weights  # back to the class's paper weights
-        expect = paper - np.where(args[1], 0.225 * 0.1 ** (args[0] / 350.0), 0.0)
-        np.testing.assert_allclose(less_gap, expect, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(core.reward(*args), paper)
+        q = _quantities(rng)
+        expect = paper(q) - np.where(q.in_range, 0.225 * 0.1 ** (q.gap_m / Z_SR), 0.0)
+        np.testing.assert_allclose(less_gap(q), expect, rtol=1e-9, atol=1e-12)
+        pen = np.where(q.collision, -10.0, np.where(q.violated, -1.0, 0.0))
+        np.testing.assert_allclose(paper(q), make_reward("paper")(q) + pen, rtol=1e-12)
+    with pytest.raises(ConfigError, match="no weight 'w_q'"):
+        TruckACCEnv("highway-train", reward_weights={"w_q": 1.0})
+    with pytest.raises(ConfigError, match="unknown reward"):
+        TruckACCEnv("highway-train", reward="frugal-ish")
+    with pytest.raises(TypeError):
+        SCENARIOS["highway-train"] = SCENARIOS["urban-train"]  # type: ignore[index]
+    with pytest.raises(TypeError):
+        VARIANTS["paper"][1]["w_z"] = 0.0  # type: ignore[index]
 
 
 @pytest.mark.parametrize("scenario", ["urban-train", "highway-train"])
@@ -469,7 +480,7 @@ def test_moving_starts_are_drawn_valid_and_safe_for_the_filter(scenario):
     """`initial_speed_mps`: a speed within the range and the closing-time cap, a valid gear,
     and a start the paper's ECBF can hold: full throttle through the filter for 30 s from 40
     random starts gives no infeasible step and no violation."""
-    from safeacc.envs.acc import INITIAL_CLOSING_TIME_S
+    from safeacc.envs.scenarios import INITIAL_CLOSING_TIME_S
     from safeacc.safety import SafetyFilter
 
     v_set = SCENARIOS[scenario].v_set_mps
@@ -509,7 +520,7 @@ def test_run_episode_on_step_sees_every_step_and_energy_adds_up(write_cycle):
     """`run_episode(on_step=...)` is called once per agent step with the full info; the wheel
     energies it sees sum to the episode's metrics."""
     from safeacc.controllers.pid import PIDController
-    from safeacc.evaluate import run_episode
+    from safeacc.rollout import run_episode
 
     env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 5 + [8.0] * 40 + [0.0] * 20)))
     seen = []
@@ -518,26 +529,3 @@ def test_run_episode_on_step_sees_every_step_and_energy_adds_up(write_cycle):
     assert sum(i["traction_energy_j"] for i in seen) / 1e6 == pytest.approx(
         summary["traction_energy_mj"])
     assert summary["traction_energy_mj"] > 0.0
-
-
-def test_random_start_script_gives_only_the_training_scenarios_moving_starts(monkeypatch):
-    """scripts/train_random_start.py: urban-train / highway-train draw speeds in [0, v_set];
-    the eval scenarios still start at standstill."""
-    import importlib.util
-    from pathlib import Path
-
-    from safeacc.envs import acc
-
-    monkeypatch.setattr(acc, "SCENARIOS", dict(acc.SCENARIOS))  # restored after the test
-    spec = importlib.util.spec_from_file_location(
-        "train_random_start",
-        Path(__file__).resolve().parents[1] / "scripts" / "train_random_start.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    mod.use_moving_starts()
-    for name, sc in acc.SCENARIOS.items():
-        expect = (0.0, sc.v_set_mps) if name in mod.TRAINING_SCENARIOS else 0.0
-        assert sc.initial_speed_mps == expect, name
-    speeds = [TruckACCEnv("highway-train").reset(seed=s)[1]["v_host"] for s in range(10)]
-    assert max(speeds) > 0.0
-    assert TruckACCEnv("highway-eval").reset(seed=0)[1]["v_host"] == 0.0

@@ -10,10 +10,13 @@ import torch
 from torch.distributions import Categorical, Normal, kl_divergence
 
 from safeacc.agents import losses as L
-from safeacc.agents.hmpo import Duals, HMPOConfig, HMPOController, HMPOLearner
+from safeacc.agents.config import HMPOConfig
+from safeacc.agents.hmpo import Duals, HMPOLearner
 from safeacc.agents.networks import Actor, Critic
+from safeacc.agents.policy import HMPOController
 from safeacc.agents.replay import SequenceReplay
 from safeacc.errors import ConfigError
+from safeacc.training.config import LoopConfig
 
 torch.set_default_dtype(torch.float32)
 
@@ -253,20 +256,21 @@ def test_critic_enumeration_matches_forward() -> None:
 
 def _tiny_config(**kw) -> HMPOConfig:
     base = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5,
-                num_envs=2, replay_capacity=1000, min_replay=10, target_update_period=3)
+                target_update_period=3)
     return HMPOConfig(**{**base, **kw})
 
 
 def _filled_replay(learner: HMPOLearner, cfg: HMPOConfig, steps: int = 60) -> SequenceReplay:
     rng = np.random.default_rng(0)
-    replay = SequenceReplay(cfg.num_envs, cfg.replay_capacity, 8, cfg.retrace_steps, seed=0)
-    obs = rng.uniform(-1, 1, size=(cfg.num_envs, 8)).astype(np.float32)
+    num_envs = 2
+    replay = SequenceReplay(num_envs, 1000, 8, cfg.retrace_steps, seed=0)
+    obs = rng.uniform(-1, 1, size=(num_envs, 8)).astype(np.float32)
     for _ in range(steps):
         out = learner.act(obs)
         nxt = np.clip(obs + 0.05 * rng.normal(size=obs.shape), -2, 2).astype(np.float32)
-        term = rng.random(cfg.num_envs) < 0.05
+        term = rng.random(num_envs) < 0.05
         replay.add(obs, out.torque, out.gear, out.log_prob(out.torque), -np.abs(out.torque),
-                   term, rng.random(cfg.num_envs) < 0.05, nxt)
+                   term, rng.random(num_envs) < 0.05, nxt)
         obs = nxt
     return replay
 
@@ -375,7 +379,7 @@ def test_config_validation_and_round_trip() -> None:
     with pytest.raises(ConfigError, match="unknown"):
         HMPOConfig.from_dict({"learning_rate": 1.0})
     with pytest.raises(ConfigError, match="replay_action"):
-        HMPOConfig(replay_action="both")
+        LoopConfig(replay_action="both")
 
 
 def test_policy_warmup_trains_only_the_critic() -> None:

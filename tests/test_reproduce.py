@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safeacc.agents.hmpo import load_checkpoint, load_controller
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.agents.policy import load_controller
 from safeacc.cli import main as cli
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import CheckpointError, ConfigError
-from safeacc.evaluate import run_episode
 from safeacc.pretrained import (
     RL_CONTROLLERS,
     checkpoint_dir,
@@ -29,6 +29,7 @@ from safeacc.reproduce import (
     pretrained_sources,
     train_sources,
 )
+from safeacc.rollout import run_episode
 from safeacc.safety import SafetyFilter
 
 ROW_KEYS = {"table", "scenario", "controller", "mass_kg", "seed", "mpg", "mean_inrange_gap_m",

@@ -14,8 +14,15 @@ from scipy.optimize import minimize
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
 from safeacc.metrics import EpisodeMetrics
-from safeacc.safety import ECBFFilter, SafetyFilter, StoppingFilter, make_filter, solve_qp
-from safeacc.truck import FollowState, TruckModel
+from safeacc.safety import (
+    ECBFFilter,
+    FollowState,
+    SafetyFilter,
+    StoppingFilter,
+    make_filter,
+    solve_qp,
+)
+from safeacc.truck import TruckModel
 
 TM = TruckModel()
 FILTERS = {"ecbf": ECBFFilter(TM), "ecbf-bare": ECBFFilter(TM, step_guard=False),
@@ -188,10 +195,13 @@ def test_output_in_limits_and_finite(s: FollowState, p: float, name: str) -> Non
     assert float(r.t_min_nm) <= float(r.applied_nm) <= float(r.t_max_nm)
     if not math.isfinite(p):
         assert bool(r.intervened)
-    # the env's hot path gives the same answer
-    q = f.filter_scalar(s, p)
-    assert q.applied_nm == pytest.approx(float(r.applied_nm), abs=1e-6)
-    assert q.feasible == bool(r.feasible) and q.intervened == bool(r.intervened)
+    # a one-row batch (what the scalar env passes) gives the same answer
+    row = FollowState(*(np.array([x]) for x in (s.gap_m, s.v_host_mps, s.v_lead_mps,
+                                                s.lead_accel_mps2, s.mass_kg, s.grade, s.gear)),
+                      dt_s=s.dt_s)
+    q = f(row, np.array([p]))
+    assert float(q.applied_nm[0]) == float(r.applied_nm)
+    assert bool(q.feasible[0]) == bool(r.feasible) and bool(q.intervened[0]) == bool(r.intervened)
 
 
 @PROPS
@@ -285,7 +295,7 @@ def test_batched_many_masses_matches_one_by_one() -> None:
         si = FollowState(*(float(np.asarray(x)[i]) for x in (
             s.gap_m, s.v_host_mps, s.v_lead_mps, s.lead_accel_mps2, s.mass_kg, s.grade)),
             gear=int(s.gear[i]), dt_s=0.1)
-        assert f.filter_scalar(si, p[i]).applied_nm == pytest.approx(r.applied_nm[i], abs=1e-6)
+        assert float(f(si, p[i]).applied_nm) == pytest.approx(r.applied_nm[i], abs=1e-6)
 
 
 # ---------------------------------------------------------------- the wrapper on the env
@@ -309,15 +319,13 @@ def test_wrapper_reports_info_safety(barrier: str) -> None:
         saf = info["safety"]
         for key in ("proposed_torque_nm", "applied_torque_nm", "intervened", "interventions",
                     "infeasible", "h", "bound_nm", "feasible", "applied_action",
-                    "replay_action", "physics_steps"):
+                    "physics_steps", "barrier"):
             assert key in saf
         assert saf["physics_steps"] == info["sim_steps"] == len(env.records)
         assert saf["intervened"] == (saf["interventions"] > 0)
         assert saf["applied_torque_nm"] == pytest.approx(info["traction_torque_nm"])
         assert saf["applied_action"] == pytest.approx(
             float(env.unwrapped.torque_to_action(saf["applied_torque_nm"])))
-        np.testing.assert_allclose(saf["replay_action"], [saf["applied_action"], a[1]],
-                                   rtol=1e-6)
         assert info["violations"] == 0
         total_int += saf["interventions"]
         if term or trunc:
@@ -325,18 +333,21 @@ def test_wrapper_reports_info_safety(barrier: str) -> None:
     assert total_int > 0 and metrics.interventions == total_int
 
 
-def test_wrapper_replay_proposed_and_nan_actions() -> None:
-    env = SafetyFilter(_env(), replay_action="proposed")
+def test_wrapper_nan_actions_and_the_filter_keyword() -> None:
+    env = SafetyFilter(_env())
     env.reset(seed=1)
+    same = _env(filter="ecbf")  # the filter as an env setting: the same steps
+    same.reset(seed=1)
     for a in ([np.nan, 0.0], [np.inf, 0.0], [-np.inf, np.nan], [0.3, 0.0]):
-        _, _, _, _, info = env.step(np.array(a, dtype=np.float32))
+        _, r, _, _, info = env.step(np.array(a, dtype=np.float32))
+        _, r2, _, _, info2 = same.step(np.array(a, dtype=np.float32))
         saf = info["safety"]
         assert math.isfinite(saf["applied_torque_nm"])
-        np.testing.assert_array_equal(saf["replay_action"], np.array(a, dtype=np.float32))
+        assert r == r2 and str(saf) == str(info2["safety"])  # str: NaN proposals compare
         if not math.isfinite(a[0]):
             assert saf["intervened"] and saf["interventions"] == saf["physics_steps"]
     with pytest.raises(ConfigError):
-        SafetyFilter(_env(), replay_action="both")
+        _env(filter="nonsense")
 
 
 def test_wrapper_no_intervention_when_far() -> None:
@@ -367,5 +378,5 @@ def test_vector_wrapper_matches_scalar(barrier: str) -> None:
         sv, s1 = iv["safety"], i1["safety"]
         np.testing.assert_allclose(sv["applied_torque_nm"], s1["applied_torque_nm"], atol=1e-6)
         assert np.all(sv["interventions"] == s1["interventions"])
-        np.testing.assert_allclose(sv["replay_action"][0], s1["replay_action"], atol=1e-6)
+        np.testing.assert_allclose(sv["applied_action"][0], s1["applied_action"], atol=1e-6)
         assert np.all(sv["h"] == pytest.approx(s1["h"], abs=1e-9))

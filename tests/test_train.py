@@ -4,7 +4,7 @@ resume after a kill, progress.csv and TensorBoard output, CLI errors."""
 from __future__ import annotations
 
 import csv
-import functools
+import dataclasses
 import json
 import os
 import signal
@@ -12,15 +12,18 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pytest
 import torch
 
 from safeacc import cli
-from safeacc.agents.hmpo import HMPOConfig, load_checkpoint, load_controller
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.agents.config import HMPOConfig
+from safeacc.agents.policy import load_controller
 from safeacc.errors import CheckpointError, ConfigError
-from safeacc.train import CSV_COLUMNS, RunSettings, Trainer, make_env
+from safeacc.training import CSV_COLUMNS, EnvSpec, LoopConfig, RunSettings, Trainer, warmstart
 
 TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5, num_envs=2,
             replay_capacity=2_000, min_replay=40, steps_per_iteration=10,
@@ -28,16 +31,28 @@ TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5,
             target_update_period=10)
 TINY_SET = [f"--set={k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
             for k, v in TINY.items()]
-# close, slow start behind a stationary lead: an unfiltered random policy runs into it
-CLOSE = functools.partial(make_env, initial_gap_m=(8.0, 15.0))
+SCENARIOS = ("urban-train", "highway-train")
+
+
+def configs(**over: object) -> tuple[HMPOConfig, LoopConfig]:
+    """TINY (and `over`) split into the agent's and the loop's settings."""
+    d = {**TINY, **over}
+    return (HMPOConfig.from_dict({k: v for k, v in d.items() if k in HMPOConfig.field_names()}),
+            LoopConfig.from_dict({k: v for k, v in d.items() if k in LoopConfig.field_names()}))
+
+
+def close_spec(safety: str, scenarios: tuple[str, ...] = SCENARIOS) -> EnvSpec:
+    """Close, slow start behind a stationary lead: an unfiltered random policy runs into it."""
+    spec = EnvSpec.for_run(safety, scenarios)
+    return dataclasses.replace(spec, scenarios=MappingProxyType({
+        n: dataclasses.replace(sc, initial_gap_m=(8.0, 15.0)) for n, sc in spec.scenarios.items()}))
 
 
 def _train(out: Path, steps: int, safety: str = "ecbf", resume: bool = False,
-           checkpoint_every: int = 100, factory=CLOSE, seed: int = 0) -> Trainer:
-    settings = RunSettings(safety=safety, scenarios=("urban-train", "highway-train"),
-                           profile="test", steps=steps, seed=seed,
-                           checkpoint_every=checkpoint_every)
-    trainer = Trainer(out, settings, HMPOConfig(**TINY), env_factory=factory, resume=resume,
+           checkpoint_every: int = 100, seed: int = 0, **over: object) -> Trainer:
+    settings = RunSettings(safety=safety, scenarios=SCENARIOS, profile="test", steps=steps,
+                           seed=seed, checkpoint_every=checkpoint_every)
+    trainer = Trainer(out, settings, *configs(**over), close_spec(safety), resume=resume,
                       show_progress=False)
     trainer.run()
     return trainer
@@ -151,7 +166,7 @@ def test_cli_kill_minus_9_and_resume(tmp_path: Path) -> None:
     assert 200 <= killed_at < 600
     # a runtime key (here log_every) may change on resume; what is learned may not
     assert cli.main([*args, "--resume", "--set", "log_every=3"]) == 0
-    assert json.loads((out / "config.json").read_text())["agent"]["log_every"] == 3
+    assert json.loads((out / "config.json").read_text())["loop"]["log_every"] == 3
     rows = _rows(out)
     steps = [int(r["step"]) for r in rows]
     episodes = [int(r["episode"]) for r in rows]
@@ -181,16 +196,15 @@ def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert any("moon-train" in x for x in lines)
 
 
-def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
+def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path, monkeypatch) -> None:
     """demo_steps / bc_updates: the PID drives first (rows marked 'pid', no violations), its
     steps are in the replay with the demonstrator's log mu, and the cloned actor's mean torque is
     close to the PID's on those states (much closer than the untrained actor's)."""
-    config = HMPOConfig(**{**TINY, "max_episode_steps": 0, "demo_steps": 300,
-                           "bc_updates": 300, "bc_batch_size": 16,
-                           "critic_pretrain_updates": 50, "replay_capacity": 4_000})
+    agent, loop = configs(max_episode_steps=0, demo_steps=300, bc_updates=300, bc_batch_size=16,
+                          critic_pretrain_updates=50, replay_capacity=4_000)
     settings = RunSettings(safety="ecbf", scenarios=("highway-train",), profile="test",
                            steps=640, seed=0, checkpoint_every=10_000)
-    trainer = Trainer(tmp_path, settings, config, show_progress=False)
+    trainer = Trainer(tmp_path, settings, agent, loop, show_progress=False)
     batch = None
 
     def untrained_error() -> float:
@@ -201,71 +215,120 @@ def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path) -> None:
         target = np.clip(batch["torque"], -1, 1)
         return float(np.sqrt(np.mean((mean.numpy() - target)[batch["valid"]] ** 2)))
 
-    orig = trainer.learner.clone_step
+    orig = warmstart.clone_step
     errors: list[float] = []
 
-    def spy(b: dict, opt: torch.optim.Optimizer) -> dict:
+    def spy(learner: object, b: dict, opt: torch.optim.Optimizer, lp: LoopConfig) -> dict:
         if not errors:
             errors.append(untrained_error())
-        return orig(b, opt)
+        return orig(learner, b, opt, lp)
 
-    trainer.learner.clone_step = spy  # type: ignore[method-assign]
+    monkeypatch.setattr(warmstart, "clone_step", spy)
     trainer.run()
     rows = _rows(tmp_path)
     demo = [r for r in rows if r["behaviour"] == "pid"]
     assert len(demo) == 2 and all(int(r["violations"]) == 0 for r in demo)
     assert int(demo[0]["step"]) == 600
-    assert np.all(trainer.replay.data["logmu"][:, :300] == trainer.learner.demo_log_prob())
+    assert np.all(trainer.replay.data["logmu"][:, :300] == warmstart.demo_log_prob(loop))
     with torch.no_grad():
         mean, std, _ = trainer.learner.target_actor(torch.as_tensor(batch["obs"][:, :-1]))
     target = np.clip(batch["torque"], -1, 1)
     cloned = float(np.sqrt(np.mean((mean.numpy() - target)[batch["valid"]] ** 2)))
     assert cloned < 0.5 * errors[0], (cloned, errors[0])
-    assert abs(float(std.mean()) - config.bc_std) < 0.5 * config.bc_std
+    assert abs(float(std.mean()) - loop.bc_std) < 0.5 * loop.bc_std
 
 
 def test_resume_accepts_a_checkpoint_from_before_a_new_config_field(tmp_path: Path) -> None:
     """A run started by an older safeacc (its saved config lacks a field added since, which
     defaults to the old behaviour) still resumes; a really different config is refused."""
-    from safeacc.agents.hmpo import save_checkpoint
+    from safeacc.agents.checkpoint import save_checkpoint
 
     _train(tmp_path, steps=200)
     path = tmp_path / "checkpoint_000000200.pt"
     data = load_checkpoint(path)
-    data["config"] = {k: v for k, v in data["config"].items() if k != "critic_pretrain_updates"}
+    data["loop"] = {k: v for k, v in data["loop"].items() if k != "critic_pretrain_updates"}
     save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version")})
     assert _train(tmp_path, steps=300, resume=True).env_steps == 300
     data = load_checkpoint(tmp_path / "checkpoint_000000300.pt")
-    data["config"]["batch_size"] = 5
+    data["agent"]["batch_size"] = 5
     save_checkpoint(tmp_path / "checkpoint_000000300.pt",
                     {k: v for k, v in data.items() if k not in ("format", "version")})
-    with pytest.raises(CheckpointError, match="config differs"):
+    with pytest.raises(CheckpointError, match="agent settings differ"):
         _train(tmp_path, steps=400, resume=True)
 
 
 def test_fork_run_changes_what_is_learned_and_resumes(tmp_path: Path) -> None:
-    """scripts/fork_run.py: a new run from a checkpoint with a smaller actor lr continues with
+    """tools/fork_run.py: a new run from a checkpoint with a smaller actor lr continues with
     it (optimiser included), keeps the log up to the checkpoint, refuses a non-empty target."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
-        "fork_run", Path(__file__).resolve().parents[1] / "scripts" / "fork_run.py")
+        "fork_run", Path(__file__).resolve().parents[1] / "tools" / "fork_run.py")
     fork_run = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(fork_run)
 
     _train(tmp_path / "a", steps=300)
     src = tmp_path / "a" / "checkpoint_000000200.pt"
-    new = fork_run.fork(src, tmp_path / "b", {"actor_lr": 1e-5})
+    new = fork_run.fork(src, tmp_path / "b", ["actor_lr=1e-5"])
     assert json.loads((tmp_path / "b" / "config.json").read_text())["agent"]["actor_lr"] == 1e-5
     assert max(int(r["step"]) for r in _rows(tmp_path / "b")) <= 200
     data = load_checkpoint(new)
     assert data["learner"]["actor_opt"]["param_groups"][0]["lr"] == 1e-5
     settings = RunSettings(safety="ecbf", scenarios=("urban-train", "highway-train"),
                            profile="test", steps=300, checkpoint_every=100)
-    trainer = Trainer(tmp_path / "b", settings, HMPOConfig(**{**TINY, "actor_lr": 1e-5}),
-                      env_factory=CLOSE, resume=True, show_progress=False)
+    trainer = Trainer(tmp_path / "b", settings, *configs(actor_lr=1e-5), close_spec("ecbf"),
+                      resume=True, show_progress=False)
     assert trainer.env_steps == 200
     assert trainer.learner.actor_opt.param_groups[0]["lr"] == 1e-5
     assert trainer.run()["env_steps"] == 300
     with pytest.raises(ConfigError, match="not empty"):
-        fork_run.fork(src, tmp_path / "b", {})
+        fork_run.fork(src, tmp_path / "b", [])
+
+
+def test_reward_variant_is_recorded_and_resume_refuses_other_envs(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`--reward` / `--reward-set` write the env block (reward and every weight, scenarios,
+    filter, truck and its sha256) into config.json and the checkpoints; `--resume` without
+    them continues under the recorded weights; another reward, weight, scenario or filter
+    setting is refused with one line and exit 2, and so is a run whose recorded envs the code
+    would now build differently."""
+    import hashlib
+    from importlib import resources
+
+    out = tmp_path / "rv"
+    base = ["train", "--out", str(out), "--no-progress", *TINY_SET]
+    assert cli.main([*base, "--steps", "30", "--reward", "paper", "--reward-set", "w_z=0.1",
+                     "--reward-set", "w_f=0.5"]) == 0
+    env = json.loads((out / "config.json").read_text())["env"]
+    assert env["reward"]["name"] == "paper"
+    assert env["reward"]["weights"] == {"w_v": 0.675, "w_f": 0.5, "w_T": 0.075, "w_g": 0.075,
+                                        "w_z": 0.1, "w_os": 0.35, "r_violation": 0.0,
+                                        "r_collision": 0.0}
+    assert env["filter"]["barrier"] == "ecbf" and env["filter"]["k1"] == 0.2
+    assert env["scenarios"]["highway-train"]["initial_gap_m"] == [10.0, 1500.0]
+    preset = resources.files("safeacc").joinpath("data", "trucks", "clemson_amt.json")
+    assert env["truck"] == {"name": "clemson_amt",
+                            "sha256": hashlib.sha256(preset.read_text().encode()).hexdigest()}
+    ckpts = sorted(out.glob("checkpoint_*.pt"))
+    assert load_checkpoint(ckpts[-1])["env"] == env
+    assert load_checkpoint(out / "policy.pt")["env"] == env
+
+    resume = ["train", "--out", str(out), "--no-progress", "--resume"]
+    assert cli.main([*resume, "--steps", "60"]) == 0
+    assert json.loads((out / "config.json").read_text())["env"] == env
+    capsys.readouterr()
+    for extra in (["--reward", "shaping"], ["--reward-set", "w_z=0.2"],
+                  ["--scenario", "urban-train"], ["--filter-set", "k1=0.3"],
+                  ["--safety", "reward-shaping"]):
+        assert cli.main([*resume, "--steps", "90", *extra]) == 2, extra
+    saved = json.loads((out / "config.json").read_text())
+    saved["env"]["truck"]["sha256"] = "0" * 64  # as if the preset had changed since
+    (out / "config.json").write_text(json.dumps(saved))
+    assert cli.main([*resume, "--steps", "90"]) == 2
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert len(lines) == 6 and all(x.startswith("safeacc: error: --resume") for x in lines)
+    assert "truck" in lines[-1]
+    assert cli.main([*base, "--steps", "30", "--out", str(tmp_path / "x"),
+                     "--reward-set", "w_q=1"]) == 2
+    assert cli.main([*base, "--steps", "30", "--out", str(tmp_path / "y"),
+                     "--safety", "none", "--filter-set", "k1=0.3"]) == 2

@@ -10,7 +10,7 @@ import safeacc.envs  # noqa: F401  (registers the env)
 from safeacc.controllers.pid import PIDController
 from safeacc.envs import TruckACCEnv, TruckACCVecEnv
 from safeacc.errors import ConfigError
-from safeacc.evaluate import run_batch, run_episode
+from safeacc.rollout import run_batch, run_episode
 
 
 def test_rows_equal_scalar_envs_with_the_same_seeds():

@@ -7,6 +7,7 @@ Equations are SPEC section 2; `docs/physics.md` lists the choices the SPEC leave
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from importlib import resources
@@ -64,6 +65,7 @@ class TruckParams:
     litres_per_us_gallon: float
     metres_per_mile: float
     provenance: str = ""
+    sha256: str = ""  # of the preset's JSON text (recorded with a training run)
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
@@ -71,7 +73,8 @@ class TruckParams:
         return len(self.gear_ratios)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], name: str | None = None) -> TruckParams:
+    def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
+                  ) -> TruckParams:
         """Build from the JSON layout of `data/trucks/*.json`; a missing key names itself."""
         try:
             b, t, e = d["body"], d["transmission"], d["engine"]
@@ -105,6 +108,7 @@ class TruckParams:
                 litres_per_us_gallon=float(d["fuel"]["litres_per_us_gallon"]),
                 metres_per_mile=float(d["fuel"]["metres_per_mile"]),
                 provenance=str(d.get("provenance", "")),
+                sha256=sha256,
             )
         except KeyError as exc:
             raise ConfigError(f"truck preset {name or ''}: missing key {exc}") from None
@@ -135,16 +139,21 @@ def load_truck(name_or_path: str | Path = "clemson_amt") -> TruckParams:
     key = str(name_or_path)
     if key in TRUCK_PRESETS:
         text = resources.files("safeacc").joinpath("data", "trucks", TRUCK_PRESETS[key]).read_text()
-        return TruckParams.from_dict(json.loads(text), name=key)
+        return TruckParams.from_dict(json.loads(text), name=key, sha256=_sha256(text))
     path = Path(key)
     if not path.is_file():
         raise UnknownNameError(
             f"unknown truck '{key}': not a preset ({', '.join(TRUCK_PRESETS)}) nor a JSON file")
     try:
-        data = json.loads(path.read_text())
+        text = path.read_text()
+        data = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"truck file {path}: not valid JSON ({exc})") from None
-    return TruckParams.from_dict(data, name=path.stem)
+    return TruckParams.from_dict(data, name=path.stem, sha256=_sha256(text))
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -362,20 +371,3 @@ class TruckModel:
             / p.litres_per_us_gallon
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(gallons > 0, miles / np.where(gallons > 0, gallons, 1.0), np.nan)
-
-
-@dataclass(frozen=True)
-class FollowState:
-    """What a safety filter reads at one physics step: the host truck and the lead it follows.
-
-    Fields are floats or arrays that broadcast (batch-first); `gap_m` is bumper to bumper and
-    `lead_accel_mps2` is the lead's acceleration over the coming physics step."""
-
-    gap_m: ArrayLike
-    v_host_mps: ArrayLike
-    v_lead_mps: ArrayLike
-    lead_accel_mps2: ArrayLike
-    mass_kg: ArrayLike
-    grade: ArrayLike
-    gear: ArrayLike
-    dt_s: float = 0.1

@@ -1,8 +1,8 @@
-"""Hybrid MPO (paper section III, Table 1): config, learner, checkpoints, evaluation policy.
+"""Hybrid MPO (paper section III, Table 1): the learner.
 
-Reading order: `HMPOConfig` (every hyperparameter, paper values as defaults), `Duals` (the
-Lagrange multipliers, softplus-parameterised), `HMPOLearner.act` (behaviour policy),
-`HMPOLearner.update` (Retrace critic step, E-step, M-step), checkpoint I/O, `load_controller`.
+Reading order: `Duals` (the Lagrange multipliers, softplus-parameterised), `HMPOLearner.act`
+(behaviour policy), `HMPOLearner.update` (Retrace critic step, E-step, M-step). The maths is in
+`losses`, the networks in `networks`, the hyperparameters in `config.HMPOConfig`.
 
 The hybrid action is (u, g): u ~ N(mean, std) an unbounded normalised torque (the env gets
 clip(u, -1, 1)) and g ~ Cat over the gear changes {-1, 0, +1} (env action[1] = g - 1).
@@ -11,13 +11,8 @@ clip(u, -1, 1)) and g ~ Cat over the gear changes {-1, 0, +1} (env action[1] = g
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
-import os
-import random
-import zipfile
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,173 +20,12 @@ import torch
 from torch.nn import functional as F
 
 from safeacc.agents import losses as L
+from safeacc.agents.config import HMPOConfig
 from safeacc.agents.networks import NUM_GEARS, Actor, Critic
-from safeacc.errors import CheckpointError, ConfigError
-
-CHECKPOINT_FORMAT = "safeacc-hmpo"
-CHECKPOINT_VERSION = 1
 
 
 def _inv_softplus(y: float) -> float:
     return float(y + math.log(-math.expm1(-y)))  # log(exp(y) - 1), stable for large y
-
-
-@dataclass
-class HMPOConfig:
-    """Every hyperparameter of the agent and its training loop (saved with each run)."""
-
-    # --- networks (paper: 3 hidden layers of 256 for actor torso and critic)
-    hidden_sizes: tuple[int, ...] = (256, 256, 256)
-    activation: str = "elu"
-    init_std: float = 0.5  # initial torque std (normalised units)
-    min_std: float = 1e-3
-    # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
-    # shifts sampled after the gear head collapses to "hold" (docs/agent.md, session 3)
-    min_gear_prob: float = 0.0
-    # prior over the enumerated gears in the E-step: "policy" = pi_old(g) (MPO as written; a
-    # collapsed gear head then stays collapsed), "uniform" = 1/3 each, so the E-step's gear
-    # weights follow Q alone and the KL bound eps_gear sets how fast the head may follow
-    gear_prior: str = "policy"
-    # learner updates during which every gear change has probability 1/3 (behaviour, target
-    # and E-step prior; the gear head untrained), so the critic and the torque head see every
-    # gear at every speed before the head may commit (not in the paper; docs/agent.md session 5)
-    gear_uniform_updates: int = 0
-    # --- MPO (Table 1)
-    gamma: float = 0.99
-    num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
-    epsilon: float = 0.1  # temperature dual bound, KL(q || pi_old)
-    epsilon_mean: float = 0.1
-    epsilon_std: float = 0.001
-    epsilon_gear: float = 0.1
-    init_temperature: float = 1.0
-    init_alpha_mean: float = 10.0  # Table 1: alpha_c = 10
-    init_alpha_std: float = 10.0  # alpha_c again (continuous head)
-    init_alpha_gear: float = 10.0  # Table 1: alpha_d = 10
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-5
-    dual_lr: float = 1e-2
-    grad_clip: float = 40.0
-    target_update_period: int = 100  # learner steps between hard copies to the targets
-    policy_warmup_updates: int = 0  # learner steps that train only the critic (not in paper)
-    # --- Retrace critic
-    retrace_steps: int = 15
-    retrace_lambda: float = 1.0
-    batch_size: int = 16  # sequences per update: 16 x 15 = 240 transitions, 16 x 16 states
-    reward_scale: float = 1.0
-    # --- replay
-    replay_capacity: int = 1_000_000  # transitions, over all envs
-    replay_action: str = "applied"  # "applied" (safety filter output) | "proposed"
-    min_replay: int = 2_000  # transitions before the first update
-    # --- training loop
-    num_envs: int = 4
-    steps_per_iteration: int = 16  # env steps of each env between learner phases
-    updates_per_iteration: int = 4  # learner updates per phase (replay ratio ~ 15)
-    max_episode_steps: int = 0  # 0 = run the drive cycle to its end
-    torch_threads: int = 2
-    log_every: int = 50  # learner updates between TensorBoard scalars
-    keep_checkpoints: int = 2
-    # --- demonstration warm start (not in the paper; off by default, docs/agent.md)
-    demo_steps: int = 0  # env steps per env driven by the PID baseline before learning
-    bc_updates: int = 0  # supervised actor updates on those demonstrations
-    bc_batch_size: int = 64  # sequences per behaviour-cloning update
-    bc_lr: float = 1e-3
-    bc_std: float = 0.05  # torque std the cloned policy starts exploring with
-    bc_gear_smoothing: float = 0.05  # label smoothing of the cloned gear head (exploration)
-    critic_pretrain_updates: int = 0  # critic regressions on the demonstrations' returns
-
-    def __post_init__(self) -> None:
-        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ConfigError on a value outside its valid range."""
-        def need(cond: bool, msg: str) -> None:
-            if not cond:
-                raise ConfigError(msg)
-        need(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
-             f"hidden_sizes must be positive, got {self.hidden_sizes}")
-        need(self.activation in ("elu", "relu", "tanh"),
-             f"activation must be elu, relu or tanh, got '{self.activation}'")
-        need(0.0 < self.gamma <= 1.0, f"gamma must be in (0, 1], got {self.gamma}")
-        need(0.0 <= self.retrace_lambda <= 1.0,
-             f"retrace_lambda must be in [0, 1], got {self.retrace_lambda}")
-        for name in ("epsilon", "epsilon_mean", "epsilon_std", "epsilon_gear", "init_std",
-                     "min_std", "init_temperature", "init_alpha_mean", "init_alpha_std",
-                     "init_alpha_gear", "actor_lr", "critic_lr", "dual_lr", "grad_clip",
-                     "reward_scale", "bc_lr", "bc_std"):
-            v = getattr(self, name)
-            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
-                 f"{name} must be a finite number > 0, got {v}")
-        for name in ("num_samples", "target_update_period", "retrace_steps", "batch_size",
-                     "replay_capacity", "num_envs", "steps_per_iteration", "torch_threads",
-                     "log_every", "keep_checkpoints", "bc_batch_size"):
-            v = getattr(self, name)
-            need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
-        for name in ("min_replay", "updates_per_iteration", "max_episode_steps",
-                     "policy_warmup_updates", "demo_steps", "bc_updates",
-                     "critic_pretrain_updates", "gear_uniform_updates"):
-            v = getattr(self, name)
-            need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
-        need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
-             f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
-        need(self.gear_prior in ("policy", "uniform"),
-             f"gear_prior must be 'policy' or 'uniform', got '{self.gear_prior}'")
-        need(0.0 <= self.bc_gear_smoothing < 1.0,
-             f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
-        need(self.replay_action in ("applied", "proposed"),
-             f"replay_action must be 'applied' or 'proposed', got '{self.replay_action}'")
-        need(self.replay_capacity >= self.num_envs * (self.retrace_steps + 1),
-             "replay_capacity must hold at least one sequence per env")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["hidden_sizes"] = list(self.hidden_sizes)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> HMPOConfig:
-        """Build from a (possibly partial) dict; unknown keys are an error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown HMPO config key(s): {', '.join(unknown)}")
-        return cls(**d)
-
-    def learning_dict(self) -> dict[str, Any]:
-        """to_dict() without the RUNTIME_KEYS: what must match for a checkpoint to resume."""
-        return {k: v for k, v in self.to_dict().items() if k not in RUNTIME_KEYS}
-
-    def replace(self, **changes: Any) -> HMPOConfig:
-        return HMPOConfig.from_dict({**self.to_dict(), **changes})
-
-
-# config keys that change how a run executes, not what it learns: `--set` may change them
-# when resuming (e.g. fewer torch threads on a busier machine)
-RUNTIME_KEYS = frozenset({"torch_threads", "log_every", "keep_checkpoints"})
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """'key=value' -> (key, value typed like the config field); for `--set` on the CLI."""
-    key, sep, raw = text.partition("=")
-    key = key.strip().replace("-", "_")
-    fields = {f.name: f for f in dataclasses.fields(HMPOConfig)}
-    if not sep or key not in fields:
-        raise ConfigError(f"--set expects key=value with key one of the HMPO config fields, "
-                          f"got '{text}'")
-    default = getattr(HMPOConfig(), key)
-    try:
-        if isinstance(default, tuple):
-            return key, tuple(int(x) for x in raw.split(",") if x.strip())
-        if isinstance(default, bool):
-            return key, raw.strip().lower() in ("1", "true", "yes")
-        if isinstance(default, int):
-            return key, int(raw)
-        if isinstance(default, float):
-            return key, float(raw)
-    except ValueError:
-        raise ConfigError(f"--set {key}: cannot read '{raw}' as {type(default).__name__}"
-                          ) from None
-    return key, raw.strip()
 
 
 class Duals(torch.nn.Module):
@@ -375,56 +209,6 @@ class HMPOLearner:
                     lp_u + lp_g - logmu, max=0.0)), valid),
             }
 
-    # ------------------------------------------------------------------ warm start
-    def clone_step(self, batch: dict[str, np.ndarray],
-                   optimiser: torch.optim.Optimizer) -> dict[str, float]:
-        """One behaviour-cloning step on replayed demonstrations: torque mean by least squares
-        (scaled as a Gaussian likelihood with std `bc_std`), std pulled to `bc_std`, gear head
-        by label-smoothed cross-entropy. The target actor follows at the end of cloning."""
-        c = self.config
-        T = batch["torque"].shape[1]
-        obs = torch.as_tensor(batch["obs"][:, :T])
-        valid = torch.as_tensor(batch["valid"])
-        target = torch.as_tensor(batch["torque"]).clamp(-1.0, 1.0)
-        gear = torch.as_tensor(batch["gear"]).long()
-        mean, std, logits = self.actor(obs)
-        logp = torch.log_softmax(logits, -1)
-        s = c.bc_gear_smoothing
-        ce = -((1.0 - s) * logp.gather(-1, gear.unsqueeze(-1)).squeeze(-1) + s * logp.mean(-1))
-        loss_mean = L.masked_mean((mean - target) ** 2, valid) / (2.0 * c.bc_std ** 2)
-        loss_std = L.masked_mean((std / c.bc_std - 1.0) ** 2, valid)
-        loss_gear = L.masked_mean(ce, valid)
-        loss = loss_mean + loss_std + loss_gear
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
-        optimiser.step()
-        with torch.no_grad():
-            rmse = torch.sqrt(L.masked_mean((mean - target) ** 2, valid))
-            acc = L.masked_mean((logits.argmax(-1) == gear).float(), valid)
-        return {"bc/loss": loss.item(), "bc/torque_rmse": float(rmse),
-                "bc/gear_accuracy": float(acc)}
-
-    def demo_log_prob(self) -> float:
-        """Behaviour log-probability given to a demonstration step: the PID modelled as its
-        action plus N(0, bc_std) torque noise and the cloned gear head's label smoothing, so
-        Retrace's truncated weights pi/mu stay near 1 where the clone agrees with it."""
-        c = self.config
-        s = c.bc_gear_smoothing
-        return float(-math.log(c.bc_std) - 0.5 * L.LOG_2PI + math.log(1.0 - s + s / NUM_GEARS))
-
-    def fit_critic_step(self, obs: np.ndarray, torque: np.ndarray, gear: np.ndarray,
-                        target: np.ndarray, optimiser: torch.optim.Optimizer) -> float:
-        """One regression step of Q(s, a) on given targets (Monte-Carlo warm start)."""
-        q = self.critic(torch.as_tensor(obs), torch.as_tensor(torque),
-                        torch.as_tensor(gear).long())
-        loss = 0.5 * ((q - torch.as_tensor(target)) ** 2).mean()
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.config.grad_clip)
-        optimiser.step()
-        return loss.item()
-
     def sync_targets(self) -> None:
         """Hard copy of the online networks into the targets (periodic, and after a warm
         start)."""
@@ -451,106 +235,3 @@ class HMPOLearner:
             getattr(self, name).load_state_dict(state[name])
         self.act_gen.set_state(state["act_gen"])
         self.learn_gen.set_state(state["learn_gen"])
-
-
-# ---------------------------------------------------------------------------- checkpoints
-def global_rng_state() -> dict[str, Any]:
-    """python / numpy (legacy global) / torch global RNG states as plain types and tensors."""
-    version, internal, gauss = random.getstate()
-    np_state = np.random.get_state()  # noqa: NPY002 (the global state, saved for completeness)
-    return {
-        "python": [version, list(internal), gauss],
-        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), int(np_state[2]),
-                  int(np_state[3]), float(np_state[4])],
-        "torch": torch.get_rng_state(),
-    }
-
-
-def set_global_rng_state(state: dict[str, Any]) -> None:
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    name, keys, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))  # noqa: NPY002
-    torch.set_rng_state(state["torch"])
-
-
-def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
-    """Write atomically: temp file in the same directory, fsync, os.replace (then fsync dir)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    try:
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """torch.load(weights_only=True) with every failure turned into one CheckpointError line."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, OSError, ValueError, KeyError, TypeError,
-            zipfile.BadZipFile, AttributeError, ImportError) as exc:
-        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ""
-        raise CheckpointError(f"{path}: not a readable checkpoint "
-                              f"({type(exc).__name__}{': ' + first if first else ''})") from None
-    except Exception as exc:  # e.g. pickle.UnpicklingError from a foreign pickle
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})"
-                              ) from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a safeacc HMPO checkpoint")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {data.get('version')} is not "
-                              f"supported (expected {CHECKPOINT_VERSION})")
-    for key in ("config", "learner"):
-        if key not in data:
-            raise CheckpointError(f"{path}: checkpoint lacks '{key}'")
-    return data
-
-
-# ---------------------------------------------------------------------------- evaluation
-class HMPOController:
-    """Deterministic HMPO policy as a `safeacc.controllers.Controller`: mean torque, most
-    likely gear change."""
-
-    def __init__(self, actor: Actor) -> None:
-        self.actor = actor.eval()
-
-    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
-        """Stateless policy: nothing to reset."""
-
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self.act_batch(np.asarray(obs, np.float32)[None])[0]
-
-    @torch.no_grad()
-    def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        """Actions [n, 2] for observations [n, obs_dim] in one forward pass."""
-        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)))
-        return torch.stack([mean.clamp(-1.0, 1.0), logits.argmax(-1).float() - 1.0],
-                           dim=-1).numpy().astype(np.float32)
-
-
-def load_controller(path: str | Path) -> HMPOController:
-    """Load a training checkpoint's online actor as a deterministic controller."""
-    data = load_checkpoint(path)
-    try:
-        config = HMPOConfig.from_dict(dict(data["config"]))
-        learner = data["learner"]
-        actor = Actor(int(learner["obs_dim"]), config.hidden_sizes, config.activation,
-                      config.init_std, config.min_std, config.min_gear_prob)
-        actor.load_state_dict(learner["actor"])
-    except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
-        raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "
-                              f"({type(exc).__name__})") from None
-    return HMPOController(actor)

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.envs.acc import ACCBatch, TruckACCEnv
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.core import ACCBatch
 
 
 @dataclass(frozen=True)

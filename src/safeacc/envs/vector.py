@@ -10,44 +10,49 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from safeacc.envs.acc import OBS_KEYS, ACCBatch, Scenario, _scenario_from
+from safeacc.envs.core import ACTION_SPACE, OBSERVATION_SPACE, ACCBatch, split_env_kwargs
+from safeacc.envs.scenarios import Scenario, scenario_from
 from safeacc.errors import ConfigError
 
 
 class TruckACCVecEnv(VectorEnv):
     """Vectorised TruckACC: `num_envs` rows, next-step autoreset (Gymnasium's default).
 
-    `torque_filter` takes a FollowState of arrays (num_envs,) and the proposed torques.
+    Keywords are `TruckACCEnv`'s (reward, reward_weights, filter, truck, ... and scenario
+    fields); a filter acts on all rows in one batched call per physics step.
     `reset(options={"mass_kg": array, "initial_gap_m": array})` pins per-row values (a mass
     sweep in one batch); otherwise they are drawn from the scenario per row."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, scenario: str | Scenario = "highway-train", *,
-                 reward: str = "paper", z0_m: float = 5.0, sensor_range_m: float = 350.0,
-                 dt_sim_s: float = 0.1, agent_period_s: float = 0.5,
-                 truck: str = "clemson_amt", **overrides: Any) -> None:
+    def __init__(self, num_envs: int, scenario: str | Scenario = "highway-train",
+                 **kwargs: Any) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
-        sc, self.scenario_name = _scenario_from(scenario, overrides)
-        self.core = ACCBatch(num_envs, sc, reward=reward, z0_m=z0_m,
-                             sensor_range_m=sensor_range_m, dt_sim_s=dt_sim_s,
-                             agent_period_s=agent_period_s, truck=truck)
+        core_kw, overrides = split_env_kwargs(kwargs)
+        sc, self.scenario_name = scenario_from(scenario, overrides)
+        self.core = ACCBatch(num_envs, sc, **core_kw)
         self.num_envs = num_envs
         self.scenario = sc
-        self.single_observation_space = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),),
-                                                   dtype=np.float32)
-        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.single_observation_space = OBSERVATION_SPACE
+        self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self.torque_filter = None
         self._rngs = [np.random.default_rng(i) for i in range(num_envs)]
         self._needs_reset = np.ones(num_envs, dtype=bool)
         self._pins: dict[str, np.ndarray] = {}
+
+    @property
+    def torque_filter(self) -> Any:
+        """The core's filter hook (a BarrierFilter, or a callable on arrays (num_envs,))."""
+        return self.core.torque_filter
+
+    @torque_filter.setter
+    def torque_filter(self, hook: Any) -> None:
+        self.core.torque_filter = hook
 
     def _reset_rows(self, rows: np.ndarray) -> None:
         for r in rows:
@@ -75,10 +80,9 @@ class TruckACCVecEnv(VectorEnv):
     def step(self, actions: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
-        if self.torque_filter is None and not np.all(np.isfinite(a)):
+        if self.core.torque_filter is None and not np.all(np.isfinite(a)):
             raise ConfigError("actions are not finite")
         resetting = self._needs_reset.copy()
-        self.core.torque_filter = self.torque_filter
         reward, collision, info = self.core.step(a, self._rngs)
         terminated = collision.copy()
         truncated = ~terminated & self.core.truncated()

@@ -21,19 +21,26 @@ for the stopping barrier h_s0 >= 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
+from safeacc.constants import DT_SIM_S, K1, K2, Z0_M
 from safeacc.cycles import SHIPPED, load_cycle
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_savefig
-from safeacc.safety.ecbf import BarrierFilter, ECBFFilter, StoppingFilter, make_filter
-from safeacc.truck import FollowState, TruckModel
-
-H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+from safeacc.safety.barriers import (
+    BarrierFilter,
+    ECBFFilter,
+    FollowState,
+    lead_step,
+    make_filter,
+    mu,
+)
+from safeacc.safety.certificate import H_TOL_M, Certificate, Region, WorstCase
+from safeacc.safety.stopping import StoppingFilter
+from safeacc.truck import TruckModel
 
 
 # ---------------------------------------------------------------- worst-case conditions
@@ -58,35 +65,10 @@ def top_speed(truck: TruckModel, mass: float, grade: float = 0.0) -> float:
     return float(v[stuck[0]]) if len(stuck) else float(v[-1])
 
 
-@dataclass(frozen=True)
-class WorstCase:
-    """The certification's worst case (SI units; grade is rise over run, < 0 downhill)."""
-
-    mass_kg: float
-    grade: float
-    v_max_mps: float
-    lead_decel_mps2: float
-    z0_m: float = 5.0
-    dt_s: float = 0.1
-
-    def __post_init__(self) -> None:
-        checks = [(self.mass_kg > 0, "mass must be > 0"), (self.v_max_mps > 0, "v_max must be > 0"),
-                  (self.lead_decel_mps2 > 0, "lead deceleration must be > 0"),
-                  (self.z0_m >= 0, "z0 must be >= 0"), (0 < self.dt_s <= 1, "dt in (0, 1] s"),
-                  (abs(self.grade) < 0.5, "|grade| must be < 0.5")]
-        vals = [self.mass_kg, self.grade, self.v_max_mps, self.lead_decel_mps2, self.z0_m,
-                self.dt_s]
-        if not np.all(np.isfinite(vals)):
-            raise ConfigError(f"worst case must be finite numbers, got {vals}")
-        for ok, msg in checks:
-            if not ok:
-                raise ConfigError(msg)
-
-
 def default_worst_case(truck: TruckModel | None = None, mass_kg: float | None = None,
                        grade: float = -0.05, v_max_mps: float | None = None,
-                       lead_decel_mps2: float | None = None, z0_m: float = 5.0,
-                       dt_s: float = 0.1) -> WorstCase:
+                       lead_decel_mps2: float | None = None, z0_m: float = Z0_M,
+                       dt_s: float = DT_SIM_S) -> WorstCase:
     """Defaults: heaviest preset mass, 5 % downhill, flat-road top speed at that mass, the
     largest lead deceleration in the six shipped cycles."""
     tm = truck or TruckModel()
@@ -103,12 +85,8 @@ def mu_bounds(truck: TruckModel, wc: WorstCase) -> tuple[float, float]:
     lo, hi = truck.valid_gear_range(v)
     gears = np.arange(int(lo), int(hi) + 1)
     t_min, t_max = truck.traction_limits(v, gears, wc.mass_kg)
-    m_eq = truck.equivalent_mass(v, gears, wc.mass_kg)
-    f_r = truck.resistance(v, wc.mass_kg, wc.grade)
-    a_l = -wc.lead_decel_mps2
-    mu_tmax = a_l + f_r / m_eq - t_max / (m_eq * truck.r_w)
-    mu_tmin = a_l + f_r / m_eq - t_min / (m_eq * truck.r_w)
-    return float(np.min(mu_tmax)), float(np.min(mu_tmin))
+    state = FollowState(0.0, v, 0.0, -wc.lead_decel_mps2, wc.mass_kg, wc.grade, gears, wc.dt_s)
+    return float(np.min(mu(truck, state, t_max))), float(np.min(mu(truck, state, t_min)))
 
 
 # ---------------------------------------------------------------- Algorithm 1
@@ -142,7 +120,7 @@ class Alg1Result:
 
 
 def algorithm1(k1: Any, k2: Any, h0: Any, h_dot0: Any, mu_tmax_xrm: float,
-               mu_tmin_xrm: float, dt: float = 0.1, t_inf: float = 60.0) -> Alg1Result:
+               mu_tmin_xrm: float, dt: float = DT_SIM_S, t_inf: float = 60.0) -> Alg1Result:
     """The paper's Algorithm 1, batched: saturate mu, advance the exact ZOH step, mu = -K eta.
 
     mu starts at -K eta0 (mu_0); h and h' are recorded from t = 0 to t_inf."""
@@ -228,8 +206,7 @@ def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, 
         res = filt(state, t_max)  # the worst explorer asks for full traction
         infeasible += ~res.feasible
         v_h1, dx, _ = tm.step(v_h, gear, m, grade, res.applied_nm, dt)
-        v_l1 = np.maximum(v_l - b_l * dt, 0.0)
-        d_l = np.where(v_l - b_l * dt < 0.0, v_l**2 / (2.0 * b_l), 0.5 * (v_l + v_l1) * dt)
+        v_l1, d_l = lead_step(v_l, a_l, dt)
         z = z + d_l - dx
         v_h, v_l = v_h1, v_l1
         min_h = np.minimum(min_h, z - wc.z0_m)
@@ -247,108 +224,6 @@ def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, 
 
 
 # ---------------------------------------------------------------- the certification
-@dataclass
-class Region:
-    """Grid of initial conditions: min h per point, safe and admissible masks (gap x closing)."""
-
-    gaps_m: np.ndarray
-    closing_mps: np.ndarray
-    min_h_m: np.ndarray
-    safe: np.ndarray
-    admissible: np.ndarray
-
-    @property
-    def certified(self) -> bool:
-        """Every admissible grid point stays safe."""
-        return bool(np.all(self.safe[self.admissible]))
-
-    def worst(self) -> tuple[int, int]:
-        """Index of the admissible point with the smallest min h."""
-        mh = np.where(self.admissible, self.min_h_m, np.inf)
-        i, j = np.unravel_index(int(np.argmin(mh)), mh.shape)
-        return int(i), int(j)
-
-    def min_safe_gap(self) -> np.ndarray:
-        """Per closing speed, the smallest gap from which every larger grid gap is safe
-        (NaN if none)."""
-        out = np.full(len(self.closing_mps), np.nan)
-        for j in range(len(self.closing_mps)):
-            bad = np.nonzero(~self.safe[:, j])[0]
-            k = 0 if len(bad) == 0 else bad[-1] + 1
-            if k < len(self.gaps_m):
-                out[j] = self.gaps_m[k]
-        return out
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able grid, masks and summary numbers."""
-        adm = self.admissible
-        return {
-            "gaps_m": self.gaps_m.tolist(), "closing_mps": self.closing_mps.tolist(),
-            "min_h_m": np.round(self.min_h_m, 4).tolist(), "safe": self.safe.tolist(),
-            "admissible": adm.tolist(),
-            "certified_fraction_of_admissible": (float(self.safe[adm].mean()) if adm.any()
-                                                 else float("nan")),
-            "min_safe_gap_m_per_closing": [None if np.isnan(x) else float(x)
-                                           for x in self.min_safe_gap()],
-        }
-
-
-@dataclass
-class Certificate:
-    """Everything `safeacc certify` reports."""
-
-    barrier: str
-    params: dict[str, float]
-    worst_case: WorstCase
-    mu_tmax_xrm: float
-    mu_tmin_xrm: float
-    plant: Region
-    plant_worst_trace: dict[str, list[float]]
-    alg1: Region | None = None
-    alg1_worst_trace: dict[str, list[float]] | None = None
-    plant_safe_trace: dict[str, Any] | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def certified(self) -> bool:
-        """Plant check and (ECBF) Algorithm 1 both certified on their admissible sets."""
-        return self.plant.certified and (self.alg1 is None or self.alg1.certified)
-
-    @property
-    def min_h_m(self) -> float:
-        """Smallest min h of the plant check over the admissible starts [m]."""
-        return float(np.min(np.where(self.plant.admissible, self.plant.min_h_m, np.inf)))
-
-    def to_dict(self) -> dict[str, Any]:
-        """Everything as JSON-able values (keys: certified, min_h_m, plant, algorithm1...)."""
-        wc = self.worst_case
-        d: dict[str, Any] = {
-            "certified": self.certified,
-            "min_h_m": self.min_h_m,
-            "barrier": self.barrier, **self.params,
-            "worst_case": {"mass_kg": wc.mass_kg, "grade": wc.grade, "v_max_mps": wc.v_max_mps,
-                           "lead_decel_mps2": wc.lead_decel_mps2, "z0_m": wc.z0_m,
-                           "dt_s": wc.dt_s, "mu_tmax_xrm_mps2": self.mu_tmax_xrm,
-                           "mu_tmin_xrm_mps2": self.mu_tmin_xrm},
-            "plant": {"certified": self.plant.certified, "min_h_m": self.min_h_m,
-                      "worst_initial": self.plant_worst_trace["initial"],
-                      "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
-                      "region": self.plant.to_dict(),
-                      "edge_trace": self.plant_safe_trace},
-        }
-        if self.alg1 is not None and self.alg1_worst_trace is not None:
-            a = self.alg1
-            d["algorithm1"] = {
-                "certified": a.certified,
-                "min_h_m": float(np.min(np.where(a.admissible, a.min_h_m, np.inf))),
-                "paper_criterion_h_final_positive": self.alg1_worst_trace["h_final_m"] > 0,
-                "worst_initial": self.alg1_worst_trace["initial"],
-                "t_s": self.alg1_worst_trace["t_s"], "h_m": self.alg1_worst_trace["h_m"],
-                "region": a.to_dict()}
-        d.update(self.extra)
-        return d
-
-
 def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.5,
                  closing_step_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Initial gaps z0..gap_max and closing speeds -5..v_max (lead from v_max + 5 down to 0)."""
@@ -357,7 +232,7 @@ def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.
     return gaps, closing
 
 
-def certify(barrier: str = "ecbf", k1: float = 0.2, k2: float = 5.0,
+def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
             wc: WorstCase | None = None, truck: TruckModel | None = None,
             gaps_m: np.ndarray | None = None, closing_mps: np.ndarray | None = None,
             gears: tuple[int, ...] | None = None, horizon_s: float = 30.0,
@@ -479,70 +354,3 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
 def _first(min_gap: np.ndarray, closing: np.ndarray) -> float | None:
     j = int(np.argmin(np.abs(closing)))
     return None if np.isnan(min_gap[j]) else float(min_gap[j])
-
-
-# ---------------------------------------------------------------- plot
-def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None:
-    """h(t) at the worst admissible initial state, and the certified regions (plant and, for the
-    ECBF, Algorithm 1) over initial (gap, closing speed); written atomically."""
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    regions = [("plant (TruckModel + filter, lead stops)", cert.plant)]
-    if cert.alg1 is not None:
-        regions.append(("Algorithm 1 (virtual double integrator)", cert.alg1))
-    fig, axes = plt.subplots(1, 1 + len(regions), figsize=(5.2 * (1 + len(regions)), 4.4))
-    ax = axes[0]
-    tr = cert.plant_worst_trace
-    ini = tr["initial"]
-    ax.plot(tr["t_s"], tr["h_m"], "C3", lw=1.4,
-            label=f"plant, worst admissible start: gap {ini['gap_m']:g} m, closing "
-                  f"{ini['closing_mps']:g} m/s, gear req {ini['gear_request']}")
-    top = max(tr["h_m"])
-    if cert.plant_safe_trace is not None:
-        e = cert.plant_safe_trace
-        ax.plot(e["t_s"], e["h_m"], "C2", lw=1.4,
-                label=f"plant, smallest safe gap at closing {e['initial']['closing_mps']:g}"
-                      f" m/s: {e['initial']['gap_m']:g} m (gear req "
-                      f"{e['initial']['gear_request']})")
-        top = max(top, max(e["h_m"]))
-    if cert.alg1_worst_trace is not None:
-        a = cert.alg1_worst_trace
-        ax.plot(a["t_s"], a["h_m"], "C1--", lw=1.2,
-                label=f"Alg. 1, worst admissible start: gap {a['initial']['gap_m']:g} m, "
-                      f"closing {a['initial']['closing_mps']:g} m/s")
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_ylim(-clip_m, top * 1.1 + 1.0)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"h = z - z0 [m] (axis cut at -{clip_m:g})")
-    verdict = "CERTIFIED" if cert.certified else "NOT certified"
-    gains = (f"K=[{cert.params.get('k1', 0):g}, {cert.params.get('k2', 0):g}]"
-             if cert.barrier == "ecbf" else "stopping barrier")
-    ax.set_title(f"{gains}: {verdict}, min h {cert.min_h_m:.2f} m", fontsize=10)
-    ax.legend(fontsize=7, loc="best")
-    ax.grid(alpha=0.3)
-    for ax, (title, reg) in zip(axes[1:], regions, strict=True):
-        ext = [reg.closing_mps[0], reg.closing_mps[-1], reg.gaps_m[0], reg.gaps_m[-1]]
-        im = ax.imshow(np.clip(reg.min_h_m, -clip_m, clip_m), origin="lower", aspect="auto",
-                       extent=ext, cmap="RdYlGn", vmin=-clip_m, vmax=clip_m)
-        cc, gg = np.meshgrid(reg.closing_mps, reg.gaps_m)
-        if reg.safe.any() and (~reg.safe).any():
-            ax.contour(cc, gg, reg.safe.astype(float), levels=[0.5], colors="k",
-                       linewidths=1.2)
-        if reg.admissible.any() and (~reg.admissible).any():
-            ax.contour(cc, gg, reg.admissible.astype(float), levels=[0.5], colors="b",
-                       linewidths=1.0, linestyles="--")
-        ax.set_xlabel("initial closing speed v_h - v_l [m/s]")
-        ax.set_ylabel("initial gap [m]")
-        ax.set_title(f"{title}\nblack: safe boundary, blue dashed: admissible set", fontsize=9)
-        fig.colorbar(im, ax=ax, label=f"min h [m] (clipped at +-{clip_m:g})")
-    wc = cert.worst_case
-    fig.suptitle(f"safeacc certify: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
-                 f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2, "
-                 f"dt {wc.dt_s:g} s", fontsize=10)
-    fig.tight_layout()
-    atomic_savefig(fig, path)
-    plt.close(fig)

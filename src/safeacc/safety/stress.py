@@ -17,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from safeacc.constants import K1, K2, Z0_M
 from safeacc.cycles import SHIPPED
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
-from safeacc.safety.ecbf import BARRIERS, SafetyFilter
+from safeacc.safety.barriers import BARRIERS, FilterResult, make_filter
 
 POLICIES = ("random", "throttle")
 FILTERS = ("ecbf", "stopping", "none")
@@ -47,11 +48,11 @@ class StressConfig:
     cycles: tuple[str, ...] = SHIPPED
     masses: tuple[float, ...] = DEFAULT_MASSES
     gap_range_m: tuple[float, float] = (5.5, 300.0)
-    k1: float = 0.2
-    k2: float = 5.0
+    k1: float = K1
+    k2: float = K2
     barrier_kwargs: dict[str, float] = field(default_factory=dict)
     max_env_steps: int | None = None
-    z0_m: float = 5.0
+    z0_m: float = Z0_M
 
     def __post_init__(self) -> None:
         if self.filter not in FILTERS:
@@ -105,36 +106,43 @@ def _tasks(cfg: StressConfig) -> list[tuple[int, str, float, int]]:
     return out
 
 
-def _example(rec: Any, gap_after: float) -> dict[str, Any]:
+def _f(x: Any) -> float:
+    """The single value of a scalar or a one-row array."""
+    return float(np.asarray(x).reshape(-1)[0])
+
+
+def _example(rec: FilterResult, gap_after: float) -> dict[str, Any]:
     s = rec.state
-    return {"gap_m": float(s.gap_m), "gap_after_m": float(gap_after),
-            "v_host_mps": float(s.v_host_mps), "v_lead_mps": float(s.v_lead_mps),
-            "a_lead_mps2": float(s.lead_accel_mps2), "mass_kg": float(s.mass_kg),
-            "gear": int(s.gear), "grade": float(s.grade), "h": rec.h,
-            "bound_nm": rec.bound_nm, "t_min_nm": rec.t_min_nm, "proposed_nm": rec.proposed_nm,
-            "applied_nm": rec.applied_nm, "feasible": rec.feasible}
+    assert s is not None
+    return {"gap_m": _f(s.gap_m), "gap_after_m": float(gap_after),
+            "v_host_mps": _f(s.v_host_mps), "v_lead_mps": _f(s.v_lead_mps),
+            "a_lead_mps2": _f(s.lead_accel_mps2), "mass_kg": _f(s.mass_kg),
+            "gear": int(_f(s.gear)), "grade": _f(s.grade), "h": _f(rec.h),
+            "bound_nm": _f(rec.bound_nm), "t_min_nm": _f(rec.t_min_nm),
+            "proposed_nm": _f(rec.proposed_nm), "applied_nm": _f(rec.applied_nm),
+            "feasible": bool(_f(rec.feasible))}
 
 
 def run_episode(cfg: StressConfig, task: tuple[int, str, float, int]) -> EpisodeStats:
     """One seeded episode of the stress run."""
     tid, cycle, mass, key = task
+    barrier = cfg.effective_barrier
     env = TruckACCEnv("highway-eval", cycle=cycle, mass_kg=mass, initial_gap_m=cfg.gap_range_m,
                       v_set_mps=v_set_for(cycle), lead_noise_std_mps=0.0, z0_m=cfg.z0_m)
-    barrier = cfg.effective_barrier
-    wrapped = (SafetyFilter(env, cfg.k1, cfg.k2, barrier, **cfg.barrier_kwargs)
-               if barrier is not None else None)
-    runner = wrapped if wrapped is not None else env
+    if barrier is not None:
+        env.torque_filter = make_filter(barrier, env.truck, env.z0, cfg.k1, cfg.k2,
+                                        **cfg.barrier_kwargs)
     ss = np.random.SeedSequence([int(cfg.seed), int(key)])
     env_seed, pol_seed = ss.generate_state(2)
     rng = np.random.default_rng(int(pol_seed))
-    _, info = runner.reset(seed=int(env_seed))
+    _, info = env.reset(seed=int(env_seed))
     st = EpisodeStats(tid, cycle, mass, initial_gap_m=float(info["gap"]))
     z0 = env.z0
     while True:
         a = rng.uniform(-1.0, 1.0, 2)
         if cfg.policy == "throttle":
             a[0] = 1.0
-        _, _, terminated, truncated, info = runner.step(a.astype(np.float32))
+        _, _, terminated, truncated, info = env.step(a.astype(np.float32))
         st.env_steps += 1
         st.sim_steps += int(info["sim_steps"])
         st.violations += int(info["violations"])
@@ -145,22 +153,21 @@ def run_episode(cfg: StressConfig, task: tuple[int, str, float, int]) -> Episode
             st.interventions += saf["interventions"]
             st.infeasible += saf["infeasible"]
         if info["violations"] and len(st.examples) < MAX_EXAMPLES:
-            st.examples.append(_violation_example(wrapped, info, z0))
+            st.examples.append(_violation_example(env.core.step_results, info, z0))
         if terminated or truncated or (cfg.max_env_steps and st.env_steps >= cfg.max_env_steps):
             break
     return st
 
 
-def _violation_example(wrapped: SafetyFilter | None, info: dict[str, Any], z0: float
+def _violation_example(recs: list[FilterResult], info: dict[str, Any], z0: float
                        ) -> dict[str, Any]:
     """The physics step that first took the gap below z0 in this env step."""
-    if wrapped is None or not wrapped.records:
+    if not recs:
         return {"gap_after_m": float(info["gap"]), "v_host_mps": float(info["v_host"]),
                 "v_lead_mps": float(info["v_lead"]), "a_lead_mps2": float(info["a_lead"]),
                 "mass_kg": float(info["mass_kg"]), "gear": int(info["gear"]),
                 "time_s": float(info["time_s"])}
-    recs = wrapped.records
-    after = [float(r.state.gap_m) for r in recs[1:]] + [float(info["gap"])]
+    after = [_f(r.state.gap_m) for r in recs[1:] if r.state is not None] + [float(info["gap"])]
     k = next((i for i, g in enumerate(after) if g < z0), len(recs) - 1)
     ex = _example(recs[k], after[k])
     ex["time_s"] = float(info["time_s"]) - recs[k].state.dt_s * (len(recs) - 1 - k)  # gap < z0

@@ -1,4 +1,5 @@
-"""`safeacc` command line: each experiment module registers one sub-command.
+"""`safeacc` command line: one module per sub-command, each with `register(subparsers)` setting
+`func(args) -> int`.
 
 Bad input raises a `SafeACCError`; `main` prints its one-line message and exits 2.
 """
@@ -11,31 +12,19 @@ import sys
 
 from safeacc.errors import SafeACCError
 
-# module providing `register(subparsers)`; each sub-command sets `func(args) -> int`.
-COMMAND_MODULES = (
-    "safeacc.evaluate",
-    "safeacc.safety.cli",
-    "safeacc.train",
-    "safeacc.reproduce",
-)
+COMMANDS = ("evaluate", "certify", "stress", "train", "select", "reproduce")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse exits 2 already; keep it to one line
+    def error(self, message: str) -> None:  # type: ignore[override]  # one line, exit 2
         self.exit(2, f"safeacc: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="safeacc", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="safeacc", description=(__doc__ or "").splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:  # a command not built yet
-            if exc.name and name.startswith(exc.name):
-                continue
-            raise
-        module.register(sub)
+    for name in COMMANDS:
+        importlib.import_module(f"safeacc.cli.{name}").register(sub)
     return parser
 
 
@@ -52,5 +41,3 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,7 +5,7 @@ Extracts the actor of one checkpoint of a `safeacc train` run into `<controller>
 log up to that checkpoint, and records command, seed, commit, date and training totals in
 manifest.json and PROVENANCE.md. Run:
 
-    python scripts/ship_policy.py RUN_DIR --controller rl-ecbf --command "safeacc train ..."
+    python tools/ship_policy.py RUN_DIR --controller rl-ecbf --command "safeacc train ..."
         [--checkpoint checkpoint_000900032.pt] [--started-at-commit SHA] [--note TEXT]
 """
 
@@ -18,10 +18,11 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from safeacc.agents.hmpo import load_checkpoint, save_checkpoint
-from safeacc.io import atomic_write_text
+from safeacc.agents.checkpoint import load_checkpoint, save_checkpoint
+from safeacc.io import atomic_write_json, atomic_write_text
 from safeacc.pretrained import MANIFEST_FORMAT, RL_CONTROLLERS, sha256_of
-from safeacc.train import list_checkpoints, progress_csv, progress_until
+from safeacc.training.progress import progress_csv, progress_until
+from safeacc.training.trainer import list_checkpoints
 
 DEST = Path(__file__).resolve().parents[1] / "src" / "safeacc" / "data" / "checkpoints"
 
@@ -65,8 +66,9 @@ def main() -> int:
     env_steps = int(tr["env_steps"])
     name = f"{args.controller}_seed{run['seed']}"
     DEST.mkdir(parents=True, exist_ok=True)
+    settings = {k: data[k] for k in ("agent", "loop", "env", "config") if k in data}
     save_checkpoint(DEST / f"{name}.pt", {
-        "config": data["config"], "run": run,
+        **settings, "run": run,
         "learner": {"obs_dim": data["learner"]["obs_dim"], "steps": data["learner"]["steps"],
                     "actor": data["learner"]["actor"]},
         "trainer": {"env_steps": env_steps}})
@@ -90,7 +92,7 @@ def main() -> int:
     manifest["policies"] = [e for e in manifest["policies"]
                             if (e["controller"], e["seed"]) != (entry["controller"],
                                                                 entry["seed"])] + [entry]
-    atomic_write_text(manifest_path, json.dumps(manifest, indent=1) + "\n")
+    atomic_write_json(manifest_path, manifest)
     atomic_write_text(DEST / "PROVENANCE.md", provenance(manifest["policies"]))
     print(f"shipped {name}.pt ({env_steps} env steps, training violations "
           f"{totals['violations']}, collisions {totals['collisions']})")
@@ -100,7 +102,7 @@ def main() -> int:
 def provenance(entries: list[dict]) -> str:
     lines = ["# Shipped policies", "",
              "Actor-only HMPO policies made by this project's own `safeacc train` (written by",
-             "`scripts/ship_policy.py`; `manifest.json` holds the same with sha256 sums). They",
+             "`tools/ship_policy.py`; `manifest.json` holds the same with sha256 sums). They",
              "are the defaults of `safeacc evaluate --controller rl-ecbf | rl-reward-shaping`",
              "and what `safeacc reproduce --pretrained` evaluates.", ""]
     for e in sorted(entries, key=lambda e: (e["controller"], e["seed"])):

@@ -3,7 +3,7 @@
 Shorter headways raise the episode return (the in-range gap term) and lower MPG, so an agent
 that maximises this reward is pulled away from the MPG the evaluation reports. Run:
 
-    python scripts/reward_vs_headway.py [--filter ecbf|none] [--headways 3.7,2.5,1.5]
+    python experiments/reward_vs_headway.py [--filter ecbf|none] [--headways 3.7,2.5,1.5]
 """
 
 from __future__ import annotations
@@ -12,15 +12,15 @@ import argparse
 from dataclasses import replace
 
 from safeacc.controllers.pid import PIDController, PIDGains
-from safeacc.evaluate import run_episode
-from safeacc.train import make_env
+from safeacc.evaluate import make_env
+from safeacc.rollout import run_episode
 
 
 def sweep(scenario: str, headways: list[float], safety: str = "ecbf") -> list[dict[str, float]]:
     """PID episodes on `scenario` (9 t eval settings) for each time headway."""
     rows = []
     for t_h in headways:
-        env = make_env(scenario, "ecbf" if safety == "ecbf" else "none")
+        env = make_env(scenario, filter="ecbf" if safety == "ecbf" else None)
         ctrl = PIDController(env.unwrapped, replace(PIDGains(), t_headway_s=t_h))
         s, _ = run_episode(env, ctrl, seed=0)
         rows.append({"t_h": t_h, "return": s["episode_return"], "mpg": s["mpg"],

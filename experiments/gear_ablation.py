@@ -8,7 +8,7 @@ cruise when started at v_set, out of range, in each gear (what the critic can le
 gear depends on how well the torque head regulates speed in it), and, as a probe, the policy
 told it is always in its best-regulated cruise gear while the PID's logic picks the gears. Run:
 
-    python scripts/gear_ablation.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
+    python experiments/gear_ablation.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
 """
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from safeacc.agents.hmpo import HMPOController, load_controller
+from safeacc.agents.policy import HMPOController, load_controller
 from safeacc.controllers.pid import PIDController
-from safeacc.envs.acc import OBS_KEYS, TruckACCEnv
-from safeacc.evaluate import run_episode
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.core import OBS_KEYS
 from safeacc.pretrained import default_checkpoint
+from safeacc.rollout import run_episode
 from safeacc.safety import SafetyFilter
 
 

@@ -5,7 +5,7 @@ policy (ECBF filter) and splits each by whether the lead is in sensor range: tra
 braked energy, fuel, and fuel per MJ of traction on the agent steps that pull. Energy braked
 away was bought with fuel first; fuel per MJ shows the gears. Run:
 
-    python scripts/energy_split.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
+    python experiments/energy_split.py [CHECKPOINT]    (default: the shipped rl-ecbf policy)
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import Any
 
 import torch
 
-from safeacc.agents.hmpo import load_controller
+from safeacc.agents.policy import load_controller
 from safeacc.controllers.pid import PIDController
-from safeacc.evaluate import run_episode
+from safeacc.evaluate import make_env
 from safeacc.pretrained import default_checkpoint
-from safeacc.train import make_env
+from safeacc.rollout import run_episode
 
 KEYS = ("traction_energy_j", "braking_energy_j", "fuel_g")
 
@@ -49,7 +49,7 @@ def main() -> None:
           f"{'fuel g':>7s} {'pulling g':>9s} {'g/MJ':>6s}")
     for sc in ("highway-eval", "urban-eval"):
         for name, safety in (("PID", "none"), ("RL+ECBF", "ecbf")):
-            env = make_env(sc, safety)
+            env = make_env(sc, filter=None if safety == "none" else safety)
             ctrl = PIDController(env.unwrapped) if name == "PID" else policy
             for rng, s in split_episode(env, ctrl).items():
                 e_in = s["traction_energy_j"] / 1e6

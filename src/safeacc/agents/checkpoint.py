@@ -1,0 +1,73 @@
+"""Checkpoint files of the HMPO agent: atomic writes, `torch.load(weights_only=True)` reads, and
+the global RNG states, all as tensors and plain Python types."""
+
+from __future__ import annotations
+
+import random
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from safeacc.errors import CheckpointError
+from safeacc.io import atomic_write
+
+CHECKPOINT_FORMAT = "safeacc-hmpo"
+# 2: the agent's and the loop's settings in "agent" / "loop" and the env in "env"; 1: one flat
+# "config" (the shipped policies of 2026-12); both load
+CHECKPOINT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+
+
+def global_rng_state() -> dict[str, Any]:
+    """python / numpy (legacy global) / torch global RNG states as plain types and tensors."""
+    version, internal, gauss = random.getstate()
+    np_state = np.random.get_state()  # noqa: NPY002 (the global state, saved for completeness)
+    return {
+        "python": [version, list(internal), gauss],
+        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), int(np_state[2]),
+                  int(np_state[3]), float(np_state[4])],
+        "torch": torch.get_rng_state(),
+    }
+
+
+def set_global_rng_state(state: dict[str, Any]) -> None:
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))  # noqa: NPY002
+    torch.set_rng_state(state["torch"])
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
+    """Write atomically (temp file in the same directory, fsync, rename)."""
+    data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}
+    atomic_write(path, lambda tmp: torch.save(data, tmp))
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """torch.load(weights_only=True) with every failure turned into one CheckpointError line."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError, TypeError,
+            zipfile.BadZipFile, AttributeError, ImportError) as exc:
+        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ""
+        raise CheckpointError(f"{path}: not a readable checkpoint "
+                              f"({type(exc).__name__}{': ' + first if first else ''})") from None
+    except Exception as exc:  # e.g. pickle.UnpicklingError from a foreign pickle
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})"
+                              ) from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a safeacc HMPO checkpoint")
+    if data.get("version") not in READABLE_VERSIONS:
+        raise CheckpointError(f"{path}: checkpoint version {data.get('version')} is not "
+                              f"supported (expected one of {READABLE_VERSIONS})")
+    for key in ("agent" if data["version"] >= 2 else "config", "learner"):
+        if key not in data:
+            raise CheckpointError(f"{path}: checkpoint lacks '{key}'")
+    return data

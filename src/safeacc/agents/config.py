@@ -1,0 +1,93 @@
+"""`HMPOConfig`: every hyperparameter of the hybrid MPO agent (Table 1's values as defaults).
+
+The training loop's settings (envs, replay size, update ratio, checkpoints, warm start) are
+`safeacc.training.LoopConfig`; both are saved with every run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from safeacc.errors import ConfigError
+from safeacc.settings import Settings
+
+
+def _need(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclass
+class HMPOConfig(Settings):
+    """Networks, MPO, Retrace: what the learner is (saved with each run and checkpoint)."""
+
+    # --- networks (paper: 3 hidden layers of 256 for actor torso and critic)
+    hidden_sizes: tuple[int, ...] = (256, 256, 256)
+    activation: str = "elu"
+    init_std: float = 0.5  # initial torque std (normalised units)
+    min_std: float = 1e-3
+    # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
+    # shifts sampled after the gear head collapses to "hold" (experiments/LOG.md, session 3)
+    min_gear_prob: float = 0.0
+    # prior over the enumerated gears in the E-step: "policy" = pi_old(g) (MPO as written; a
+    # collapsed gear head then stays collapsed), "uniform" = 1/3 each, so the E-step's gear
+    # weights follow Q alone and the KL bound epsilon_gear sets how fast the head may follow
+    gear_prior: str = "policy"
+    # learner updates during which every gear change has probability 1/3 (behaviour, target
+    # and E-step prior; the gear head untrained), so the critic and the torque head see every
+    # gear at every speed before the head may commit (not in the paper)
+    gear_uniform_updates: int = 0
+    # --- MPO (Table 1)
+    gamma: float = 0.99
+    num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
+    epsilon: float = 0.1  # temperature dual bound, KL(q || pi_old)
+    epsilon_mean: float = 0.1
+    epsilon_std: float = 0.001
+    epsilon_gear: float = 0.1
+    init_temperature: float = 1.0
+    init_alpha_mean: float = 10.0  # Table 1: alpha_c = 10
+    init_alpha_std: float = 10.0  # alpha_c again (continuous head)
+    init_alpha_gear: float = 10.0  # Table 1: alpha_d = 10
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-5
+    dual_lr: float = 1e-2
+    grad_clip: float = 40.0
+    target_update_period: int = 100  # learner steps between hard copies to the targets
+    policy_warmup_updates: int = 0  # learner steps that train only the critic (not in paper)
+    # --- Retrace critic
+    retrace_steps: int = 15
+    retrace_lambda: float = 1.0
+    batch_size: int = 16  # sequences per update: 16 x 15 = 240 transitions, 16 x 16 states
+    reward_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError on a value outside its valid range."""
+        _need(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+              f"hidden_sizes must be positive, got {self.hidden_sizes}")
+        _need(self.activation in ("elu", "relu", "tanh"),
+              f"activation must be elu, relu or tanh, got '{self.activation}'")
+        _need(0.0 < self.gamma <= 1.0, f"gamma must be in (0, 1], got {self.gamma}")
+        _need(0.0 <= self.retrace_lambda <= 1.0,
+              f"retrace_lambda must be in [0, 1], got {self.retrace_lambda}")
+        for name in ("epsilon", "epsilon_mean", "epsilon_std", "epsilon_gear", "init_std",
+                     "min_std", "init_temperature", "init_alpha_mean", "init_alpha_std",
+                     "init_alpha_gear", "actor_lr", "critic_lr", "dual_lr", "grad_clip",
+                     "reward_scale"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
+                  f"{name} must be a finite number > 0, got {v}")
+        for name in ("num_samples", "target_update_period", "retrace_steps", "batch_size"):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
+        for name in ("policy_warmup_updates", "gear_uniform_updates"):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        _need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
+              f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
+        _need(self.gear_prior in ("policy", "uniform"),
+              f"gear_prior must be 'policy' or 'uniform', got '{self.gear_prior}'")

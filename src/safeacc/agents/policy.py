@@ -1,0 +1,59 @@
+"""The trained HMPO policy as a deterministic controller: mean torque, most likely gear change."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.agents.config import HMPOConfig
+from safeacc.agents.networks import Actor
+from safeacc.errors import CheckpointError, ConfigError
+
+
+class HMPOController:
+    """Deterministic HMPO policy as a `safeacc.controllers.Controller`: mean torque, most
+    likely gear change."""
+
+    def __init__(self, actor: Actor) -> None:
+        self.actor = actor.eval()
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        """Stateless policy: nothing to reset."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        return self.act_batch(np.asarray(obs, np.float32)[None])[0]
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions [n, 2] for observations [n, obs_dim] in one forward pass."""
+        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)))
+        return torch.stack([mean.clamp(-1.0, 1.0), logits.argmax(-1).float() - 1.0],
+                           dim=-1).numpy().astype(np.float32)
+
+
+def load_controller(path: str | Path) -> HMPOController:
+    """Load a training checkpoint's online actor as a deterministic controller."""
+    data = load_checkpoint(path)
+    try:
+        config = HMPOConfig.from_dict(agent_config_dict(data), strict=False)
+        learner = data["learner"]
+        actor = Actor(int(learner["obs_dim"]), config.hidden_sizes, config.activation,
+                      config.init_std, config.min_std, config.min_gear_prob)
+        actor.load_state_dict(learner["actor"])
+    except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "
+                              f"({type(exc).__name__})") from None
+    return HMPOController(actor)
+
+
+def agent_config_dict(data: dict[str, Any]) -> dict[str, Any]:
+    """The agent's settings in a checkpoint: its "agent" block, or (older files) the flat
+    "config" that also held the loop's."""
+    cfg = data.get("agent", data.get("config"))
+    if not isinstance(cfg, dict):
+        raise CheckpointError("checkpoint lacks its agent config")
+    return dict(cfg)

@@ -1,0 +1,151 @@
+"""`safeacc certify`: Algorithm 1 and the plant-level worst case, or a gain search."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+import numpy as np
+
+from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
+from safeacc.cli.types import float_list
+from safeacc.constants import Z0_M
+from safeacc.errors import ConfigError
+from safeacc.io import atomic_write_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `safeacc certify`."""
+    p = sub.add_parser("certify", help="certify barrier gains: Algorithm 1 and a plant-level "
+                                       "worst case over initial (gap, closing speed)")
+    p.add_argument("--barrier", choices=("ecbf", "stopping"), default="ecbf")
+    add_barrier_args(p)
+    p.add_argument("--mass", type=float, default=None, metavar="KG",
+                   help="truck mass (default: heaviest, 10000 kg)")
+    p.add_argument("--grade", type=float, default=-0.05, metavar="G",
+                   help="steepest downhill grade, rise over run (default -0.05)")
+    p.add_argument("--v-max", type=float, default=None, metavar="M_S",
+                   help="host top speed (default: flat-road top speed at that mass)")
+    p.add_argument("--lead-decel", type=float, default=None, metavar="M_S2",
+                   help="lead's maximum deceleration (default: largest in the shipped cycles)")
+    p.add_argument("--z0", type=float, default=Z0_M, metavar="M",
+                   help=f"minimum gap ({Z0_M:g} m)")
+    p.add_argument("--dt", type=float, default=0.1, help="filter/physics step [s] (0.1)")
+    p.add_argument("--gap-max", type=float, default=200.0, help="grid: largest gap [m]")
+    p.add_argument("--gap-step", type=float, default=2.5, help="grid: gap step [m]")
+    p.add_argument("--closing-step", type=float, default=1.0, help="grid: closing step [m/s]")
+    p.add_argument("--horizon", type=float, default=30.0,
+                   help="plant: seconds simulated after the lead and host could have stopped")
+    p.add_argument("--t-inf", type=float, default=60.0, help="Algorithm 1: t_inf [s]")
+    p.add_argument("--search", action="store_true",
+                   help="gain search: which (k1, k2) on a grid are certified")
+    p.add_argument("--k1-grid", default="0.05,0.1,0.2,0.5,1,2", help="search grid for k1")
+    p.add_argument("--k2-grid", default="0.5,1,2,5,10", help="search grid for k2")
+    p.add_argument("--json", metavar="OUT.json", help="write the result as JSON")
+    p.add_argument("--plot", metavar="OUT.png", help="plot h(t) and the certified region")
+    p.set_defaults(func=certify_main)
+
+
+def _worst_case(args: argparse.Namespace) -> Any:
+    from safeacc.safety.certify import default_worst_case
+    from safeacc.truck import TruckModel
+
+    for name in ("mass", "v_max", "lead_decel"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
+    for name in ("gap_step", "closing_step", "horizon", "t_inf"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    tm = TruckModel()
+    return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
+                                  args.z0, args.dt)
+
+
+def certify_main(args: argparse.Namespace) -> int:
+    """Run the certification (or the gain search), print the verdict, write JSON / plot."""
+    from safeacc.plots import plot_certificate
+    from safeacc.safety.certify import certify, default_grid, gain_search
+
+    tm, wc = _worst_case(args)
+    if args.gap_max <= wc.z0_m:
+        raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
+    if args.search:
+        rows = gain_search(float_list(args.k1_grid, "--k1-grid"),
+                           float_list(args.k2_grid, "--k2-grid"), wc, tm,
+                           horizon_s=args.horizon, t_inf_s=args.t_inf)
+        _print_search(rows, wc)
+        if args.json:
+            ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
+            ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
+                   and r["plant_certified_zero_closing"]]
+            atomic_write_json(args.json, {"worst_case": wc.__dict__, "gains": rows,
+                                          "certified": ok, "certified_zero_closing": ok0})
+        return 0
+    gaps, closing = default_grid(wc, args.gap_max, args.gap_step, args.closing_step)
+    cert = certify(args.barrier, args.k1, args.k2, wc, tm, gaps, closing,
+                   horizon_s=args.horizon, t_inf_s=args.t_inf,
+                   **barrier_kwargs(args, args.barrier))
+    d = cert.to_dict()
+    _print_certificate(d)
+    if args.json:
+        atomic_write_json(args.json, d)
+    if args.plot:
+        plot_certificate(cert, args.plot)
+    return 0
+
+
+def _print_certificate(d: dict[str, Any]) -> None:
+    from rich.console import Console
+
+    con = Console()
+    wc = d["worst_case"]
+    gains = f"K=[{d['k1']:g}, {d['k2']:g}]" if d["barrier"] == "ecbf" else "stopping barrier"
+    con.print(f"[bold]safeacc certify[/bold] {gains}: mass {wc['mass_kg']:g} kg, grade "
+              f"{wc['grade']:g}, v_max {wc['v_max_mps']:.2f} m/s, lead decel "
+              f"{wc['lead_decel_mps2']:.3f} m/s^2, z0 {wc['z0_m']:g} m, dt {wc['dt_s']:g} s")
+    con.print(f"  eq. (11) bounds: mu_Tmax_xrm = {wc['mu_tmax_xrm_mps2']:.3f}, "
+              f"mu_Tmin_xrm = {wc['mu_tmin_xrm_mps2']:.3f} m/s^2")
+    if "algorithm1" in d:
+        a = d["algorithm1"]
+        ai = a["worst_initial"]
+        con.print(f"  Algorithm 1: {'certified' if a['certified'] else 'NOT certified'}, min h "
+                  f"{a['min_h_m']:.3f} m (worst admissible start: gap {ai['gap_m']:g} m, "
+                  f"closing {ai['closing_mps']:g} m/s); safe on "
+                  f"{a['region']['certified_fraction_of_admissible']:.1%} of admissible starts")
+    p = d["plant"]
+    pi = p["worst_initial"]
+    con.print(f"  plant check: {'certified' if p['certified'] else 'NOT certified'}, min h "
+              f"{p['min_h_m']:.3f} m (worst admissible start: gap {pi['gap_m']:g} m, closing "
+              f"{pi['closing_mps']:g} m/s, gear request {pi['gear_request']}); safe on "
+              f"{p['region']['certified_fraction_of_admissible']:.1%} of admissible starts")
+    reg = p["region"]
+    j = int(np.argmin(np.abs(np.asarray(reg["closing_mps"]))))
+    g0 = reg["min_safe_gap_m_per_closing"][j]
+    con.print(f"  plant: smallest safe initial gap at zero closing speed: "
+              f"{'none in grid' if g0 is None else f'{g0:g} m'}")
+    verdict = "[green]CERTIFIED[/green]" if d["certified"] else "[red]NOT CERTIFIED[/red]"
+    con.print(f"  verdict: {verdict}, min h = {d['min_h_m']:.3f} m")
+
+
+def _print_search(rows: list[dict[str, Any]], wc: Any) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"gain search: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
+                    f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2 "
+                    "(grid: admissible starts; @0: zero closing speed only)")
+    for c in ("k1", "k2", "Alg.1 grid", "Alg.1 @0", "plant grid", "plant @0",
+              "plant min h @0 [m]", "safe frac", "min safe gap @0 [m]"):
+        t.add_column(c, justify="right")
+    yes = {True: "yes", False: "no"}
+    for r in rows:
+        g = r["min_safe_gap_m_at_zero_closing"]
+        t.add_row(f"{r['k1']:g}", f"{r['k2']:g}", yes[r["algorithm1_certified"]],
+                  yes[r["algorithm1_certified_zero_closing"]], yes[r["plant_certified"]],
+                  yes[r["plant_certified_zero_closing"]],
+                  f"{r['plant_min_h_m_zero_closing']:.2f}", f"{r['plant_safe_fraction']:.2f}",
+                  "-" if g is None else f"{g:g}")
+    Console().print(t)

@@ -1,0 +1,60 @@
+"""`safeacc evaluate`: run a controller over a scenario or cycle, report the paper's metrics."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from safeacc.cli.types import add_env_arguments, env_overrides
+from safeacc.evaluate import CONTROLLER_NAMES, default_filter, evaluate, make_env
+from safeacc.io import atomic_write_json
+
+TABLE_KEYS = ("mass_kg", "filter", "mpg", "mean_inrange_gap_m", "min_gap_m", "violations",
+              "collisions", "interventions", "infeasible", "shifts", "distance_m", "fuel_kg",
+              "steps", "mean_speed_error_out_of_range_mps")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="run a controller on a scenario and report metrics")
+    p.add_argument("--controller", default="pid",
+                   help=f"controller: {', '.join(CONTROLLER_NAMES)} (rl needs --checkpoint)")
+    p.add_argument("--checkpoint", metavar="PATH",
+                   help="policy checkpoint (rl controllers; rl-ecbf and rl-reward-shaping "
+                   "default to the shipped policies)")
+    p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
+                   help="safety filter at every physics step (default: ecbf for rl "
+                   "controllers trained with it, none for pid and reward shaping)")
+    add_env_arguments(p)
+    p.add_argument("--json", metavar="OUT.json", help="write the metrics as one JSON object")
+    p.add_argument("--plot", metavar="OUT.png", help="plot gap, speeds and gear over time")
+    p.set_defaults(func=main)
+
+
+def print_table(rows: list[dict[str, Any]], title: str) -> None:
+    """Metrics as rows, runs as columns: stays readable in an 80-column terminal."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    for r in rows:
+        table.add_column(f"{r['controller']}\n{r['scenario']}", justify="right")
+    for key in TABLE_KEYS:
+        cells = [r.get(key, "") for r in rows]
+        table.add_row(key, *[f"{c:.4g}" if isinstance(c, float) else str(c) for c in cells])
+    Console().print(table)
+
+
+def main(args: argparse.Namespace) -> int:
+    filt = args.filter if args.filter is not None else default_filter(args.controller)
+    env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args))
+    row, trace = evaluate(args.controller, env, args.checkpoint, args.seed)
+    print_table([row], f"safeacc evaluate: {row['controller']} on {row['scenario']}")
+    if args.json:
+        atomic_write_json(args.json, row, indent=2)
+    if args.plot:
+        from safeacc.plots import plot_trace
+
+        plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}",
+                   z_sr=env.unwrapped.z_sr)
+    return 0

@@ -1,0 +1,57 @@
+"""`safeacc train`: hybrid MPO with the ECBF filter, reward shaping or neither."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from safeacc.cli.types import positive_int
+from safeacc.training.config import PROFILES, SAFETY_MODES
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `train` sub-command."""
+    p = subparsers.add_parser("train", help="train the hybrid MPO agent (ECBF filter, reward "
+                              "shaping or neither)")
+    p.add_argument("--agent", choices=("hmpo",), default="hmpo")
+    p.add_argument("--safety", choices=SAFETY_MODES, default=None,
+                   help="ecbf: filter + paper reward (default); reward-shaping: no filter, "
+                   "-1 below z0 and -10 on collision; none: no filter, paper reward")
+    p.add_argument("--reward", default=None, metavar="NAME",
+                   help="reward variant (paper, shaping; default paper, shaping for "
+                   "--safety reward-shaping)")
+    p.add_argument("--reward-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a reward weight (repeatable), e.g. --reward-set w_z=0.1")
+    p.add_argument("--filter-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a filter setting (repeatable), e.g. --filter-set k1=0.3")
+    p.add_argument("--scenario", metavar="A,B", default=None,
+                   help="training scenario(s), alternated per episode (default: the profile's)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="quick: minutes, for smoke checks (default); paper: the paper's setting")
+    p.add_argument("--steps", type=positive_int, default=None, help="total env steps")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
+                   help="env steps between checkpoints")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an agent or loop setting (repeatable), e.g. "
+                   "--set batch_size=32")
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in DIR from its newest checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar / episode lines")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from safeacc.training.runs import plan_run
+    from safeacc.training.trainer import Trainer
+
+    plan = plan_run(args.out, resume=args.resume, safety=args.safety, profile=args.profile,
+                    seed=args.seed, scenarios=args.scenario.split(",") if args.scenario else None,
+                    steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
+                    reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set)
+    trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,
+                      resume=plan.resume, show_progress=not args.no_progress)
+    result = trainer.run()
+    print(json.dumps(result, indent=None, default=float))
+    return 0

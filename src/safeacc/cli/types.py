@@ -1,0 +1,60 @@
+"""argparse types and option groups shared by the `safeacc` commands."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from safeacc.envs.scenarios import SCENARIOS
+from safeacc.errors import ConfigError
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"'{text}' is not finite")
+    return x
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (counts of steps, seeds, processes)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def float_list(text: str, what: str) -> list[float]:
+    """'a,b,c' -> finite floats (ConfigError naming `what` otherwise)."""
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{what}: expected comma-separated numbers, got '{text}'") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{what}: expected finite numbers, got '{text}'")
+    return vals
+
+
+def add_env_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that builds an evaluation env."""
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="named scenario")
+    p.add_argument("--cycle", action="append", metavar="NAME_OR_CSV",
+                   help="lead drive cycle (repeat to concatenate)")
+    p.add_argument("--v-set", type=finite_float, metavar="M_S", help="driver set speed")
+    p.add_argument("--mass", type=finite_float, metavar="KG", help="truck mass")
+    p.add_argument("--initial-gap", type=finite_float, metavar="M", help="initial gap")
+    p.add_argument("--grade", type=finite_float, metavar="G", help="road grade (rise/run)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def env_overrides(args: argparse.Namespace) -> dict[str, float | None]:
+    """Scenario fields set by `add_env_arguments`' options (None where not given)."""
+    return {"v_set_mps": args.v_set, "mass_kg": args.mass, "initial_gap_m": args.initial_gap,
+            "grade": args.grade}

@@ -1,0 +1,36 @@
+"""The paper's numbers and the SPEC's fixed choices, in one place for every module and command.
+
+Anything here is a default: the env, the filters and the commands take each as a parameter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from types import MappingProxyType
+
+# ---------------------------------------------------------------- safety (SPEC 5, paper II)
+Z0_M = 5.0  # minimum safe gap z0
+K1 = 0.2  # ECBF gain on h = z - z0
+K2 = 5.0  # ECBF gain on h' = v_l - v_h
+STEP_GUARD_MARGIN_M = 0.02  # margin of the one-step gap guard / stopping barrier
+
+# ---------------------------------------------------------------- sensing and timing (SPEC 2, 4)
+SENSOR_RANGE_M = 350.0  # z_sr
+DT_SIM_S = 0.1  # physics and filter step
+AGENT_PERIOD_S = 0.5  # the agent decides every 5 physics steps
+
+# ---------------------------------------------------------------- reward (SPEC 4, eqs. 17 / 18)
+# out of range: w_v, w_f, w_T, w_g; in range: w_z, w_os, w_f, w_T, w_g. The paper's text swaps
+# the labels of the two sets; these follow its equations.
+PAPER_REWARD_WEIGHTS: Mapping[str, float] = MappingProxyType(
+    {"w_v": 0.675, "w_f": 0.175, "w_T": 0.075, "w_g": 0.075, "w_z": 0.325, "w_os": 0.35})
+# reward shaping (paper IV): added when the gap falls below z0, and on a collision
+SHAPING_VIOLATION_PENALTY = -1.0
+SHAPING_COLLISION_PENALTY = -10.0
+
+# ---------------------------------------------------------------- scenarios (SPEC 3, paper IV)
+V_SET_URBAN_MPS = 15.0
+V_SET_HIGHWAY_MPS = 25.0
+EVAL_MASS_KG = 9000.0  # Table 2
+EVAL_MASSES_KG = (5000.0, 6000.0, 7000.0, 8000.0, 9000.0, 10000.0)  # Table 3
+EVAL_INITIAL_GAP_M = 1500.0

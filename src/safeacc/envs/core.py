@@ -1,0 +1,317 @@
+"""The paper's ACC Markov decision process (SPEC sections 3-4), batched: `ACCBatch`.
+
+A truck follows a lead vehicle that replays a drive cycle. Every agent step (0.5 s) the agent
+proposes a wheel torque and a gear change; the physics runs in 0.1 s steps, and at each of them
+the env's safety filter (SPEC 5, `filter=`) may replace the proposed torque.
+
+`ACCBatch` is the one implementation of dynamics, observation and reward, for n episodes in
+lockstep; `TruckACCEnv` (`envs.acc`) is its Gymnasium face for one episode, `TruckACCVecEnv`
+(`envs.vector`) for n.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from safeacc.constants import AGENT_PERIOD_S, DT_SIM_S, SENSOR_RANGE_M, Z0_M
+from safeacc.cycles import CycleBatch, DriveCycle, load_cycle
+from safeacc.envs.reward import Reward, StepQuantities, make_reward
+from safeacc.envs.scenarios import (
+    INITIAL_CLOSING_TIME_S,
+    Scenario,
+    check_range,
+    draw,
+)
+from safeacc.errors import ConfigError
+from safeacc.safety.barriers import (
+    BarrierFilter,
+    FilterResult,
+    FollowState,
+    StepTally,
+    build_filter,
+)
+from safeacc.truck import TruckModel, load_truck
+
+TorqueFilter = Callable[[FollowState, Any], Any]
+
+# observation scales (SPEC 4): x / scale lands roughly in [-1, 1]; mass and gear are centred on
+# the truck preset's ranges (ACCBatch), speeds and grade use these
+V_SCALE = 30.0  # m/s, above every v_set of the scenarios
+GRADE_SCALE = 0.1  # rise over run
+OBS_KEYS = ("v_host", "v_rel", "gap", "gear", "mass", "grade", "v_set", "in_range")
+OBSERVATION_SPACE = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float32)
+ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+# keyword arguments of ACCBatch (the rest of an env's keywords override scenario fields)
+CORE_KEYS = ("reward", "reward_weights", "filter", "z0_m", "sensor_range_m", "dt_sim_s",
+             "agent_period_s", "truck")
+
+
+class ACCBatch:
+    """n follow episodes stepped in lockstep: dynamics, observation and reward of the MDP.
+
+    All state lives in arrays of shape (n,); rows are reset independently. `filter` is the
+    safety layer: None, a barrier name ("ecbf", "stopping"), a dict of `make_filter`
+    arguments or a `BarrierFilter`; `torque_filter` is the hook it is installed in (any
+    callable (FollowState, proposed) -> applied torque or FilterResult)."""
+
+    def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper",
+                 reward_weights: Mapping[str, float] | None = None, filter: Any = None,
+                 z0_m: float = Z0_M, sensor_range_m: float = SENSOR_RANGE_M,
+                 dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
+                 truck: str = "clemson_amt") -> None:
+        sc = scenario
+        check_range(sc.mass_kg, "mass_kg", 0.0)
+        check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
+        check_range(sc.v_set_mps, "v_set_mps", 0.0)
+        if sc.initial_speed_mps != 0.0:  # 0 = standstill, the paper's start
+            check_range(sc.initial_speed_mps, "initial_speed_mps", -np.inf)
+            if np.min(sc.initial_speed_mps) < 0.0:
+                raise ConfigError(f"initial_speed_mps must be >= 0, got {sc.initial_speed_mps}")
+        n_sub = agent_period_s / dt_sim_s
+        if dt_sim_s <= 0 or abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
+            raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
+        if not callable(sc.grade) and not np.isfinite(sc.grade):
+            raise ConfigError(f"grade must be finite, got {sc.grade}")
+        self.n = int(n)
+        self.scenario = sc
+        self.reward: Reward = make_reward(reward, reward_weights)
+        self.z0 = float(z0_m)
+        self.z_sr = float(sensor_range_m)
+        self.dt = float(dt_sim_s)
+        self.n_sub = int(round(n_sub))
+        self.truck_name = str(truck)
+        self.truck = TruckModel(load_truck(truck))
+        self.base_cycle: DriveCycle = load_cycle(sc.cycle)
+        self.lead = CycleBatch(self.base_cycle, self.n)
+        self.torque_filter: TorqueFilter | None = build_filter(filter, self.truck, self.z0)
+        self.step_results: list[FilterResult] = []  # the filter's records of the last step
+
+        p = self.truck.p
+        self.mass_centre = 0.5 * (p.mass_range_kg[0] + p.mass_range_kg[1])
+        self.mass_scale = 0.5 * (p.mass_range_kg[1] - p.mass_range_kg[0])
+        self.gear_centre = 0.5 * (1 + p.n_gears)
+        self.gear_scale = 0.5 * (p.n_gears - 1)
+        m_hi = max(sc.mass_kg) if isinstance(sc.mass_kg, tuple) else sc.mass_kg
+        m_hi = max(m_hi, p.mass_range_kg[1])
+        v = np.linspace(0.0, 50.0, 501)[:, None]
+        gears = np.arange(1, p.n_gears + 1)[None, :]
+        lo, hi = self.truck.valid_gear_range(v[:, 0])
+        valid = (gears >= lo[:, None]) & (gears <= hi[:, None])
+        t_min, t_max = self.truck.traction_limits(v, gears, m_hi)
+        self.traction_range_nm = float(np.ceil(t_max[valid].max() / 1000.0) * 1000.0)
+        self.brake_range_nm = float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0)
+
+        z = np.zeros(self.n)
+        self.t, self.x_host, self.v, self.mass, self.lead_offset = (z.copy() for _ in range(5))
+        self.gear = np.ones(self.n, dtype=np.int64)
+        self.prev_engine_torque = np.full(self.n, np.nan)
+
+    @property
+    def barrier(self) -> BarrierFilter | None:
+        """The installed filter if it is a barrier filter (None for none or a custom hook)."""
+        f = self.torque_filter
+        return f if isinstance(f, BarrierFilter) else None
+
+    def settings(self) -> dict[str, Any]:
+        """The env's configuration as plain values: reward, scenario, filter, truck, timing."""
+        f = self.torque_filter
+        return {"reward": self.reward.to_dict(), "scenario": self.scenario.to_dict(),
+                "filter": (None if f is None else f.settings() if isinstance(f, BarrierFilter)
+                           else {"barrier": f"custom:{type(f).__qualname__}"}),
+                "truck": {"name": self.truck_name, "sha256": self.truck.p.sha256},
+                "z0_m": self.z0, "sensor_range_m": self.z_sr, "dt_sim_s": self.dt,
+                "agent_period_s": self.n_sub * self.dt}
+
+    # ------------------------------------------------------------------ action mapping
+    def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
+        """Normalised torque action -> wheel torque [N m] (piecewise linear, clipped)."""
+        a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
+        return np.where(a >= 0, a * self.traction_range_nm, a * self.brake_range_nm)
+
+    def torque_to_action(self, torque: float | np.ndarray) -> np.ndarray:
+        """Inverse of `action_to_torque`, clipped to [-1, 1]."""
+        t = np.asarray(torque, dtype=float)
+        return np.clip(np.where(t >= 0, t / self.traction_range_nm, t / self.brake_range_nm),
+                       -1.0, 1.0)
+
+    @staticmethod
+    def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
+        """Thirds of [-1, 1] -> -1, 0, +1 (non-finite -> 0)."""
+        a = np.asarray(a, dtype=float)
+        return np.where(a < -1.0 / 3.0, -1, np.where(a > 1.0 / 3.0, 1, 0))
+
+    def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
+        """Physical values behind one observation (what a model-based controller reads)."""
+        o = np.asarray(obs, dtype=float)
+        return {"v_host": o[0] * V_SCALE, "v_rel": o[1] * V_SCALE, "gap": o[2] * self.z_sr,
+                "gear": int(round(o[3] * self.gear_scale + self.gear_centre)),
+                "mass": o[4] * self.mass_scale + self.mass_centre,
+                "grade": o[5] * GRADE_SCALE, "v_set": o[6] * V_SCALE, "in_range": o[7] > 0.5}
+
+    # ------------------------------------------------------------------ state
+    def grade_at(self, x: np.ndarray) -> np.ndarray:
+        g = self.scenario.grade
+        if callable(g):
+            return np.array([float(g(float(xi))) for xi in np.atleast_1d(x)])
+        return np.full(np.shape(x), float(g))
+
+    def gap(self) -> np.ndarray:
+        return self.lead_offset + self.lead.position(self.t) - self.x_host
+
+    def reset_row(self, row: int, rng: np.random.Generator) -> None:
+        """Start episode `row` afresh: noisy lead copy, mass and initial gap drawn from rng."""
+        sc = self.scenario
+        if sc.lead_noise_std_mps > 0:
+            self.lead.set_row(row, self.base_cycle.with_noise(rng, sc.lead_noise_std_mps))
+        self.t[row] = self.x_host[row] = self.v[row] = 0.0
+        self.gear[row] = 1
+        self.mass[row] = draw(sc.mass_kg, rng)
+        self.lead_offset[row] = draw(sc.initial_gap_m, rng)
+        self.prev_engine_torque[row] = np.nan
+        if sc.initial_speed_mps != 0.0:  # drawn only then: standstill starts keep their streams
+            v_lead0 = float(self.lead.speed(self.t)[row])
+            v_cap = v_lead0 + max(self.gap()[row] - self.z0, 0.0) / INITIAL_CLOSING_TIME_S
+            self.v[row] = min(draw(sc.initial_speed_mps, rng), v_cap)
+            lo, hi = self.truck.valid_gear_range(self.v[row : row + 1])
+            self.gear[row] = int(rng.integers(lo[0], hi[0] + 1))
+
+    def row_cycle(self, row: int) -> DriveCycle:
+        """The lead trace of one row as a DriveCycle (noisy copy included)."""
+        return DriveCycle(self.base_cycle.name, self.lead.time_s, self.lead.speed_mps[row])
+
+    def observe(self) -> np.ndarray:
+        z = self.gap()
+        v_l = self.lead.speed(self.t)
+        in_range = z <= self.z_sr
+        obs = np.stack([
+            self.v / V_SCALE,
+            np.where(in_range, (v_l - self.v) / V_SCALE, 0.0),
+            np.where(in_range, z, self.z_sr) / self.z_sr,
+            (self.gear - self.gear_centre) / self.gear_scale,
+            (self.mass - self.mass_centre) / self.mass_scale,
+            self.grade_at(self.x_host) / GRADE_SCALE,
+            np.full(self.n, self.scenario.v_set_mps / V_SCALE),
+            in_range.astype(float),
+        ], axis=-1)
+        return np.clip(obs, -2.0, 2.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ one agent step
+    def step(self, actions: np.ndarray, rngs: list[np.random.Generator]
+             ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every row one agent period; returns (reward, collision, info arrays).
+
+        `actions` is (n, 2); a non-finite torque is passed to the torque filter as it is (the
+        filter must make it safe), a non-finite gear change means no change."""
+        tm, sc, n = self.truck, self.scenario, self.n
+        a = np.asarray(actions, dtype=float).reshape(n, 2)
+        finite = np.isfinite(a[:, 0])
+        proposed = np.where(finite, self.action_to_torque(np.where(finite, a[:, 0], 0.0)),
+                            a[:, 0])
+        gear0 = self.gear.copy()
+        gear, overridden = tm.resolve_gear(self.v, self.gear + self.gear_change_from_action(
+            np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0)))
+        self.gear = gear
+
+        fuel_g, dist, torque_sum, te_sum, e_trac, e_brake = (np.zeros(n) for _ in range(6))
+        violations, inrange_steps, n_done = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        inrange_sum = np.zeros(n)
+        min_gap = np.full(n, np.inf)
+        alive = np.ones(n, dtype=bool)
+        safety = StepTally(n) if self.torque_filter is not None else None
+        self.step_results = []
+        for _ in range(self.n_sub):
+            gear, over = tm.resolve_gear(self.v, self.gear)  # speed may leave the gear's range
+            self.gear = np.where(alive, gear, self.gear)
+            overridden |= over & alive
+            grade = self.grade_at(self.x_host)
+            torque = proposed
+            if safety is not None:
+                state = FollowState(self.gap(), self.v, self.lead.speed(self.t),
+                                    self.lead.acceleration(self.t), self.mass, grade,
+                                    self.gear, self.dt)
+                out = self.torque_filter(state, proposed)
+                if isinstance(out, FilterResult):
+                    safety.add(out, alive)
+                    self.step_results.append(out)
+                    out = out.applied_nm
+                torque = np.broadcast_to(np.asarray(out, dtype=float), (n,))
+                if not np.all(np.isfinite(torque[alive])):
+                    raise ConfigError("torque filter returned a non-finite torque")
+            v_next, dx, op = tm.step(self.v, self.gear, self.mass, grade, torque, self.dt)
+            self.v = np.where(alive, v_next, self.v)
+            dx = np.where(alive, dx, 0.0)
+            self.x_host = self.x_host + dx
+            self.t = np.where(alive, self.t + self.dt, self.t)
+            n_done += alive
+            fuel_g += np.where(alive, op.fuel_rate_g_s * self.dt, 0.0)
+            dist += dx
+            torque_sum += np.where(alive, op.traction_torque_nm, 0.0)
+            work = op.traction_torque_nm / tm.r_w * dx  # wheel work over the sub-step [J]
+            e_trac += np.maximum(work, 0.0)
+            e_brake += np.maximum(-work, 0.0)
+            te_sum += np.where(alive, op.engine_torque_nm, 0.0)
+            z = self.gap()
+            min_gap = np.where(alive, np.minimum(min_gap, z), min_gap)
+            violations += alive & (z < self.z0)
+            inrange = alive & (z <= self.z_sr)
+            inrange_sum += np.where(inrange, z, 0.0)
+            inrange_steps += inrange
+            alive &= z > 0.0  # a collision ends the row's episode at this physics step
+            if not alive.any():
+                break
+        collision = ~alive
+
+        # mass varies within episodes in training scenarios (paper section IV)
+        if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):
+            lo, hi = sc.mass_kg
+            p = self.n_sub * self.dt / sc.mass_change_interval_s
+            for r in range(n):
+                if rngs[r].random() < p:
+                    self.mass[r] = float(np.clip(self.mass[r] * rngs[r].uniform(0.9, 1.1), lo, hi))
+
+        z = self.gap()
+        v_l = self.lead.speed(self.t)
+        in_range = z <= self.z_sr
+        fuel_rate = fuel_g / (n_done * self.dt)
+        te_mean = te_sum / n_done
+        d_te = np.where(np.isnan(self.prev_engine_torque), 0.0,
+                        np.abs(te_mean - self.prev_engine_torque))
+        self.prev_engine_torque = te_mean
+        reward = self.reward(StepQuantities(
+            z, in_range, self.v, sc.v_set_mps, fuel_rate, d_te, np.abs(self.gear - gear0),
+            violations > 0, collision, self.z_sr, tm.fuel_max_g_s, tm.peak_engine_torque_nm))
+        grade = self.grade_at(self.x_host)
+        info: dict[str, Any] = {
+            "time_s": self.t.copy(), "gap": z, "v_host": self.v.copy(), "v_lead": v_l,
+            "a_host": tm.acceleration(self.v, self.gear, self.mass, grade, torque_sum / n_done),
+            "a_lead": self.lead.acceleration(self.t - self.dt),
+            "engine_speed_rpm": tm.engine_speed(self.v, self.gear) * 60.0 / (2.0 * np.pi),
+            "engine_torque_nm": te_mean, "fuel_rate_g_s": fuel_rate,
+            "traction_torque_nm": torque_sum / n_done, "proposed_torque_nm": proposed,
+            "gear": self.gear.copy(), "gear_overridden": overridden, "shifted": self.gear != gear0,
+            "in_range": in_range, "mass_kg": self.mass.copy(), "grade": grade,
+            "v_set": np.full(n, sc.v_set_mps), "fuel_g": fuel_g, "distance_m": dist,
+            "traction_energy_j": e_trac, "braking_energy_j": e_brake,
+            "sim_steps": n_done, "violations": violations, "collision": collision,
+            "min_gap_m": min_gap, "inrange_gap_sum_m": inrange_sum,
+            "inrange_steps": inrange_steps,
+        }
+        if safety is not None and safety.steps:
+            info["safety"] = safety.summary(getattr(self.torque_filter, "name", "custom"),
+                                            self.torque_to_action)
+        return reward, collision, info
+
+    def truncated(self) -> np.ndarray:
+        return self.t >= self.lead.duration_s - 1e-9
+
+
+def split_env_kwargs(kwargs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(ACCBatch keywords, scenario overrides) of an env's keyword arguments."""
+    core = {k: v for k, v in kwargs.items() if k in CORE_KEYS}
+    return core, {k: v for k, v in kwargs.items() if k not in CORE_KEYS}
+
+

@@ -1,0 +1,101 @@
+"""Rewards (SPEC 4): the paper's equations (17) / (18), and reward shaping, as named variants.
+
+A variant is a reward function and its weights; `make_reward(name, overrides)` builds one with
+some weights changed, so a reward study is configuration (recorded with a training run), not
+a patched module. Every function takes the step's quantities as arrays (batch-first).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from safeacc.constants import (
+    PAPER_REWARD_WEIGHTS,
+    SHAPING_COLLISION_PENALTY,
+    SHAPING_VIOLATION_PENALTY,
+)
+from safeacc.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class StepQuantities:
+    """What a reward reads at the end of an agent step (arrays of shape (n,))."""
+
+    gap_m: np.ndarray
+    in_range: np.ndarray
+    v_host_mps: np.ndarray
+    v_set_mps: float
+    fuel_rate_g_s: np.ndarray  # mean over the agent step
+    d_engine_torque_nm: np.ndarray  # |mean engine torque - previous step's|
+    d_gear: np.ndarray  # |gear change|
+    violated: np.ndarray  # a physics step of the agent step had z < z0
+    collision: np.ndarray
+    sensor_range_m: float
+    fuel_max_g_s: float  # normaliser m_f,max: the fuel map's maximum
+    engine_torque_max_nm: float  # normaliser T_e,max: the peak of the full-load curve
+
+
+def paper_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
+    """Equation (17) out of range, (18) in range (weights as SPEC 4 fixes them)."""
+    v_set = q.v_set_mps
+    common = (w["w_f"] * 0.1 ** (q.fuel_rate_g_s / q.fuel_max_g_s)
+              + w["w_T"] * 0.1 ** (q.d_engine_torque_nm / q.engine_torque_max_nm)
+              + w["w_g"] * 0.1 ** q.d_gear.astype(float))
+    over = np.maximum(q.v_host_mps - v_set, 0.0)
+    r_in = w["w_z"] * 0.1 ** (q.gap_m / q.sensor_range_m) + w["w_os"] * 0.1 ** (over / v_set)
+    r_out = w["w_v"] * 0.1 ** (np.abs(q.v_host_mps - v_set) / v_set)
+    return common + np.where(q.in_range, r_in, r_out)
+
+
+PENALTY_KEYS = ("r_violation", "r_collision")
+NO_PENALTY = MappingProxyType({"r_violation": 0.0, "r_collision": 0.0})
+SHAPING_PENALTY = MappingProxyType({"r_violation": SHAPING_VIOLATION_PENALTY,
+                                    "r_collision": SHAPING_COLLISION_PENALTY})
+
+# name -> (function, default weights including the penalties)
+VARIANTS: Mapping[str, tuple[Callable[[StepQuantities, Mapping[str, float]], np.ndarray],
+                             Mapping[str, float]]] = MappingProxyType({
+    "paper": (paper_reward, MappingProxyType({**PAPER_REWARD_WEIGHTS, **NO_PENALTY})),
+    "shaping": (paper_reward, MappingProxyType({**PAPER_REWARD_WEIGHTS, **SHAPING_PENALTY})),
+})
+
+
+@dataclass(frozen=True)
+class Reward:
+    """A reward variant: `name`, its function and its weights (penalties included: added when
+    the gap fell below z0 during the step, and on a collision, which replaces the first)."""
+
+    name: str
+    weights: Mapping[str, float] = field(default_factory=dict)
+
+    def __call__(self, q: StepQuantities) -> np.ndarray:
+        fn, _ = VARIANTS[self.name]
+        r = fn(q, self.weights)
+        pv, pc = self.weights["r_violation"], self.weights["r_collision"]
+        if pv or pc:
+            r = r + np.where(q.collision, pc, np.where(q.violated, pv, 0.0))
+        return r
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "weights": dict(self.weights)}
+
+
+def make_reward(name: str = "paper", weights: Mapping[str, float] | None = None) -> Reward:
+    """The variant `name` with some of its weights replaced; unknown names or keys and
+    non-finite weights are a ConfigError."""
+    if name not in VARIANTS:
+        raise ConfigError(f"unknown reward '{name}' (known: {', '.join(VARIANTS)})")
+    base = dict(VARIANTS[name][1])
+    for k, v in (weights or {}).items():
+        if k not in base:
+            raise ConfigError(f"reward '{name}' has no weight '{k}' (its weights: "
+                              f"{', '.join(base)})")
+        if not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ConfigError(f"reward weight {k} must be a finite number, got {v!r}")
+        base[k] = float(v)
+    return Reward(name, MappingProxyType(base))

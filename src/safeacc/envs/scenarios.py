@@ -1,0 +1,118 @@
+"""Scenarios (SPEC 3): a lead cycle and the conditions of an episode.
+
+The built-in scenarios are immutable: a custom one is built (`Scenario(...)`,
+`scenario_from(name, overrides)`), never patched into `SCENARIOS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, replace
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from safeacc.constants import EVAL_INITIAL_GAP_M, EVAL_MASS_KG, V_SET_HIGHWAY_MPS, V_SET_URBAN_MPS
+from safeacc.errors import ConfigError, UnknownNameError
+
+Range = float | tuple[float, float]
+Grade = float | Callable[[float], float]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A lead cycle and the episode's conditions; a tuple (lo, hi) is drawn uniformly per
+    episode. `mass_change_interval_s` > 0 varies the mass within episodes (paper section IV).
+
+    `initial_speed_mps` > 0 starts the host moving (the paper's scenarios start at standstill),
+    in a gear drawn uniformly among the valid ones, at no more than the speed that would close
+    the initial gap to z0 in `INITIAL_CLOSING_TIME_S` against a standing lead."""
+
+    cycle: str
+    v_set_mps: float
+    mass_kg: Range = EVAL_MASS_KG
+    initial_gap_m: Range = EVAL_INITIAL_GAP_M
+    grade: Grade = 0.0
+    lead_noise_std_mps: float = 0.0
+    mass_change_interval_s: float = 0.0
+    initial_speed_mps: Range = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (tuples as lists; a callable grade as its name, which cannot be
+        rebuilt from the record)."""
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        if callable(self.grade):
+            d["grade"] = f"callable:{getattr(self.grade, '__qualname__', 'grade')}"
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Scenario:
+        """Inverse of `to_dict` (lists back to ranges); unknown keys are an error."""
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"unknown scenario field(s): {', '.join(unknown)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        if isinstance(kw.get("grade"), str):
+            raise ConfigError(f"scenario grade {kw['grade']} is a Python callable: it cannot be "
+                              "rebuilt from a record")
+        return cls(**kw)
+
+
+# a moving start closes the gap to z0 in no less than this at its initial speed; the paper's
+# ECBF gains have k2 / k1 = 25 s, so its condition then holds at the start against a standing lead
+INITIAL_CLOSING_TIME_S = 25.0
+TRAIN_MASS = (5000.0, 10000.0)
+# up to the eval scenarios' 1500 m: with 10-1000 m a policy cruised out of range in low gears
+# at 4-6 MPG (the PID: 8-10); experiments/LOG.md, session 4
+TRAIN_GAP = (10.0, 1500.0)
+TRAIN_LEAD_NOISE_MPS = 0.5
+TRAIN_MASS_CHANGE_S = 120.0
+SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
+    "urban-train": Scenario("ftp75", V_SET_URBAN_MPS, TRAIN_MASS, TRAIN_GAP, 0.0,
+                            TRAIN_LEAD_NOISE_MPS, TRAIN_MASS_CHANGE_S),
+    "highway-train": Scenario("hwfet+artemis_motorway_130", V_SET_HIGHWAY_MPS, TRAIN_MASS,
+                              TRAIN_GAP, 0.0, TRAIN_LEAD_NOISE_MPS, TRAIN_MASS_CHANGE_S),
+    "urban-eval": Scenario("artemis_urban", V_SET_URBAN_MPS),
+    "highway-eval": Scenario("artemis_road+artemis_motorway_150", V_SET_HIGHWAY_MPS),
+})
+TRAINING_SCENARIOS = ("urban-train", "highway-train")
+
+
+def get_scenario(name: str) -> Scenario:
+    """A built-in scenario by name (UnknownNameError lists the known ones)."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise UnknownNameError(
+            f"unknown scenario '{name}' (known: {', '.join(SCENARIOS)})") from None
+
+
+def scenario_from(scenario: str | Scenario, overrides: Mapping[str, Any]) -> tuple[Scenario, str]:
+    """(a new Scenario with the non-None `overrides` applied, its name: the built-in's or
+    "custom")."""
+    base = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    kept = {k: v for k, v in overrides.items() if v is not None}
+    return replace(base, **kept), (scenario if isinstance(scenario, str) else "custom")
+
+
+def check_range(value: Range, what: str, low: float) -> Range:
+    """A number or (low, high) range, every value finite and > `low`."""
+    vals = value if isinstance(value, tuple) else (value,)
+    for v in vals:
+        if not np.isfinite(v) or v <= low:
+            raise ConfigError(f"{what} must be a finite number > {low:g}, got {v}")
+    if isinstance(value, tuple) and (len(value) != 2 or value[0] > value[1]):
+        raise ConfigError(f"{what} range must be (low, high) with low <= high, got {value}")
+    return value
+
+
+def draw(value: Range, rng: np.random.Generator) -> float:
+    """A range drawn uniformly, a number as it is."""
+    if isinstance(value, tuple):
+        return float(rng.uniform(value[0], value[1]))
+    return float(value)

@@ -1,0 +1,170 @@
+"""Figures: an episode's gap, speeds and gear (the paper's Fig. 3), training curves, and a
+certificate's h(t) and certified regions. Written atomically; matplotlib's Agg backend."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.constants import SENSOR_RANGE_M
+from safeacc.io import atomic_savefig
+from safeacc.safety.certificate import Certificate
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
+               others: dict[str, dict[str, np.ndarray]] | None = None, z_sr: float = SENSOR_RANGE_M,
+               label: str = "host") -> None:
+    """Gap, host/lead speed with v_set, and gear over time, like the paper's Fig. 3.
+
+    `others` adds more controllers' traces (label -> trace) to the same axes."""
+    plt = _pyplot()
+
+    runs = {label: trace, **(others or {})}
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    t = trace["time_s"]
+    for k, (label, tr) in enumerate(runs.items()):
+        c = f"C{k}"
+        ax[0].plot(tr["time_s"], tr["gap"], c, lw=1, label=label)
+        ax[1].plot(tr["time_s"], tr["v_host"], c, lw=1, label=label)
+        ax[2].step(tr["time_s"], tr["gear"], c, lw=1, where="post", label=label)
+    ax[0].axhline(z_sr, color="grey", ls=":", lw=1, label="sensor range")
+    ax[0].set_ylabel("gap z [m]")
+    ax[0].set_yscale("log")
+    ax[1].plot(t, trace["v_lead"], "k", lw=0.8, alpha=0.7, label="lead")
+    ax[1].plot(t, trace["v_set"], "k--", lw=0.8, label="v_set")
+    ax[1].set_ylabel("speed [m/s]")
+    ax[2].set_ylabel("gear")
+    ax[2].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
+    ax[0].set_title(title)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+    plt.close(fig)
+
+
+def plot_training(logs: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> None:
+    """training_mpg.png (episode MPG vs env steps per training scenario) and
+    training_violations.png (cumulative violations and collisions vs env steps); `logs` maps
+    a run's label to its progress.csv rows."""
+    plt = _pyplot()
+
+    scenarios = sorted({r["scenario"] for rows in logs.values() for r in rows})
+    fig, axes = plt.subplots(1, max(len(scenarios), 1), figsize=(11, 4), squeeze=False)
+    for k, (label, rows) in enumerate(logs.items()):
+        for ax, sc in zip(axes[0], scenarios, strict=False):
+            pts = [(r["step"], r["mpg"]) for r in rows if r["scenario"] == sc
+                   and isinstance(r["mpg"], float | int) and math.isfinite(r["mpg"])]
+            if not pts:
+                continue
+            x, y = np.array(pts).T
+            w = max(1, min(10, len(y) // 5))
+            smooth = np.convolve(y, np.ones(w) / w, mode="valid")
+            ax.plot(x, y, ".", color=f"C{k}", alpha=0.25, ms=3)
+            ax.plot(x[w - 1:], smooth, color=f"C{k}", lw=1.5,
+                    label=label)
+            ax.set_title(f"training episodes: {sc}")
+    for ax in axes[0]:
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("episode MPG")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, out / "training_mpg.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for k, (label, rows) in enumerate(logs.items()):
+        if not rows:
+            continue
+        steps = np.array([r["step"] for r in rows])
+        for ax, key in zip(axes, ("violations", "collisions"), strict=True):
+            ax.step(steps, np.cumsum([r[key] for r in rows]), where="post", color=f"C{k}",
+                    label=label)
+    for ax, key in zip(axes, ("violations (sim steps with z < z0)", "collisions"), strict=True):
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(f"cumulative {key}")
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_title("safety while training")
+    fig.tight_layout()
+    atomic_savefig(fig, out / "training_violations.png")
+    plt.close(fig)
+
+
+def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None:
+    """h(t) at the worst admissible initial state, and the certified regions (plant and, for the
+    ECBF, Algorithm 1) over initial (gap, closing speed); written atomically."""
+
+    plt = _pyplot()
+
+    regions = [("plant (TruckModel + filter, lead stops)", cert.plant)]
+    if cert.alg1 is not None:
+        regions.append(("Algorithm 1 (virtual double integrator)", cert.alg1))
+    fig, axes = plt.subplots(1, 1 + len(regions), figsize=(5.2 * (1 + len(regions)), 4.4))
+    ax = axes[0]
+    tr = cert.plant_worst_trace
+    ini = tr["initial"]
+    ax.plot(tr["t_s"], tr["h_m"], "C3", lw=1.4,
+            label=f"plant, worst admissible start: gap {ini['gap_m']:g} m, closing "
+                  f"{ini['closing_mps']:g} m/s, gear req {ini['gear_request']}")
+    top = max(tr["h_m"])
+    if cert.plant_safe_trace is not None:
+        e = cert.plant_safe_trace
+        ax.plot(e["t_s"], e["h_m"], "C2", lw=1.4,
+                label=f"plant, smallest safe gap at closing {e['initial']['closing_mps']:g}"
+                      f" m/s: {e['initial']['gap_m']:g} m (gear req "
+                      f"{e['initial']['gear_request']})")
+        top = max(top, max(e["h_m"]))
+    if cert.alg1_worst_trace is not None:
+        a = cert.alg1_worst_trace
+        ax.plot(a["t_s"], a["h_m"], "C1--", lw=1.2,
+                label=f"Alg. 1, worst admissible start: gap {a['initial']['gap_m']:g} m, "
+                      f"closing {a['initial']['closing_mps']:g} m/s")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_ylim(-clip_m, top * 1.1 + 1.0)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"h = z - z0 [m] (axis cut at -{clip_m:g})")
+    verdict = "CERTIFIED" if cert.certified else "NOT certified"
+    gains = (f"K=[{cert.params.get('k1', 0):g}, {cert.params.get('k2', 0):g}]"
+             if cert.barrier == "ecbf" else "stopping barrier")
+    ax.set_title(f"{gains}: {verdict}, min h {cert.min_h_m:.2f} m", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    for ax, (title, reg) in zip(axes[1:], regions, strict=True):
+        ext = [reg.closing_mps[0], reg.closing_mps[-1], reg.gaps_m[0], reg.gaps_m[-1]]
+        im = ax.imshow(np.clip(reg.min_h_m, -clip_m, clip_m), origin="lower", aspect="auto",
+                       extent=ext, cmap="RdYlGn", vmin=-clip_m, vmax=clip_m)
+        cc, gg = np.meshgrid(reg.closing_mps, reg.gaps_m)
+        if reg.safe.any() and (~reg.safe).any():
+            ax.contour(cc, gg, reg.safe.astype(float), levels=[0.5], colors="k",
+                       linewidths=1.2)
+        if reg.admissible.any() and (~reg.admissible).any():
+            ax.contour(cc, gg, reg.admissible.astype(float), levels=[0.5], colors="b",
+                       linewidths=1.0, linestyles="--")
+        ax.set_xlabel("initial closing speed v_h - v_l [m/s]")
+        ax.set_ylabel("initial gap [m]")
+        ax.set_title(f"{title}\nblack: safe boundary, blue dashed: admissible set", fontsize=9)
+        fig.colorbar(im, ax=ax, label=f"min h [m] (clipped at +-{clip_m:g})")
+    wc = cert.worst_case
+    fig.suptitle(f"safeacc certify: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
+                 f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2, "
+                 f"dt {wc.dt_s:g} s", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+    plt.close(fig)

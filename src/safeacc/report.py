@@ -1,0 +1,255 @@
+"""DIR/README.md of `safeacc reproduce`: Tables 2 and 3 as measured (mean ± std over seeds) next
+to the paper's numbers, and statements computed from those results (nothing hard-coded but the
+paper's own numbers)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+
+from safeacc import __version__
+from safeacc.constants import EVAL_MASS_KG, EVAL_MASSES_KG
+from safeacc.pretrained import RL_CONTROLLERS as TRAINING_SAFETY
+
+RL_CONTROLLERS = tuple(TRAINING_SAFETY)
+CONTROLLERS = ("pid", *RL_CONTROLLERS)
+# evaluation safety layer per controller, as in the paper's Table 2 ("Safety layer" row): the
+# filter it was trained with
+EVAL_FILTER: dict[str, str | None] = {"pid": None, **{
+    c: "ecbf" if mode == "ecbf" else None for c, mode in TRAINING_SAFETY.items()}}
+SCENARIOS = ("highway-eval", "urban-eval")
+TABLE2_MASS_KG = EVAL_MASS_KG
+MASSES_KG = EVAL_MASSES_KG
+SWEEP_SCENARIO = "highway-eval"  # the paper's Table 3 (its 9 t column is Table 2's highway)
+
+# the paper's numbers: (MPG, mean in-range gap [m])
+PAPER_TABLE2 = {
+    ("highway-eval", "pid"): (8.6, 95.0), ("highway-eval", "rl-ecbf"): (9.3, 74.0),
+    ("highway-eval", "rl-reward-shaping"): (9.31, 73.0),
+    ("urban-eval", "pid"): (6.8, 42.0), ("urban-eval", "rl-ecbf"): (7.35, 39.0),
+    ("urban-eval", "rl-reward-shaping"): (7.38, 38.0),
+}
+# the paper's stated MPG gains over its PID [%] (they differ slightly from the ratios of its
+# rounded MPG values, e.g. 9.3 / 8.6 = +8.1 % is printed as +8.31 %); quoted as printed
+PAPER_GAIN2 = {("highway-eval", "rl-ecbf"): 8.31, ("highway-eval", "rl-reward-shaping"): 8.37,
+               ("urban-eval", "rl-ecbf"): 7.9, ("urban-eval", "rl-reward-shaping"): 8.4}
+PAPER_GAIN3 = dict(zip(MASSES_KG, (10.9, 11.6, 9.6, 8.3, 8.31, 7.6), strict=True))
+PAPER_TABLE3 = {
+    "rl-ecbf": dict(zip(MASSES_KG, ((10.58, 67.0), (10.38, 69.0), (9.99, 73.0), (9.61, 75.0),
+                                    (9.3, 74.0), (8.95, 77.0)), strict=True)),
+    "pid": dict(zip(MASSES_KG, ((9.54, 95.0), (9.3, 95.0), (9.11, 94.0), (8.87, 95.0),
+                                (8.6, 95.0), (8.32, 96.0)), strict=True)),
+}
+
+
+def _stats(values: Iterable[float]) -> tuple[float, float, int]:
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return float("nan"), float("nan"), 0
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size)
+
+
+def _fmt(mean: float, std: float, n: int, digits: int = 2) -> str:
+    if n == 0:
+        return "n/a"
+    return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if n > 1 else "")
+
+
+def _pick(rows: Sequence[dict[str, Any]], table: str, controller: str, scenario: str,
+          mass: float) -> list[dict[str, Any]]:
+    return [r for r in rows if r["table"] == table and r["controller"] == controller
+            and r["scenario"] == scenario and r["mass_kg"] == mass]
+
+
+def gains(rows: Sequence[dict[str, Any]], table: str = "2") -> dict[tuple[str, str, float], float]:
+    """Measured MPG gain [%] of each RL controller's seed mean over the PID, by
+    (controller, scenario, mass)."""
+    out = {}
+    for r in rows:
+        if r["table"] != table or r["controller"] == "pid":
+            continue
+        key = (r["controller"], r["scenario"], r["mass_kg"])
+        if key in out:
+            continue
+        pid = _pick(rows, table, "pid", r["scenario"], r["mass_kg"])
+        rl = _pick(rows, table, r["controller"], r["scenario"], r["mass_kg"])
+        if pid:
+            out[key] = 100.0 * (_stats(x["mpg"] for x in rl)[0] / pid[0]["mpg"] - 1.0)
+    return out
+
+
+def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
+           seeds: Mapping[str, Sequence[int]], origin: Sequence[str],
+           overrides: Mapping[str, Any]) -> str:
+    """DIR/README.md: Tables 2 and 3 measured (mean ± std over seeds) next to the paper's;
+    `seeds` per RL controller, `origin` of the policies ("shipped", "trained")."""
+    origin = list(origin) or ["none"]
+    g2, g3 = gains(rows, "2"), gains(rows, "3")
+    lines = [
+        "# safeacc reproduce: results",
+        "",
+        f"Written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by safeacc {__version__}; "
+        f"policies: {', '.join(origin)}; seeds: "
+        + "; ".join(f"{c} {v}" for c, v in seeds.items()) + ".",
+        "Evaluation is deterministic (initial gap 1500 m, host and lead at standstill, no "
+        "noise; RL acts with its mean torque and likeliest gear). RL+ECBF is evaluated with "
+        "the ECBF filter, PID and RL with reward shaping without one, as in the paper's "
+        "Table 2. Cells: measured (paper); mean ± std over seeds.",
+    ]
+    if overrides:
+        lines.append(f"\n**Custom evaluation overrides** {overrides}: not the paper's "
+                     "scenarios, so the paper columns do not apply.")
+    lines += ["", "## Table 2: 9 t truck", "",
+              "| controller | safety layer | highway MPG | gain vs PID | highway Z_ir [m] | "
+              "urban MPG | gain vs PID | urban Z_ir [m] | violations | collisions |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in CONTROLLERS:
+        cells = [c, EVAL_FILTER[c] or "-"]
+        viol = coll = 0
+        for sc in SCENARIOS:
+            sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
+            viol += sum(r["violations"] for r in sel)
+            coll += sum(r["collisions"] for r in sel)
+            p_mpg, p_z = PAPER_TABLE2[(sc, c)]
+            cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))} ({p_mpg:g})")
+            if c == "pid":
+                cells.append("-")
+            else:
+                p_gain = PAPER_GAIN2[(sc, c)]
+                cells.append(f"{g2.get((c, sc, TABLE2_MASS_KG), float('nan')):+.1f} % "
+                             f"({p_gain:+.1f} %)")
+            cells.append(f"{_fmt(*_stats(r['mean_inrange_gap_m'] for r in sel), 0)} "
+                         f"({p_z:g})")
+        cells += [str(viol), str(coll)]
+        lines.append("| " + " | ".join(cells) + " |")
+
+    lines += ["", "## Where the fuel goes: Table 2 split by sensor range", "",
+              "Out of range (gap > 350 m) every controller should cruise at v_set; in range it "
+              "follows. Reward per agent step is the paper's (the shaping penalties included "
+              "for reward shaping). Wheel energy (whole episode): what the powertrain put in "
+              "and what the brakes (engine and service) took out again.", "",
+              "| controller | scenario | time out of range | MPG out of range | MPG in range | "
+              "reward/step out of range | reward/step in range | wheel energy in / braked MJ |",
+              "|---|---|---|---|---|---|---|---|"]
+    for c in CONTROLLERS:
+        for sc in SCENARIOS:
+            sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
+            if not sel:
+                continue
+            frac = _stats(100 * r["out_of_range_agent_steps"] / max(r["agent_steps"], 1)
+                          for r in sel)
+            cells = [c, sc, _fmt(*frac, 0) + " %"] + [
+                _fmt(*_stats(r[k] for r in sel), d) for k, d in (
+                    ("mpg_out_of_range", 2), ("mpg_in_range", 2),
+                    ("reward_per_step_out_of_range", 3), ("reward_per_step_in_range", 3))]
+            cells.append(" / ".join(_fmt(*_stats(r[k] for r in sel), 1)
+                                    for k in ("traction_energy_mj", "braking_energy_mj")))
+            lines.append("| " + " | ".join(cells) + " |")
+
+    lines += ["", "## Table 3: highway-eval, mass sweep", "",
+              "| controller | | " + " | ".join(f"{m / 1000:g} t" for m in MASSES_KG) + " |",
+              "|---|---|" + "---|" * len(MASSES_KG)]
+    for c in CONTROLLERS:
+        paper = PAPER_TABLE3.get(c, {})
+        mpg_cells, z_cells = [], []
+        for m in MASSES_KG:
+            sel = _pick(rows, "3", c, SWEEP_SCENARIO, m)
+            p = paper.get(m)
+            gain = "" if c == "pid" else f", {g3.get((c, SWEEP_SCENARIO, m), float('nan')):+.1f} %"
+            p_gain = f", {PAPER_GAIN3[m]:+g} %" if c == "rl-ecbf" else ""
+            mpg_cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))}{gain}"
+                             + (f" ({p[0]:g}{p_gain})" if p else ""))
+            z_cells.append(f"{_fmt(*_stats(r['mean_inrange_gap_m'] for r in sel), 0)}"
+                           + (f" ({p[1]:g})" if p else ""))
+        lines.append(f"| {c} | MPG | " + " | ".join(mpg_cells) + " |")
+        lines.append(f"| {c} | Z_ir [m] | " + " | ".join(z_cells) + " |")
+
+    lines += ["", "## Safety while training (training logs)", "",
+              "| controller | seed | policy | env steps | episodes | violations | collisions | "
+              "filter interventions |", "|---|---|---|---|---|---|---|---|"]
+    for t in training:
+        lines.append(f"| {t['controller']} | {t['seed']} | {t['checkpoint']} | "
+                     f"{t.get('env_steps', 'n/a')} | {t['episodes']} | "
+                     f"{t.get('violations', 'n/a')} | {t.get('collisions', 'n/a')} | "
+                     f"{t.get('interventions', 'n/a')} |")
+
+    lines += ["", "## Against the paper", ""] + comparison(rows, training, g2, g3)
+    lines += ["", "## Files", "",
+              "- `results.json`: one row per (table, scenario, controller, mass, seed).",
+              "- `training.json`: the training-log totals above.",
+              "- `fig3_highway_seed*.png`: gap, speeds and gear of RL+ECBF and PID on "
+              "highway-eval at 9 t (the paper's Fig. 3).",
+              "- `training_mpg.png`, `training_violations.png`: training curves.", ""]
+    return "\n".join(lines)
+
+
+def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
+               g2: Mapping[tuple[str, str, float], float],
+               g3: Mapping[tuple[str, str, float], float]) -> list[str]:
+    """Measured statements on how the results differ from the paper's (from the rows only)."""
+    out = []
+    for sc in SCENARIOS:
+        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
+        p_mpg = PAPER_TABLE2[(sc, "pid")][0]
+        if pid:
+            out.append(f"- PID on {sc}: {pid[0]['mpg']:.2f} MPG vs the paper's {p_mpg:g} "
+                       f"({100 * (pid[0]['mpg'] / p_mpg - 1):+.1f} %), Z_ir "
+                       f"{pid[0]['mean_inrange_gap_m']:.0f} m vs "
+                       f"{PAPER_TABLE2[(sc, 'pid')][1]:g} m.")
+        for c in RL_CONTROLLERS:
+            g = g2.get((c, sc, TABLE2_MASS_KG))
+            if g is None:
+                continue
+            p_gain = PAPER_GAIN2[(sc, c)]
+            verdict = "beats" if g > 0 else "falls short of"
+            out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %"
+                       f", a shortfall of {p_gain - g:.1f} points)." if g < p_gain else
+                       f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %).")
+    ranges, energies, objective = [], [], []
+    for sc in SCENARIOS:  # RL+ECBF against the PID, per scenario
+        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
+        rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
+        if not (pid and rl):
+            continue
+        p = pid[0]
+        # its own objective: does the policy earn more of the reward it was trained on?
+        ret = _stats(r["episode_return"] for r in rl)[0]
+        z_rl = _stats(r["mean_inrange_gap_m"] for r in rl)[0]
+        objective.append(
+            f"- On {sc}, RL+ECBF's episode return (the paper reward) is {ret:.0f} against the "
+            f"PID's {p['episode_return']:.0f} ({'more' if ret > p['episode_return'] else 'less'})"
+            f", following at a mean in-range gap of {z_rl:.0f} m where the PID keeps "
+            f"{p['mean_inrange_gap_m']:.0f} m.")
+        # out of range the reward and MPG agree: cruise at v_set, cheaply
+        r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
+        m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
+        r_pid, m_pid = p["reward_per_step_out_of_range"], p["mpg_out_of_range"]
+        ranges.append(f"- Out of range on {sc}, RL+ECBF earns {r_rl:.3f} reward per step at "
+                      f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
+                      + (": there the policy is short of the reward's own optimum, not "
+                         "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
+        # energy cycled: speed put in and braked away again
+        e_in, e_out = (_stats(r[k] for r in rl)[0]
+                       for k in ("traction_energy_mj", "braking_energy_mj"))
+        energies.append(f"- Wheel energy on {sc}: RL+ECBF puts {e_in:.1f} MJ in and brakes "
+                        f"{e_out:.1f} MJ away, the PID {p['traction_energy_mj']:.1f} / "
+                        f"{p['braking_energy_mj']:.1f} MJ"
+                        + ("; every MJ braked away had to be bought with fuel first."
+                           if e_out > p["braking_energy_mj"] else "."))
+    out += objective + ranges + energies
+    sweep = [v for (c, _, _), v in g3.items() if c == "rl-ecbf"]
+    if sweep:
+        out.append(f"- Table 3: RL+ECBF vs PID over 5-10 t: {min(sweep):+.1f} % to "
+                   f"{max(sweep):+.1f} % MPG (paper +7.6 % to +11.6 %); RL >= PID at "
+                   f"{sum(v >= 0 for v in sweep)} of {len(sweep)} masses.")
+    budgets = {c: [t.get("env_steps") for t in training if t["controller"] == c]
+               for c in RL_CONTROLLERS}
+    if any(budgets.values()):
+        out.append("- Training budgets (env steps per seed): " + "; ".join(
+            f"{c} {', '.join(f'{b:,}' for b in v if b is not None) or 'n/a'}"
+            for c, v in budgets.items()) + ".")
+    return out

@@ -1,0 +1,142 @@
+"""What a certification (`safeacc.safety.certify`) is about and what it finds: the worst case,
+the grid of initial conditions with its min h, safe and admissible masks, and the whole
+certificate as JSON-able values."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from safeacc.constants import DT_SIM_S, Z0_M
+from safeacc.errors import ConfigError
+
+H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+
+
+@dataclass(frozen=True)
+class WorstCase:
+    """The certification's worst case (SI units; grade is rise over run, < 0 downhill)."""
+
+    mass_kg: float
+    grade: float
+    v_max_mps: float
+    lead_decel_mps2: float
+    z0_m: float = Z0_M
+    dt_s: float = DT_SIM_S
+
+    def __post_init__(self) -> None:
+        checks = [(self.mass_kg > 0, "mass must be > 0"), (self.v_max_mps > 0, "v_max must be > 0"),
+                  (self.lead_decel_mps2 > 0, "lead deceleration must be > 0"),
+                  (self.z0_m >= 0, "z0 must be >= 0"), (0 < self.dt_s <= 1, "dt in (0, 1] s"),
+                  (abs(self.grade) < 0.5, "|grade| must be < 0.5")]
+        vals = [self.mass_kg, self.grade, self.v_max_mps, self.lead_decel_mps2, self.z0_m,
+                self.dt_s]
+        if not np.all(np.isfinite(vals)):
+            raise ConfigError(f"worst case must be finite numbers, got {vals}")
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(msg)
+
+
+@dataclass
+class Region:
+    """Grid of initial conditions: min h per point, safe and admissible masks (gap x closing)."""
+
+    gaps_m: np.ndarray
+    closing_mps: np.ndarray
+    min_h_m: np.ndarray
+    safe: np.ndarray
+    admissible: np.ndarray
+
+    @property
+    def certified(self) -> bool:
+        """Every admissible grid point stays safe."""
+        return bool(np.all(self.safe[self.admissible]))
+
+    def worst(self) -> tuple[int, int]:
+        """Index of the admissible point with the smallest min h."""
+        mh = np.where(self.admissible, self.min_h_m, np.inf)
+        i, j = np.unravel_index(int(np.argmin(mh)), mh.shape)
+        return int(i), int(j)
+
+    def min_safe_gap(self) -> np.ndarray:
+        """Per closing speed, the smallest gap from which every larger grid gap is safe
+        (NaN if none)."""
+        out = np.full(len(self.closing_mps), np.nan)
+        for j in range(len(self.closing_mps)):
+            bad = np.nonzero(~self.safe[:, j])[0]
+            k = 0 if len(bad) == 0 else bad[-1] + 1
+            if k < len(self.gaps_m):
+                out[j] = self.gaps_m[k]
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able grid, masks and summary numbers."""
+        adm = self.admissible
+        return {
+            "gaps_m": self.gaps_m.tolist(), "closing_mps": self.closing_mps.tolist(),
+            "min_h_m": np.round(self.min_h_m, 4).tolist(), "safe": self.safe.tolist(),
+            "admissible": adm.tolist(),
+            "certified_fraction_of_admissible": (float(self.safe[adm].mean()) if adm.any()
+                                                 else float("nan")),
+            "min_safe_gap_m_per_closing": [None if np.isnan(x) else float(x)
+                                           for x in self.min_safe_gap()],
+        }
+
+
+@dataclass
+class Certificate:
+    """Everything `safeacc certify` reports."""
+
+    barrier: str
+    params: dict[str, float]
+    worst_case: WorstCase
+    mu_tmax_xrm: float
+    mu_tmin_xrm: float
+    plant: Region
+    plant_worst_trace: dict[str, list[float]]
+    alg1: Region | None = None
+    alg1_worst_trace: dict[str, list[float]] | None = None
+    plant_safe_trace: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def certified(self) -> bool:
+        """Plant check and (ECBF) Algorithm 1 both certified on their admissible sets."""
+        return self.plant.certified and (self.alg1 is None or self.alg1.certified)
+
+    @property
+    def min_h_m(self) -> float:
+        """Smallest min h of the plant check over the admissible starts [m]."""
+        return float(np.min(np.where(self.plant.admissible, self.plant.min_h_m, np.inf)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything as JSON-able values (keys: certified, min_h_m, plant, algorithm1...)."""
+        wc = self.worst_case
+        d: dict[str, Any] = {
+            "certified": self.certified,
+            "min_h_m": self.min_h_m,
+            "barrier": self.barrier, **self.params,
+            "worst_case": {"mass_kg": wc.mass_kg, "grade": wc.grade, "v_max_mps": wc.v_max_mps,
+                           "lead_decel_mps2": wc.lead_decel_mps2, "z0_m": wc.z0_m,
+                           "dt_s": wc.dt_s, "mu_tmax_xrm_mps2": self.mu_tmax_xrm,
+                           "mu_tmin_xrm_mps2": self.mu_tmin_xrm},
+            "plant": {"certified": self.plant.certified, "min_h_m": self.min_h_m,
+                      "worst_initial": self.plant_worst_trace["initial"],
+                      "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
+                      "region": self.plant.to_dict(),
+                      "edge_trace": self.plant_safe_trace},
+        }
+        if self.alg1 is not None and self.alg1_worst_trace is not None:
+            a = self.alg1
+            d["algorithm1"] = {
+                "certified": a.certified,
+                "min_h_m": float(np.min(np.where(a.admissible, a.min_h_m, np.inf))),
+                "paper_criterion_h_final_positive": self.alg1_worst_trace["h_final_m"] > 0,
+                "worst_initial": self.alg1_worst_trace["initial"],
+                "t_s": self.alg1_worst_trace["t_s"], "h_m": self.alg1_worst_trace["h_m"],
+                "region": a.to_dict()}
+        d.update(self.extra)
+        return d

@@ -1,0 +1,96 @@
+"""Pick the checkpoint of a training run to ship, on validation episodes of the run's own
+training scenarios, never on the evaluation scenarios (that would tune on the test set).
+
+Every candidate drives the run's training envs (its env block: reward, filter, scenarios with
+random initial gap, lead-speed noise, mass drawn and varied as in training) for fixed
+validation seeds that training does not use, deterministically (mean torque, likeliest gear).
+The pick: the fewest validation collisions, then the highest mean validation MPG (or return).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.agents.policy import load_controller
+from safeacc.envs.vector import TruckACCVecEnv
+from safeacc.errors import ConfigError
+from safeacc.rollout import run_batch
+from safeacc.training.envspec import EnvSpec
+from safeacc.training.trainer import list_checkpoints
+
+VALIDATION_SEED = 10_000  # rows use seeds 10000, 10001, ...; training uses SeedSequence seeds
+CRITERIA = ("mpg", "return")
+
+
+@dataclass(frozen=True)
+class Validation:
+    """A checkpoint's validation: mean MPG and return, total violations and collisions."""
+
+    checkpoint: Path
+    mpg: float
+    episode_return: float
+    violations: int
+    collisions: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"checkpoint": self.checkpoint.name, "mpg": self.mpg,
+                "episode_return": self.episode_return, "violations": self.violations,
+                "collisions": self.collisions}
+
+
+def run_env_spec(data: dict[str, Any]) -> tuple[EnvSpec, tuple[str, ...]]:
+    """The env spec and training scenarios a checkpoint was trained with (older checkpoints
+    without an env block: rebuilt from their safety mode, the only setting they had)."""
+    run = data["run"]
+    scenarios = tuple(run["scenarios"])
+    if "env" in data:
+        return EnvSpec.from_block(data["env"]), scenarios
+    return EnvSpec.for_run(str(run["safety"]), scenarios), scenarios
+
+
+def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED) -> Validation:
+    """`episodes` validation episodes per training scenario of the checkpoint's run."""
+    spec, scenarios = run_env_spec(load_checkpoint(path))
+    policy = load_controller(path)
+    mpg, ret, viol, coll = [], [], 0, 0
+    for sc in scenarios:
+        vec = TruckACCVecEnv(episodes, spec.scenario(sc), **spec.env_kwargs())
+        summaries, _ = run_batch(vec, policy.act_batch, seed=seed)
+        mpg += [s["mpg"] for s in summaries]
+        ret += [s["episode_return"] for s in summaries]
+        viol += sum(int(s["violations"]) for s in summaries)
+        coll += sum(int(s["collisions"]) for s in summaries)
+    return Validation(path, float(np.mean(mpg)), float(np.mean(ret)), viol, coll)
+
+
+def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",
+           on_result: Callable[[Validation], None] | None = None
+           ) -> tuple[Validation, list[Validation]]:
+    """Validate every candidate; (the pick, all results): fewest collisions, then best `by`."""
+    if by not in CRITERIA:
+        raise ConfigError(f"selection criterion must be one of {', '.join(CRITERIA)}, got '{by}'")
+    if not candidates:
+        raise ConfigError("no checkpoints to select from")
+    results = []
+    for path in candidates:
+        r = validate(path, episodes)
+        results.append(r)
+        if on_result is not None:
+            on_result(r)
+    score = (lambda r: r.mpg) if by == "mpg" else (lambda r: r.episode_return)
+    best = min(results, key=lambda r: (r.collisions, -score(r)))
+    return best, results
+
+
+def run_candidates(run: Path, last: int) -> list[Path]:
+    """The newest `last` full checkpoints of a run directory."""
+    found = list_checkpoints(run)
+    if not found:
+        raise ConfigError(f"no checkpoints in {run}")
+    return found[-last:]

@@ -1,0 +1,122 @@
+"""Settings of a training run: the loop (`LoopConfig`), the run (`RunSettings`) and the profiles.
+
+The agent's hyperparameters are `safeacc.agents.HMPOConfig`; the envs a run trains on are an
+`EnvSpec`. All four are written to the run's config.json and into every checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from safeacc.agents.config import HMPOConfig
+from safeacc.errors import ConfigError
+from safeacc.settings import Settings
+
+SAFETY_MODES = ("ecbf", "reward-shaping", "none")
+
+
+def _need(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclass
+class LoopConfig(Settings):
+    """How experience is collected and replayed, and how the run is checkpointed and logged."""
+
+    # --- replay
+    replay_capacity: int = 1_000_000  # transitions, over all envs
+    replay_action: str = "applied"  # torque stored: "applied" (filter output) | "proposed"
+    min_replay: int = 2_000  # transitions before the first update
+    # --- collection and updates
+    num_envs: int = 4
+    steps_per_iteration: int = 16  # env steps of each env between learner phases
+    updates_per_iteration: int = 4  # learner updates per phase (replay ratio ~ 15)
+    max_episode_steps: int = 0  # 0 = run the drive cycle to its end
+    # --- execution (may change on resume)
+    torch_threads: int = 2
+    log_every: int = 50  # learner updates between TensorBoard scalars
+    keep_checkpoints: int = 2
+    # --- demonstration warm start (not in the paper; off by default, docs/agent.md)
+    demo_steps: int = 0  # env steps per env driven by the PID baseline before learning
+    bc_updates: int = 0  # supervised actor updates on those demonstrations
+    bc_batch_size: int = 64  # sequences per behaviour-cloning update
+    bc_lr: float = 1e-3
+    bc_std: float = 0.05  # torque std the cloned policy starts exploring with
+    bc_gear_smoothing: float = 0.05  # label smoothing of the cloned gear head (exploration)
+    critic_pretrain_updates: int = 0  # critic regressions on the demonstrations' returns
+
+    def __post_init__(self) -> None:
+        for name in ("replay_capacity", "num_envs", "steps_per_iteration", "torch_threads",
+                     "log_every", "keep_checkpoints", "bc_batch_size"):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")
+        for name in ("min_replay", "updates_per_iteration", "max_episode_steps", "demo_steps",
+                     "bc_updates", "critic_pretrain_updates"):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        for name in ("bc_lr", "bc_std"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
+                  f"{name} must be a finite number > 0, got {v}")
+        _need(0.0 <= self.bc_gear_smoothing < 1.0,
+              f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
+        _need(self.replay_action in ("applied", "proposed"),
+              f"replay_action must be 'applied' or 'proposed', got '{self.replay_action}'")
+
+    def check_against(self, agent: HMPOConfig) -> None:
+        """What must hold between the loop and the agent (one Retrace window per env)."""
+        _need(self.replay_capacity >= self.num_envs * (agent.retrace_steps + 1),
+              "replay_capacity must hold at least one sequence per env")
+
+
+# loop settings that change how a run executes, not what it learns: `--set` may change them
+# when resuming (e.g. fewer torch threads on a busier machine)
+RUNTIME_KEYS = frozenset({"torch_threads", "log_every", "keep_checkpoints"})
+
+
+@dataclass
+class RunSettings(Settings):
+    """What a run trains for and how long (hyperparameters: HMPOConfig and LoopConfig)."""
+
+    safety: str = "ecbf"
+    scenarios: tuple[str, ...] = ("urban-train", "highway-train")
+    profile: str = "paper"
+    steps: int = 300_000
+    seed: int = 0
+    checkpoint_every: int = 25_000
+    agent: str = "hmpo"
+
+    def __post_init__(self) -> None:
+        self.scenarios = tuple(self.scenarios)
+        _need(self.safety in SAFETY_MODES,
+              f"safety must be one of {', '.join(SAFETY_MODES)}, got '{self.safety}'")
+        _need(len(self.scenarios) >= 1, "a run needs at least one training scenario")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Run defaults and the agent / loop settings that differ from the defaults."""
+
+    steps: int
+    checkpoint_every: int
+    scenarios: tuple[str, ...]
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def configs(self) -> tuple[HMPOConfig, LoopConfig]:
+        """(HMPOConfig, LoopConfig) with this profile's overrides applied."""
+        agent = {k: v for k, v in self.overrides.items() if k in HMPOConfig.field_names()}
+        loop = {k: v for k, v in self.overrides.items() if k in LoopConfig.field_names()}
+        return HMPOConfig.from_dict(agent), LoopConfig.from_dict(loop)
+
+
+# Both profiles raise the critic lr from Table 1's 1e-5 to 1e-4: measured (experiments/LOG.md),
+# at 1e-5 the critic needs far more updates than two CPU cores give in an hour.
+PROFILES: dict[str, Profile] = {
+    "quick": Profile(12_000, 4_000, ("highway-train",),
+                     {"num_envs": 2, "max_episode_steps": 1_000, "min_replay": 1_000,
+                      "replay_capacity": 100_000, "critic_lr": 1e-4, "log_every": 25}),
+    "paper": Profile(300_000, 25_000, ("urban-train", "highway-train"), {"critic_lr": 1e-4}),
+}
