@@ -104,7 +104,11 @@ def provenance(entries: list[dict]) -> str:
              "Actor-only HMPO policies made by this project's own `safeacc train` (written by",
              "`tools/ship_policy.py`; `manifest.json` holds the same with sha256 sums). They",
              "are the defaults of `safeacc evaluate --controller rl-ecbf | rl-reward-shaping`",
-             "and what `safeacc reproduce --pretrained` evaluates.", ""]
+             "and what `safeacc reproduce --pretrained` evaluates. The commands below are as "
+             "they were",
+             "run: `scripts/` has since been split (`scripts/fork_run.py` is now "
+             "`tools/fork_run.py`,",
+             "`scripts/select_checkpoint.py` the command `safeacc select`).", ""]
     for e in sorted(entries, key=lambda e: (e["controller"], e["seed"])):
         t = e["training"]
         lines += [f"## {e['file']}", "",
