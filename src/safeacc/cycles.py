@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -36,6 +36,9 @@ class DriveCycle:
     name: str
     time_s: np.ndarray
     speed_mps: np.ndarray
+    # derived in __post_init__: distance covered at each sample, slope of each segment
+    _dist: np.ndarray = field(init=False, repr=False, compare=False)
+    _slope: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time_s, dtype=float)
@@ -148,7 +151,7 @@ def read_cycle_csv(source: str | Path, text: str | None = None, name: str | None
 
 
 def _shipped(name: str) -> DriveCycle:
-    text = resources.files("safeacc").joinpath("data", "cycles", f"{name}.csv").read_text()
+    text = (resources.files("safeacc") / "data" / "cycles" / f"{name}.csv").read_text()
     return read_cycle_csv(f"{name}.csv", text=text, name=name)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -73,9 +73,10 @@ def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = 
     """Run one episode: (a row of the paper's metrics, labelled, and the per-step trace)."""
     ctrl = make_controller(controller, env, checkpoint)
     summary, trace = run_episode(env, ctrl, seed=seed)
-    sc = env.unwrapped.scenario
-    filt = env.unwrapped.core.barrier
-    row = {"scenario": env.unwrapped.scenario_name, "controller": controller,
+    base = cast(TruckACCEnv, env.unwrapped)  # the env itself, or the one a wrapper holds
+    sc = base.scenario
+    filt = base.core.barrier
+    row = {"scenario": base.scenario_name, "controller": controller,
            "filter": filt.name if filt is not None else "none",
            "mass_kg": sc.mass_kg if not isinstance(sc.mass_kg, tuple) else list(sc.mass_kg),
            "seed": seed, **summary}

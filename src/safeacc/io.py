@@ -37,7 +37,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:
+def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:
     """Call `write(tmp)` on a fresh temp path in the target's directory (same suffix, which
     picks the format for matplotlib and numpy), fsync it, then rename it over `path`."""
     path = Path(path)
@@ -101,4 +101,5 @@ def atomic_savefig(fig: Any, path: str | Path, dpi: int = 110) -> None:
 
 def atomic_savez(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
     """np.savez_compressed to `path` (which should end in .npz), atomically."""
-    atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+    # numpy >= 2.1 stubs: a **mapping might bind its allow_pickle flag (numpy 1.x has none)
+    atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))  # type: ignore[arg-type]

@@ -23,7 +23,7 @@ RL_CONTROLLERS = {"rl-ecbf": "ecbf", "rl-reward-shaping": "reward-shaping"}
 
 def checkpoint_dir() -> Path:
     """Folder of the shipped policies inside the installed package."""
-    return Path(str(resources.files("safeacc").joinpath("data", "checkpoints")))
+    return Path(str(resources.files("safeacc") / "data" / "checkpoints"))
 
 
 @dataclass(frozen=True)

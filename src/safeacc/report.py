@@ -160,9 +160,9 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
             sel = _pick(rows, "3", c, SWEEP_SCENARIO, m)
             p = paper.get(m)
             gain = "" if c == "pid" else f", {g3.get((c, SWEEP_SCENARIO, m), float('nan')):+.1f} %"
-            p_gain = f", {PAPER_GAIN3[m]:+g} %" if c == "rl-ecbf" else ""
+            p_gain3 = f", {PAPER_GAIN3[m]:+g} %" if c == "rl-ecbf" else ""
             mpg_cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))}{gain}"
-                             + (f" ({p[0]:g}{p_gain})" if p else ""))
+                             + (f" ({p[0]:g}{p_gain3})" if p else ""))
             z_cells.append(f"{_fmt(*_stats(r['mean_inrange_gap_m'] for r in sel), 0)}"
                            + (f" ({p[1]:g})" if p else ""))
         lines.append(f"| {c} | MPG | " + " | ".join(mpg_cells) + " |")

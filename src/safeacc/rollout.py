@@ -70,7 +70,7 @@ def run_batch(vec: Any, act: Callable[[np.ndarray], np.ndarray], *, seed: int = 
             [{k: np.asarray(v) for k, v in tr.items()} for tr in traces])
 
 
-def row_of(info: dict[str, Any], i: int) -> dict[str, Any]:
+def row_of(info: dict[str, Any], i: int | np.integer[Any]) -> dict[str, Any]:
     """Row i of a vector env's info (nested dicts such as info["safety"] included)."""
     return {k: (v[i] if isinstance(v, np.ndarray) and v.ndim else
                 row_of(v, i) if isinstance(v, dict) else v) for k, v in info.items()}

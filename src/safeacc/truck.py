@@ -138,7 +138,7 @@ def load_truck(name_or_path: str | Path = "clemson_amt") -> TruckParams:
     """Load a shipped preset by name (`clemson_amt`) or a JSON file of the same layout."""
     key = str(name_or_path)
     if key in TRUCK_PRESETS:
-        text = resources.files("safeacc").joinpath("data", "trucks", TRUCK_PRESETS[key]).read_text()
+        text = (resources.files("safeacc") / "data" / "trucks" / TRUCK_PRESETS[key]).read_text()
         return TruckParams.from_dict(json.loads(text), name=key, sha256=_sha256(text))
     path = Path(key)
     if not path.is_file():

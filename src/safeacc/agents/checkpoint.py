@@ -6,7 +6,7 @@ from __future__ import annotations
 import random
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -24,7 +24,10 @@ READABLE_VERSIONS = (1, 2)
 def global_rng_state() -> dict[str, Any]:
     """python / numpy (legacy global) / torch global RNG states as plain types and tensors."""
     version, internal, gauss = random.getstate()
-    np_state = np.random.get_state()  # noqa: NPY002 (the global state, saved for completeness)
+    # numpy's stub picks its legacy=False overload (a dict) for this call; the default,
+    # legacy=True, gives the MT19937 tuple
+    np_state = cast("tuple[str, np.ndarray, int, int, float]",
+                    np.random.get_state())  # noqa: NPY002 (the global state, for completeness)
     return {
         "python": [version, list(internal), gauss],
         "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), int(np_state[2]),

@@ -13,6 +13,7 @@ and never runs past the newest row.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -149,7 +150,7 @@ class SequenceReplay:
         self.rng.bit_generator.state = state["rng"]
 
 
-def _bitgen_state_to_plain(state: dict[str, Any]) -> dict[str, Any]:
+def _bitgen_state_to_plain(state: Mapping[str, Any]) -> dict[str, Any]:
     """numpy bit-generator state with only plain Python types (for weights_only loading)."""
     out: dict[str, Any] = {}
     for k, v in state.items():

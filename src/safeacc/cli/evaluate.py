@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import Any, cast
 
 from safeacc.cli.types import add_env_arguments, env_overrides
+from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import CONTROLLER_NAMES, default_filter, evaluate, make_env
 from safeacc.io import atomic_write_json
 
@@ -56,5 +57,5 @@ def main(args: argparse.Namespace) -> int:
         from safeacc.plots import plot_trace
 
         plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}",
-                   z_sr=env.unwrapped.z_sr)
+                   z_sr=cast(TruckACCEnv, env.unwrapped).z_sr)
     return 0

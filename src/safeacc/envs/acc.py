@@ -36,6 +36,11 @@ def _row_property(name: str, kind: type = float) -> property:
     return property(get, put)
 
 
+def _first(x: Any) -> float:
+    """Row 0 of a scalar or an array, as a float."""
+    return float(np.asarray(x).reshape(-1)[0])
+
+
 def _scalars(info: Mapping[str, Any]) -> dict[str, Any]:
     """Row 0 of an info dict of arrays, as Python scalars (nested dicts too)."""
     return {k: _scalars(v) if isinstance(v, Mapping) else
@@ -105,10 +110,10 @@ class TruckACCEnv(gym.Env):
             return
 
         def row0(state: FollowState, proposed: np.ndarray) -> np.ndarray:
-            s = FollowState(*(float(np.asarray(x).reshape(-1)[0]) for x in (
-                state.gap_m, state.v_host_mps, state.v_lead_mps, state.lead_accel_mps2,
-                state.mass_kg, state.grade)), gear=int(np.asarray(state.gear).reshape(-1)[0]),
-                dt_s=state.dt_s)
+            s = FollowState(_first(state.gap_m), _first(state.v_host_mps),
+                            _first(state.v_lead_mps), _first(state.lead_accel_mps2),
+                            _first(state.mass_kg), _first(state.grade),
+                            gear=int(np.asarray(state.gear).reshape(-1)[0]), dt_s=state.dt_s)
             return np.array([float(hook(s, float(proposed[0])))])
 
         self.core.torque_filter = row0

@@ -229,7 +229,7 @@ class ACCBatch:
             overridden |= over & alive
             grade = self.grade_at(self.x_host)
             torque = proposed
-            if safety is not None:
+            if safety is not None and self.torque_filter is not None:  # both or neither
                 state = FollowState(self.gap(), self.v, self.lead.speed(self.t),
                                     self.lead.acceleration(self.t), self.mass, grade,
                                     self.gear, self.dt)

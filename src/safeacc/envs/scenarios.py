@@ -56,7 +56,7 @@ class Scenario:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"unknown scenario field(s): {', '.join(unknown)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         if isinstance(kw.get("grade"), str):
             raise ConfigError(f"scenario grade {kw['grade']} is a Python callable: it cannot be "
                               "rebuilt from a record")

@@ -5,7 +5,7 @@ certificate as JSON-able values."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -13,6 +13,39 @@ from safeacc.constants import DT_SIM_S, Z0_M
 from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+
+
+class TraceStart(TypedDict):
+    """Where a traced rollout starts."""
+
+    gap_m: float
+    closing_mps: float
+
+
+class PlantTraceStart(TraceStart):
+    gear_request: int
+
+
+class PlantTrace(TypedDict):
+    """One plant rollout: its start and h(t) (rounded lists)."""
+
+    initial: PlantTraceStart
+    t_s: list[float]
+    h_m: list[float]
+
+
+class PlantWorstTrace(PlantTrace):
+    v_host_mps: list[float]
+    v_lead_mps: list[float]
+
+
+class Alg1Trace(TypedDict):
+    """Algorithm 1 from its worst admissible start: h(t) and the final h."""
+
+    initial: TraceStart
+    t_s: list[float]
+    h_m: list[float]
+    h_final_m: float
 
 
 @dataclass(frozen=True)
@@ -96,10 +129,10 @@ class Certificate:
     mu_tmax_xrm: float
     mu_tmin_xrm: float
     plant: Region
-    plant_worst_trace: dict[str, list[float]]
+    plant_worst_trace: PlantWorstTrace
     alg1: Region | None = None
-    alg1_worst_trace: dict[str, list[float]] | None = None
-    plant_safe_trace: dict[str, Any] | None = None
+    alg1_worst_trace: Alg1Trace | None = None
+    plant_safe_trace: PlantTrace | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property

@@ -38,7 +38,14 @@ from safeacc.safety.barriers import (
     make_filter,
     mu,
 )
-from safeacc.safety.certificate import H_TOL_M, Certificate, Region, WorstCase
+from safeacc.safety.certificate import (
+    H_TOL_M,
+    Certificate,
+    PlantTrace,
+    PlantWorstTrace,
+    Region,
+    WorstCase,
+)
 from safeacc.safety.stopping import StoppingFilter
 from safeacc.truck import TruckModel
 
@@ -170,6 +177,13 @@ class PlantRollout:
     v_lead_mps: np.ndarray | None = None
     infeasible_steps: np.ndarray | None = None
 
+    def traces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, h_m, v_host_mps, v_lead_mps) of a rollout run with trace=True."""
+        if self.t_s is None or self.h_m is None or self.v_host_mps is None \
+                or self.v_lead_mps is None:
+            raise ValueError("no traces: plant_rollout(..., trace=True) records them")
+        return self.t_s, self.h_m, self.v_host_mps, self.v_lead_mps
+
 
 def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, gear_req: Any,
                   horizon_s: float = 30.0, trace: bool = False) -> PlantRollout:
@@ -263,23 +277,25 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     i, j = plant.worst()
     tr = plant_rollout(filt, wc, gaps[i], closing[j], np.asarray(gears), horizon_s, trace=True)
     worst_gear = int(np.argmin(tr.min_h_m))
-    plant_trace = {"initial": {"gap_m": float(gaps[i]), "closing_mps": float(closing[j]),
-                               "gear_request": int(gears[worst_gear])},
-                   "t_s": np.round(tr.t_s, 3).tolist(),
-                   "h_m": np.round(tr.h_m[worst_gear], 4).tolist(),
-                   "v_host_mps": np.round(tr.v_host_mps[worst_gear], 4).tolist(),
-                   "v_lead_mps": np.round(tr.v_lead_mps[worst_gear], 4).tolist()}
+    t_s, h_m, v_host, v_lead = tr.traces()
+    plant_trace: PlantWorstTrace = {
+        "initial": {"gap_m": float(gaps[i]), "closing_mps": float(closing[j]),
+                    "gear_request": int(gears[worst_gear])},
+        "t_s": np.round(t_s, 3).tolist(), "h_m": np.round(h_m[worst_gear], 4).tolist(),
+        "v_host_mps": np.round(v_host[worst_gear], 4).tolist(),
+        "v_lead_mps": np.round(v_lead[worst_gear], 4).tolist()}
     # for the plot: the smallest safe start at zero closing speed (the edge of the region)
     j0 = int(np.argmin(np.abs(closing)))
     g_safe = plant.min_safe_gap()[j0]
-    safe_trace = None
+    safe_trace: PlantTrace | None = None
     if np.isfinite(g_safe):
         ts = plant_rollout(filt, wc, g_safe, closing[j0], np.asarray(gears), horizon_s,
                            trace=True)
         k = int(np.argmin(ts.min_h_m))
+        ts_t, ts_h, _, _ = ts.traces()
         safe_trace = {"initial": {"gap_m": float(g_safe), "closing_mps": float(closing[j0]),
                                   "gear_request": int(gears[k])},
-                      "t_s": np.round(ts.t_s, 3).tolist(), "h_m": np.round(ts.h_m[k], 4).tolist()}
+                      "t_s": np.round(ts_t, 3).tolist(), "h_m": np.round(ts_h[k], 4).tolist()}
     params = {"k1": float(k1), "k2": float(k2)} if barrier == "ecbf" else {
         k: float(v) for k, v in barrier_kwargs.items()}
     cert = Certificate(barrier, params, wc, mu_lo, mu_hi, plant, plant_trace)

@@ -98,7 +98,7 @@ class EpisodeStats:
 
 
 def _tasks(cfg: StressConfig) -> list[tuple[int, str, float, int]]:
-    out = []
+    out: list[tuple[int, str, float, int]] = []
     for ci, cyc in enumerate(cfg.cycles):
         for mi, m in enumerate(cfg.masses):
             for ep in range(cfg.episodes):
@@ -170,7 +170,9 @@ def _violation_example(recs: list[FilterResult], info: dict[str, Any], z0: float
     after = [_f(r.state.gap_m) for r in recs[1:] if r.state is not None] + [float(info["gap"])]
     k = next((i for i, g in enumerate(after) if g < z0), len(recs) - 1)
     ex = _example(recs[k], after[k])
-    ex["time_s"] = float(info["time_s"]) - recs[k].state.dt_s * (len(recs) - 1 - k)  # gap < z0
+    s = recs[k].state
+    assert s is not None  # as _example has checked
+    ex["time_s"] = float(info["time_s"]) - s.dt_s * (len(recs) - 1 - k)  # gap < z0
     return ex
 
 

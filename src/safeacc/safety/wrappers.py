@@ -11,13 +11,17 @@ be had without a wrapper: `TruckACCEnv(..., filter="ecbf")`.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 
 from safeacc.constants import K1, K2
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BarrierFilter, FilterResult, make_filter
+
+if TYPE_CHECKING:  # at run time the envs import the safety package, so not the other way
+    from safeacc.envs.acc import TruckACCEnv
+    from safeacc.envs.vector import TruckACCVecEnv
 
 
 def _filter_for(base: Any, k1: float, k2: float, barrier: str, z0_m: float | None,
@@ -36,15 +40,19 @@ class SafetyFilter(gym.Wrapper):
         super().__init__(env)
         self.filter = _filter_for(env.unwrapped, k1, k2, barrier, z0_m, barrier_kwargs)
         self.barrier = barrier
-        env.unwrapped.torque_filter = self.filter
+        self._base().torque_filter = self.filter
+
+    def _base(self) -> TruckACCEnv:
+        """The wrapped TruckACCEnv (`_filter_for` has checked it has a core and a filter hook)."""
+        return cast("TruckACCEnv", self.env.unwrapped)
 
     @property
     def records(self) -> list[FilterResult]:
         """The filter's results at each physics step of the last env step."""
-        return self.env.unwrapped.core.step_results
+        return self._base().core.step_results
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        self.env.unwrapped.torque_filter = self.filter
+        self._base().torque_filter = self.filter
         return self.env.reset(**kwargs)
 
 
@@ -58,8 +66,9 @@ class SafetyFilterVec(gym.vector.VectorWrapper):
         super().__init__(env)
         self.filter = _filter_for(env.unwrapped, k1, k2, barrier, z0_m, barrier_kwargs)
         self.barrier = barrier
-        self.core = env.unwrapped.core
-        env.unwrapped.torque_filter = self.filter
+        base = cast("TruckACCVecEnv", env.unwrapped)  # checked by _filter_for
+        self.core = base.core
+        base.torque_filter = self.filter
 
     @property
     def records(self) -> list[FilterResult]:

@@ -243,8 +243,8 @@ class Trainer:
                 self.stats_sum[k] = self.stats_sum.get(k, 0.0) + float(v)
             self.stats_n += 1
             if self.learner.steps % c.log_every == 0:
-                for k, v in self.stats_sum.items():
-                    self.writer.add_scalar(k, v / self.stats_n, self.env_steps)
+                for k, total in self.stats_sum.items():
+                    self.writer.add_scalar(k, total / self.stats_n, self.env_steps)
                 self.stats_sum, self.stats_n = {}, 0
 
     # ------------------------------------------------------------------ checkpoints
