@@ -2,7 +2,7 @@
 with a manifest entry saying how it was made (command, seed, commit, date, training log).
 
 They are the defaults of `safeacc evaluate --controller rl-ecbf | rl-reward-shaping` and what
-`safeacc reproduce --pretrained` evaluates. `scripts/ship_policy.py` adds one from a run.
+`safeacc reproduce --pretrained` evaluates. The repository's `tools/ship_policy.py` adds one.
 """
 
 from __future__ import annotations

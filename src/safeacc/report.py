@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from safeacc import __version__
-from safeacc.constants import EVAL_MASS_KG, EVAL_MASSES_KG
+from safeacc.constants import EVAL_INITIAL_GAP_M, EVAL_MASS_KG, EVAL_MASSES_KG, SENSOR_RANGE_M
 from safeacc.pretrained import RL_CONTROLLERS as TRAINING_SAFETY
 
 RL_CONTROLLERS = tuple(TRAINING_SAFETY)
@@ -95,7 +95,8 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
         f"Written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by safeacc {__version__}; "
         f"policies: {', '.join(origin)}; seeds: "
         + "; ".join(f"{c} {v}" for c, v in seeds.items()) + ".",
-        "Evaluation is deterministic (initial gap 1500 m, host and lead at standstill, no "
+        f"Evaluation is deterministic (initial gap {EVAL_INITIAL_GAP_M:g} m, host and lead at "
+        "standstill, no "
         "noise; RL acts with its mean torque and likeliest gear). RL+ECBF is evaluated with "
         "the ECBF filter, PID and RL with reward shaping without one, as in the paper's "
         "Table 2. Cells: measured (paper); mean ± std over seeds.",
@@ -128,7 +129,8 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
         lines.append("| " + " | ".join(cells) + " |")
 
     lines += ["", "## Where the fuel goes: Table 2 split by sensor range", "",
-              "Out of range (gap > 350 m) every controller should cruise at v_set; in range it "
+              f"Out of range (gap > {SENSOR_RANGE_M:g} m) every controller should cruise at "
+              "v_set; in range it "
               "follows. Reward per agent step is the paper's (the shaping penalties included "
               "for reward shaping). Wheel energy (whole episode): what the powertrain put in "
               "and what the brakes (engine and service) took out again.", "",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from safeacc.constants import K1, K2
+from safeacc.constants import K1, K2, STEP_GUARD_MARGIN_M
 
 
 def barrier_kwargs(args: argparse.Namespace, barrier: str) -> dict[str, Any]:
@@ -30,7 +30,8 @@ def add_barrier_args(p: argparse.ArgumentParser) -> None:
                    help="ECBF: drop the one-step gap guard z(k+1) >= z0 + margin (bare paper "
                         "condition)")
     p.add_argument("--margin", type=float, default=None, metavar="M",
-                   help="gap margin of the one-step guard / stopping barrier (default 0.02 m)")
+                   help="gap margin of the one-step guard / stopping barrier (default "
+                        f"{STEP_GUARD_MARGIN_M:g} m)")
     p.add_argument("--alpha", type=float, default=None,
                    help="stopping barrier: decay rate of h_s per second (default 1)")
     p.add_argument("--assumed-lead-decel", type=float, default=None, metavar="M_S2",

@@ -69,7 +69,7 @@ INITIAL_CLOSING_TIME_S = 25.0
 TRAIN_MASS = (5000.0, 10000.0)
 # up to the eval scenarios' 1500 m: with 10-1000 m a policy cruised out of range in low gears
 # at 4-6 MPG (the PID: 8-10); experiments/LOG.md, session 4
-TRAIN_GAP = (10.0, 1500.0)
+TRAIN_GAP = (10.0, EVAL_INITIAL_GAP_M)
 TRAIN_LEAD_NOISE_MPS = 0.5
 TRAIN_MASS_CHANGE_S = 120.0
 SCENARIOS: Mapping[str, Scenario] = MappingProxyType({

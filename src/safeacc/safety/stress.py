@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.constants import K1, K2, Z0_M
+from safeacc.constants import K1, K2, V_SET_HIGHWAY_MPS, V_SET_URBAN_MPS, Z0_M
 from safeacc.cycles import SHIPPED
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
@@ -31,9 +31,9 @@ MAX_EXAMPLES = 10
 
 
 def v_set_for(cycle: str) -> float:
-    """15 m/s for urban cycles, 25 m/s otherwise (the paper's scenarios)."""
+    """The paper's urban v_set (15 m/s) for urban cycles, its highway one (25 m/s) otherwise."""
     parts = [p.strip().lower() for p in str(cycle).split("+")]
-    return 15.0 if all(p in URBAN_CYCLES for p in parts) else 25.0
+    return V_SET_URBAN_MPS if all(p in URBAN_CYCLES for p in parts) else V_SET_HIGHWAY_MPS
 
 
 @dataclass(frozen=True)
