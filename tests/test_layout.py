@@ -12,7 +12,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "safeacc"
 # floors, bottom first; a module belongs to the first floor one of whose prefixes it matches
 FLOORS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("safeacc", "safeacc.errors", "safeacc.constants", "safeacc.settings",
-              "safeacc.io")),
+              "safeacc.io", "safeacc.console")),
     ("physics", ("safeacc.truck", "safeacc.cycles")),
     ("safety maths", ("safeacc.safety.barriers", "safeacc.safety.stopping",
                       "safeacc.safety.certificate")),

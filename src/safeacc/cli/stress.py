@@ -47,15 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def stress_main(args: argparse.Namespace) -> int:
     """Run the stress test with a progress bar, print the counts, write JSON; 1 on --check."""
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
+    from safeacc.console import progress_bar
     from safeacc.cycles import load_cycle
     from safeacc.safety.stress import StressConfig, run_stress
 
@@ -75,18 +68,15 @@ def stress_main(args: argparse.Namespace) -> int:
                                        if args.filter != "none" else {}),
                        max_env_steps=args.max_steps)
     n_tasks = len(cfg.cycles) * len(cfg.masses) * cfg.episodes
-    err = Console(stderr=True)
     totals = {"sim": 0, "viol": 0, "coll": 0}
-    with Progress(TextColumn("[bold]stress[/bold] {task.description}"), BarColumn(),
-                  MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                  console=err, disable=args.quiet, transient=False) as prog:
-        task = prog.add_task("", total=n_tasks)
+    with progress_bar("stress", disable=args.quiet) as prog:
+        task = prog.add_task("", total=n_tasks, status="")
 
         def tick(st: Any) -> None:
             totals["sim"] += st.sim_steps
             totals["viol"] += st.violations
             totals["coll"] += st.collisions
-            prog.update(task, advance=1, description=(
+            prog.update(task, advance=1, status=(
                 f"{totals['sim']:,} sim steps, {totals['viol']} violations, "
                 f"{totals['coll']} collisions"))
 

@@ -36,6 +36,7 @@ from safeacc.agents.checkpoint import (
 from safeacc.agents.config import HMPOConfig
 from safeacc.agents.hmpo import HMPOLearner
 from safeacc.agents.replay import SequenceReplay
+from safeacc.console import progress_bar
 from safeacc.errors import CheckpointError, ConfigError
 from safeacc.io import atomic_write_json, atomic_write_text
 from safeacc.metrics import EpisodeMetrics
@@ -337,22 +338,11 @@ class Trainer:
     def run(self) -> dict[str, Any]:
         """Train until `settings.steps` env steps; checkpoint every `checkpoint_every`."""
         from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         c, s = self.loop, self.settings
         console = Console(stderr=True)
         self._console = console if self.show_progress else None
-        progress = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TimeRemainingColumn(),
-                            TextColumn("{task.fields[status]}"), console=console,
-                            disable=not self.show_progress or not console.is_terminal)
+        progress = progress_bar("train", console=console,
+                                disable=not self.show_progress or not console.is_terminal)
         t_env = t_learn = 0.0
         n_env = n_upd = 0
         with progress:
