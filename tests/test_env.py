@@ -177,7 +177,7 @@ def _simulate(env: TruckACCEnv, torque: float, gear: int) -> dict[str, float]:
 
 
 def test_reward_out_of_range_equation_17(cycle_env):
-    env = cycle_env([20.0] * 30, initial_gap_m=1500.0, v_set_mps=25.0)
+    env = cycle_env([20.0] * 30, initial_gap_m=1500.0, v_set_mps=25.0, action_map="fixed")
     env.reset(seed=0)
     env.v, env.gear = 15.0, 6
     a1 = act(0.1, 0.0)
@@ -206,7 +206,7 @@ def test_reward_out_of_range_equation_17(cycle_env):
 
 @pytest.mark.parametrize("v0,v_set", [(12.0, 10.0), (8.0, 10.0)])  # overspeed / not
 def test_reward_in_range_equation_18(cycle_env, v0, v_set):
-    env = cycle_env([10.0] * 30, initial_gap_m=60.0, v_set_mps=v_set)
+    env = cycle_env([10.0] * 30, initial_gap_m=60.0, v_set_mps=v_set, action_map="fixed")
     env.reset(seed=0)
     env.v, env.gear = v0, 6
     a1 = act(0.05, 0.0)
@@ -253,8 +253,8 @@ def test_reward_shaping_adds_minus_1_and_minus_10(cycle_env):
 
 # ----------------------------------------------------------------------------- torque filter
 def test_torque_filter_called_every_physics_step_and_applied(cycle_env):
-    env = cycle_env(LEAD, initial_gap_m=80.0)
-    ref = cycle_env(LEAD, initial_gap_m=80.0)
+    env = cycle_env(LEAD, initial_gap_m=80.0, action_map="fixed")
+    ref = cycle_env(LEAD, initial_gap_m=80.0, action_map="fixed")
     env.reset(seed=0)
     ref.reset(seed=0)
     calls: list[tuple[FollowState, float]] = []
@@ -392,8 +392,8 @@ def test_same_seed_same_trajectory(cycle_env):
 
 
 # ----------------------------------------------------------------------------- action mapping
-def test_action_mapping():
-    env = TruckACCEnv("highway-eval")
+def test_action_mapping_fixed():
+    env = TruckACCEnv("highway-eval", action_map="fixed")
     assert env.gear_change_from_action(-1.0) == -1 and env.gear_change_from_action(-0.34) == -1
     assert env.gear_change_from_action(-0.3) == 0 and env.gear_change_from_action(0.3) == 0
     assert env.gear_change_from_action(0.34) == 1 and env.gear_change_from_action(1.0) == 1
@@ -410,6 +410,57 @@ def test_action_mapping():
         ok = (g >= lo) & (g <= hi)
         t_min, t_max = tm.traction_limits(v[ok], g, 10000.0)
         assert np.all(t_max <= env.traction_range_nm) and np.all(-t_min <= env.brake_range_nm)
+
+
+@pytest.mark.parametrize("v,gear,mass,grade", [(25.0, 10, 9000.0, 0.0), (15.0, 7, 5000.0, 0.02),
+                                                (3.0, 2, 10000.0, -0.03), (0.0, 1, 9000.0, 0.0)])
+def test_action_mapping_truck(v, gear, mass, grade):
+    """The default map: a = 0 is the road load (the speed holds: zero acceleration where the
+    gear can deliver it), +1 / -1 the gear's T_max / T_min, monotone, and torque_to_action
+    inverts it; the PID, which computes torques, acts the same under either map."""
+    env = TruckACCEnv("highway-eval", mass_kg=mass, grade=grade)
+    env.reset(seed=0)
+    env.v, env.gear = v, gear
+    tm = env.truck
+    t_min, t_max = (float(x) for x in tm.traction_limits(v, gear, mass))
+    assert env.action_to_torque(1.0) == pytest.approx(t_max)
+    assert env.action_to_torque(-1.0) == pytest.approx(t_min)
+    t0 = env.action_to_torque(0.0)
+    if t_min < tm.r_w * float(tm.resistance(v, mass, grade)) < t_max:
+        assert float(tm.acceleration(v, gear, mass, grade, t0)) == pytest.approx(0.0, abs=1e-12)
+    grid = np.linspace(-1, 1, 41)
+    torques = [env.action_to_torque(a) for a in grid]
+    assert all(b >= a for a, b in zip(torques, torques[1:], strict=False))
+    for a in grid:
+        assert env.torque_to_action(env.action_to_torque(a)) == pytest.approx(a, abs=1e-9)
+    assert env.torque_to_action(1e9) == 1.0 and env.torque_to_action(-1e9) == -1.0
+
+
+def test_pid_is_the_same_under_either_action_map():
+    from safeacc.controllers.pid import PIDController
+    from safeacc.rollout import run_episode
+
+    out = {}
+    for kind in ("fixed", "truck"):
+        env = TruckACCEnv("urban-eval", cycle="artemis_urban", action_map=kind)
+        out[kind], _ = run_episode(env, PIDController(env), seed=0)
+    assert out["truck"]["mpg"] == pytest.approx(out["fixed"]["mpg"], rel=1e-7)
+    assert out["truck"]["episode_return"] == pytest.approx(out["fixed"]["episode_return"],
+                                                            rel=1e-7)
+
+
+def test_gear_mask_says_which_changes_the_gearbox_takes():
+    env = TruckACCEnv("highway-eval")
+    _, info = env.reset(seed=0)
+    assert info["gear_mask"].tolist() == [False, True, False]  # standstill: gear 1 only
+    env.v, env.gear = 25.0, 10
+    m = env.core.gear_mask()[0]
+    lo, hi = env.truck.valid_gear_range(25.0)
+    assert m.tolist() == [9 >= lo, True, False] and hi == 10
+    env.gear = int(lo)
+    assert env.core.gear_mask()[0].tolist() == [False, True, True]
+    _, _, _, _, info = env.step(act(0.0, 0.0))
+    assert info["gear_mask"].shape == (3,) and info["gear_mask"][1]
 
 
 def test_gear_override_reported(cycle_env):

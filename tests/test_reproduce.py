@@ -14,6 +14,7 @@ from safeacc.agents.policy import load_controller
 from safeacc.cli import main as cli
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import CheckpointError, ConfigError
+from safeacc.evaluate import policy_env_kwargs
 from safeacc.pretrained import (
     RL_CONTROLLERS,
     checkpoint_dir,
@@ -95,7 +96,8 @@ def test_batched_units_equal_scalar_episodes(short_lead) -> None:
     summaries, traces = evaluate_unit(Unit("rl-ecbf", 1, "highway-eval", masses, ckpt),
                                       short_lead)
     for mass, s, tr in zip(masses, summaries, traces, strict=True):
-        env = SafetyFilter(TruckACCEnv("highway-eval", mass_kg=mass, **short_lead))
+        env = SafetyFilter(TruckACCEnv("highway-eval", mass_kg=mass, **short_lead,
+                                       **policy_env_kwargs(ckpt)))
         ref, ref_trace = run_episode(env, load_controller(ckpt), seed=0)
         assert s["mpg"] == pytest.approx(ref["mpg"], rel=1e-6)
         assert s["interventions"] == ref["interventions"]

@@ -301,7 +301,7 @@ def test_batched_many_masses_matches_one_by_one() -> None:
 # ---------------------------------------------------------------- the wrapper on the env
 def _env(**kw: object) -> TruckACCEnv:
     return TruckACCEnv("highway-eval", cycle="artemis_urban", mass_kg=10000.0,
-                       initial_gap_m=8.0, v_set_mps=15.0, **kw)
+                       initial_gap_m=8.0, v_set_mps=15.0, action_map="fixed", **kw)
 
 
 @pytest.mark.parametrize("barrier", ["ecbf", "stopping"])

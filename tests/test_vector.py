@@ -73,7 +73,7 @@ def test_run_batch_equals_run_episode_for_pid(write_cycle):
     vec = TruckACCVecEnv(2, "highway-eval", cycle=lead, initial_gap_m=200.0)
     ctrls = [PIDController(vec.core) for _ in masses]
     summaries, traces = run_batch(
-        vec, lambda obs: np.stack([c.act(o, {}) for c, o in zip(ctrls, obs, strict=True)]),
+        vec, lambda obs, info: np.stack([c.act(o, {}) for c, o in zip(ctrls, obs, strict=True)]),
         options={"mass_kg": masses})
     for m, s, tr in zip(masses, summaries, traces, strict=True):
         env = TruckACCEnv("highway-eval", cycle=lead, initial_gap_m=200.0, mass_kg=m)

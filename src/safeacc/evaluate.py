@@ -25,12 +25,38 @@ def default_filter(controller: str) -> str | None:
     return "ecbf" if controller.startswith("rl") and controller != "rl-reward-shaping" else None
 
 
-def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:
-    """A controller by name for `env`: the PID, `rl` (a checkpoint) or a shipped RL policy
-    (`rl-ecbf`, `rl-reward-shaping`; `checkpoint` replaces the shipped one)."""
+def resolve_checkpoint(name: str, checkpoint: str | Path | None = None) -> Path | None:
+    """The policy file a controller runs: None for the PID, the given one, or the shipped one
+    of `rl-ecbf` / `rl-reward-shaping`."""
     if name not in CONTROLLER_NAMES:
         raise ConfigError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")
     if name == "pid":
+        return None
+    if checkpoint is None and name == "rl":
+        raise ConfigError("--controller rl needs --checkpoint PATH (a train run's policy.pt or "
+                          "checkpoint_*.pt)")
+    from safeacc.pretrained import default_checkpoint
+
+    return Path(checkpoint) if checkpoint is not None else default_checkpoint(name)
+
+
+def policy_env_kwargs(checkpoint: str | Path | None) -> dict[str, Any]:
+    """The env settings a policy must be evaluated with, from its checkpoint's env block: the
+    torque action map it was trained with ("fixed" for policies from before the block)."""
+    if checkpoint is None:
+        return {}
+    from safeacc.agents.checkpoint import load_checkpoint
+
+    env = load_checkpoint(checkpoint).get("env") or {}
+    return {"action_map": str(env.get("action_map", "fixed"))}
+
+
+def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:
+    """A controller by name for `env`: the PID, `rl` (a checkpoint) or a shipped RL policy
+    (`rl-ecbf`, `rl-reward-shaping`; `checkpoint` replaces the shipped one). The env should
+    have the policy's `policy_env_kwargs`."""
+    path = resolve_checkpoint(name, checkpoint)
+    if path is None:
         from safeacc.controllers.pid import PIDController
 
         return PIDController(env.unwrapped)
@@ -40,13 +66,8 @@ def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -
         from safeacc.agents.policy import load_controller
     except ImportError:  # torch missing: only the PID is available
         raise ConfigError(f"controller '{name}' needs PyTorch (pip install torch)") from None
-    from safeacc.pretrained import default_checkpoint
-
     torch.set_num_threads(1)  # one observation per forward: extra threads only spin
-    if checkpoint is None and name == "rl":
-        raise ConfigError("--controller rl needs --checkpoint PATH (a train run's policy.pt or "
-                          "checkpoint_*.pt)")
-    return load_controller(checkpoint or default_checkpoint(name))
+    return load_controller(path)
 
 
 def make_env(scenario: str | None = None, cycles: Sequence[str] = (), *,

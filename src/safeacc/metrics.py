@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
+
+import numpy as np
 
 from safeacc.truck import TruckModel
 
@@ -109,3 +111,63 @@ class EpisodeMetrics:
             "reward_per_step_in_range": per_step(self.reward_sum - self.out_of_range_reward,
                                                  in_steps),
         }
+
+
+# EpisodeMetrics' sums, by the info key (or function of the info) each step adds
+_SUMS = {"distance_m": "distance_m", "fuel_g": "fuel_g", "traction_energy_j": "traction_energy_j",
+         "braking_energy_j": "braking_energy_j", "sim_steps": "sim_steps",
+         "violations": "violations", "inrange_gap_sum_m": "inrange_gap_sum_m",
+         "inrange_steps": "inrange_steps"}
+_COUNTS = {"collisions": "collision", "shifts": "shifted", "gear_overrides": "gear_overridden"}
+
+
+class BatchMetrics:
+    """EpisodeMetrics for n episodes at once (a training loop's lockstep envs): arrays of the
+    same running sums, updated for the rows given, read out per row as an EpisodeMetrics."""
+
+    def __init__(self, n: int, truck: TruckModel | None = None) -> None:
+        self.n, self.truck = n, truck
+        self.sums: dict[str, np.ndarray] = {}
+        self.reset(np.ones(n, dtype=bool))
+
+    def reset(self, rows: np.ndarray) -> None:
+        """Start the episodes of the rows in the boolean mask `rows` afresh."""
+        blank = EpisodeMetrics()
+        for name in [f.name for f in fields(EpisodeMetrics) if f.name != "truck"]:
+            value = getattr(blank, name)
+            arr = self.sums.setdefault(name, np.zeros(self.n, dtype=type(value)))
+            arr[rows] = value
+
+    def update(self, info: dict[str, Any], reward: np.ndarray, rows: np.ndarray) -> None:
+        """Add one agent step of the rows in the mask `rows` (info arrays of shape (n,))."""
+        s = self.sums
+        r = np.asarray(rows, dtype=bool)
+        s["agent_steps"] += r
+        s["reward_sum"] += np.where(r, reward, 0.0)
+        for name, key in _SUMS.items():
+            s[name] += np.where(r, info[key], 0)
+        for name, key in _COUNTS.items():
+            s[name] += r & np.asarray(info[key], dtype=bool)
+        s["min_gap_m"] = np.where(r, np.minimum(s["min_gap_m"], info["min_gap_m"]),
+                                  s["min_gap_m"])
+        out = r & ~np.asarray(info["in_range"], dtype=bool)
+        s["speed_error_sum"] += np.where(out, np.abs(info["v_host"] - info["v_set"]), 0.0)
+        s["out_of_range_steps"] += out
+        s["out_of_range_fuel_g"] += np.where(out, info["fuel_g"], 0.0)
+        s["out_of_range_distance_m"] += np.where(out, info["distance_m"], 0.0)
+        s["out_of_range_reward"] += np.where(out, reward, 0.0)
+        safety = info.get("safety")
+        if safety:
+            s["interventions"] += np.where(r, safety["interventions"], 0)
+            s["infeasible"] += np.where(r, safety["infeasible"], 0)
+
+    def row(self, i: int) -> EpisodeMetrics:
+        """Row i's sums as an EpisodeMetrics (its `summary()` gives the metrics)."""
+        return EpisodeMetrics(truck=self.truck, **{k: v[i].item() for k, v in self.sums.items()})
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self.sums.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for k, v in self.sums.items():
+            v[:] = np.asarray(state[k], dtype=v.dtype)

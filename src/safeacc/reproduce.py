@@ -205,17 +205,18 @@ def evaluate_unit(unit: Unit, overrides: dict[str, Any] | None = None
     """Run the unit's controller at all its masses in one vector env (deterministic eval:
     fixed initial gap, no noise; an RL policy acts with its mean torque and likeliest gear)."""
     from safeacc.envs.vector import TruckACCVecEnv
+    from safeacc.evaluate import policy_env_kwargs
 
     vec = TruckACCVecEnv(len(unit.masses), unit.scenario, filter=EVAL_FILTER[unit.controller],
-                         **(overrides or {}))
+                         **{**policy_env_kwargs(unit.checkpoint), **(overrides or {})})
     core = vec.core
-    act: Callable[[np.ndarray], np.ndarray]
+    act: Callable[[np.ndarray, dict[str, Any]], np.ndarray]
     if unit.controller == "pid":
         from safeacc.controllers.pid import PIDController
 
         pids = [PIDController(core) for _ in unit.masses]
 
-        def act(obs: np.ndarray) -> np.ndarray:
+        def act(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
             return np.stack([c.act(o, {}) for c, o in zip(pids, obs, strict=True)])
     else:
         import torch

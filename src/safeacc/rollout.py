@@ -45,18 +45,19 @@ def run_episode(env: Any, controller: Controller, seed: int | None = 0,
     return metrics.summary(), {k: np.asarray(v) for k, v in trace.items()}
 
 
-def run_batch(vec: Any, act: Callable[[np.ndarray], np.ndarray], *, seed: int = 0,
-              options: dict[str, Any] | None = None
+def run_batch(vec: Any, act: Callable[[np.ndarray, dict[str, Any]], np.ndarray], *,
+              seed: int = 0, options: dict[str, Any] | None = None
               ) -> tuple[list[dict[str, Any]], list[dict[str, np.ndarray]]]:
-    """Run every row of a `TruckACCVecEnv` to the end of its episode, one `act` call per step
-    for all rows (a batched policy forward); returns per-row summaries and traces."""
-    obs, _ = vec.reset(seed=seed, options=options)
+    """Run every row of a `TruckACCVecEnv` to the end of its episode, one `act(obs, info)`
+    call per step for all rows (a batched policy forward; info carries the gear masks);
+    returns per-row summaries and traces."""
+    obs, info = vec.reset(seed=seed, options=options)
     n = vec.num_envs
     metrics = [EpisodeMetrics(truck=vec.core.truck) for _ in range(n)]
     traces: list[dict[str, list[float]]] = [{k: [] for k in TRACE_KEYS} for _ in range(n)]
     live = np.ones(n, dtype=bool)
     while live.any():
-        actions = np.asarray(act(obs), dtype=np.float32)
+        actions = np.asarray(act(obs, info), dtype=np.float32)
         if not np.all(np.isfinite(actions[live])):
             raise ConfigError("controller returned a non-finite action")
         obs, reward, terminated, truncated, info = vec.step(actions)

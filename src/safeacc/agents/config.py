@@ -38,6 +38,12 @@ class HMPOConfig(Settings):
     # and E-step prior; the gear head untrained), so the critic and the torque head see every
     # gear at every speed before the head may commit (not in the paper)
     gear_uniform_updates: int = 0
+    # critic layout: "per_gear" Q(s, T) with one output per gear change (one pass values all
+    # three; SPEC 6 allows it) or "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes)
+    critic: str = "per_gear"
+    # mask the gear changes the gearbox would refuse (info["gear_mask"]) in the behaviour,
+    # target and online policies and the E-step; policies trained before masks had none
+    gear_mask: bool = True
     # --- MPO (Table 1)
     gamma: float = 0.99
     num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
@@ -89,5 +95,7 @@ class HMPOConfig(Settings):
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         _need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
+        _need(self.critic in ("per_gear", "onehot"),
+              f"critic must be 'per_gear' or 'onehot', got '{self.critic}'")
         _need(self.gear_prior in ("policy", "uniform"),
               f"gear_prior must be 'policy' or 'uniform', got '{self.gear_prior}'")

@@ -21,7 +21,7 @@ from torch.nn import functional as F
 
 from safeacc.agents import losses as L
 from safeacc.agents.config import HMPOConfig
-from safeacc.agents.networks import NUM_GEARS, Actor, Critic
+from safeacc.agents.networks import NUM_GEARS, Actor, Critic, apply_mask
 
 
 def _inv_softplus(y: float) -> float:
@@ -63,7 +63,8 @@ class ActOutput:
                          self.gear.astype(np.float32) - 1.0], axis=-1).astype(np.float32)
 
     def log_prob(self, torque: np.ndarray) -> np.ndarray:
-        """log mu(torque, gear) = log N(torque; mean, std) + log Cat(gear), per env."""
+        """log mu(torque, gear) = log N(torque; mean, std) + log Cat(gear), per env: the exact
+        density of the sample the policy drew (refused gear changes masked out of Cat)."""
         z = (torque - self.mean) / self.std
         lp_u = -0.5 * z * z - np.log(self.std) - 0.5 * L.LOG_2PI
         logits = self.logits - self.logits.max(-1, keepdims=True)
@@ -81,7 +82,7 @@ class HMPOLearner:
         torch.manual_seed(seed)
         self.actor = Actor(obs_dim, c.hidden_sizes, c.activation, c.init_std, c.min_std,
                            c.min_gear_prob)
-        self.critic = Critic(obs_dim, c.hidden_sizes, c.activation)
+        self.critic = Critic(obs_dim, c.hidden_sizes, c.activation, c.critic)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.duals = Duals(c)
@@ -99,10 +100,13 @@ class HMPOLearner:
         self.actor.gear_uniform = self.target_actor.gear_uniform = uniform
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray) -> ActOutput:
-        """Sample the behaviour policy (online actor) for a batch of observations [E, D]."""
+    def act(self, obs: np.ndarray, gear_mask: np.ndarray | None = None) -> ActOutput:
+        """Sample the behaviour policy (online actor) for a batch of observations [E, D];
+        `gear_mask` [E, 3] says which gear changes the gearbox would carry out."""
         self._set_gear_mode()
-        mean, std, logits = self.actor(torch.as_tensor(obs, dtype=torch.float32))
+        m = (None if gear_mask is None or not self.config.gear_mask
+             else torch.as_tensor(np.asarray(gear_mask, dtype=bool)))
+        mean, std, logits = self.actor(torch.as_tensor(obs, dtype=torch.float32), m)
         u = mean + std * torch.randn(mean.shape, generator=self.act_gen)
         gear = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
         return ActOutput(u.numpy(), gear.numpy().astype(np.int8), mean.numpy(), std.numpy(),
@@ -122,6 +126,8 @@ class HMPOLearner:
         reward = torch.as_tensor(batch["reward"]) * c.reward_scale
         valid = torch.as_tensor(batch["valid"])
         terminated = torch.as_tensor(batch["terminated"])
+        gmask = (torch.as_tensor(batch["gear_mask"]).reshape(-1, NUM_GEARS)
+                 if c.gear_mask and "gear_mask" in batch else None)  # [B(T+1), 3]: s_0, s'
         discount = c.gamma * (~terminated).float()
         # states used for policy improvement: window start, then every valid non-terminal s'
         state_mask = torch.cat([torch.ones(B, 1, dtype=torch.bool), valid & ~terminated], 1)
@@ -131,7 +137,7 @@ class HMPOLearner:
 
         # ---- target policy samples and their Q (shared by Retrace and the E-step)
         with torch.no_grad():
-            t_mean, t_std, t_logits = self.target_actor(states)  # [S]
+            t_mean, t_std, t_logits = self.target_actor(states, gmask)  # [S]
             t_logp_gear = torch.log_softmax(t_logits, -1)  # [S, 3]
             u = t_mean + t_std * torch.randn((N, S), generator=self.learn_gen)  # [N, S]
             q_samples = self.target_critic.enumerate_gears(states, u)  # [N, 3, S]
@@ -157,13 +163,14 @@ class HMPOLearner:
         eta = self.duals.value("temperature")
         q_flat = q_samples.reshape(N * NUM_GEARS, S)
         gear_prior = (t_logp_gear if c.gear_prior == "policy"
-                      else torch.full_like(t_logp_gear, -math.log(NUM_GEARS)))
+                      else torch.log_softmax(apply_mask(torch.zeros_like(t_logp_gear), gmask),
+                                             -1))
         log_prior = L.hybrid_log_prior(gear_prior, N)
         weights = L.e_step_weights(q_flat, log_prior, eta)
         loss_eta = L.temperature_dual(q_flat, log_prior, eta, c.epsilon, mask)
 
         # ---- M-step: weighted maximum likelihood under decoupled KL bounds
-        mean, std, logits = self.actor(states)
+        mean, std, logits = self.actor(states, gmask)
         m = L.m_step_losses(weights.reshape(N, NUM_GEARS, S), u, t_mean, t_std, t_logp_gear,
                             mean, std, torch.log_softmax(logits, -1), mask)
         pen_mean, dual_mean = L.kl_penalty_and_dual_loss(

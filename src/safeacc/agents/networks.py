@@ -1,7 +1,9 @@
 """Actor and critic networks of hybrid MPO (paper section III: 3 hidden layers of 256).
 
 Both use Acme's LayerNormMLP layout: the first layer is Linear -> LayerNorm -> tanh (keeps the
-input scale under control), the others Linear -> activation.
+input scale under control), the others Linear -> activation. Gear changes the gearbox would
+refuse are masked: a mask [..., 3] of bools (down, hold, up) sets their logits to MASKED, so
+their probability is 0 to float precision and every log-probability stays finite.
 """
 
 from __future__ import annotations
@@ -13,10 +15,19 @@ from torch import nn
 from torch.nn import functional as F
 
 NUM_GEARS = 3  # gear change {-1, 0, +1}, index g = change + 1
+MASKED = -1e9  # logit of a refused gear change (finite: 0 x MASKED = 0 in KLs and losses)
+CRITICS = ("per_gear", "onehot")
 
 
 def _activation(name: str) -> nn.Module:
     return {"elu": nn.ELU(), "relu": nn.ReLU(), "tanh": nn.Tanh()}[name]
+
+
+def apply_mask(logits: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Logits with the refused gear changes set to MASKED (mask None: all allowed)."""
+    if mask is None:
+        return logits
+    return torch.where(mask, logits, torch.full_like(logits, MASKED))
 
 
 class LayerNormMLP(nn.Sequential):
@@ -57,46 +68,61 @@ class Actor(nn.Module):
         # learner sets it during `gear_uniform_updates`; not a parameter, not saved)
         self.gear_uniform = False
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """obs [..., D] -> torque mean [...], torque std [...], gear logits [..., 3]."""
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """obs [..., D] (and the gear mask [..., 3]) -> torque mean [...], torque std [...],
+        gear logits [..., 3] (refused changes at MASKED)."""
         h = self.torso(obs)
         mean = torch.tanh(self.mean_head(h)).squeeze(-1)
         std = F.softplus(self.std_head(h)).squeeze(-1) * self.std_scale + self.min_std
         logits = self.gear_head(h)
         if self.gear_uniform:
-            return mean, std, torch.zeros_like(logits)
-        if self.min_gear_prob > 0.0:
+            logits = torch.zeros_like(logits)
+        elif self.min_gear_prob > 0.0:
             p = self.min_gear_prob + (1.0 - NUM_GEARS * self.min_gear_prob) * logits.softmax(-1)
             logits = p.log()
-        return mean, std, logits
+        return mean, std, apply_mask(logits, mask)
 
 
 class Critic(nn.Module):
-    """Q(s, torque, onehot(gear)). The torque is clipped to [-1, 1] on the way in: the env
-    applies clip(u), so Q of an unbounded Gaussian sample is Q of what actually happens."""
+    """Q(s, torque) for every gear change at once (`critic="per_gear"`: one output per gear
+    change, one pass values all three) or Q(s, torque, onehot(gear)) (`"onehot"`: the paper's
+    layout, one pass per gear). The torque is clipped to [-1, 1] on the way in: the env
+    applies clip(u), so Q of an unbounded Gaussian sample is Q of what is proposed."""
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu") -> None:
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
+                 kind: str = "per_gear") -> None:
         super().__init__()
-        self.obs_dim = obs_dim
-        self.body = LayerNormMLP(obs_dim + 1 + NUM_GEARS, hidden, activation)
-        self.out = nn.Linear(hidden[-1], 1)
+        if kind not in CRITICS:
+            raise ValueError(f"critic must be one of {CRITICS}, got '{kind}'")
+        self.obs_dim, self.kind = obs_dim, kind
+        n_in = obs_dim + 1 + (NUM_GEARS if kind == "onehot" else 0)
+        self.body = LayerNormMLP(n_in, hidden, activation)
+        self.out = nn.Linear(hidden[-1], NUM_GEARS if kind == "per_gear" else 1)
+
+    def all_gears(self, obs: torch.Tensor, torque: torch.Tensor) -> torch.Tensor:
+        """obs [..., D], torque [...] -> Q [..., 3], one value per gear change."""
+        u = torque.clamp(-1.0, 1.0).unsqueeze(-1)
+        if self.kind == "per_gear":
+            return self.out(self.body(torch.cat([obs, u], dim=-1)))
+        shape = torque.shape
+        o = obs.unsqueeze(-2).expand(*shape, NUM_GEARS, obs.shape[-1])
+        uu = u.unsqueeze(-2).expand(*shape, NUM_GEARS, 1)
+        g = torch.eye(NUM_GEARS, dtype=obs.dtype).expand(*shape, NUM_GEARS, NUM_GEARS)
+        return self.out(self.body(torch.cat([o, uu, g], dim=-1))).squeeze(-1)
 
     def forward(self, obs: torch.Tensor, torque: torch.Tensor, gear: torch.Tensor
                 ) -> torch.Tensor:
         """obs [..., D], torque [...], gear index [...] (long) -> Q [...]."""
-        x = torch.cat([obs, torque.clamp(-1.0, 1.0).unsqueeze(-1),
-                       F.one_hot(gear, NUM_GEARS).to(obs.dtype)], dim=-1)
-        return self.out(self.body(x)).squeeze(-1)
+        if self.kind == "onehot":  # one pass at the given gear only
+            x = torch.cat([obs, torque.clamp(-1.0, 1.0).unsqueeze(-1),
+                           F.one_hot(gear, NUM_GEARS).to(obs.dtype)], dim=-1)
+            return self.out(self.body(x)).squeeze(-1)
+        return self.all_gears(obs, torque).gather(-1, gear.unsqueeze(-1)).squeeze(-1)
 
     def enumerate_gears(self, obs: torch.Tensor, torques: torch.Tensor) -> torch.Tensor:
-        """Q for N torque samples at every state, each with all three gears.
-
-        obs [S, D], torques [N, S] -> Q [N, 3, S], as one flat batch of N*3*S rows. (Splitting
-        the first layer into a per-state and a per-action part was measured: the broadcast
-        sums over [N, 3, S, H] cost more than the small first-layer matmul they save.)"""
+        """Q for N torque samples at every state, each with all three gears:
+        obs [S, D], torques [N, S] -> Q [N, 3, S]."""
         N, S = torques.shape
-        o = obs.unsqueeze(0).unsqueeze(0).expand(N, NUM_GEARS, S, obs.shape[-1])
-        u = torques.unsqueeze(1).expand(N, NUM_GEARS, S)
-        g = torch.arange(NUM_GEARS, device=obs.device).view(1, NUM_GEARS, 1).expand(N, -1, S)
-        q = self(o.reshape(-1, obs.shape[-1]), u.reshape(-1), g.reshape(-1))
-        return q.reshape(N, NUM_GEARS, S)
+        q = self.all_gears(obs.unsqueeze(0).expand(N, S, obs.shape[-1]), torques)  # [N, S, 3]
+        return q.permute(0, 2, 1)

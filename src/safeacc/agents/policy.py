@@ -18,19 +18,26 @@ class HMPOController:
     """Deterministic HMPO policy as a `safeacc.controllers.Controller`: mean torque, most
     likely gear change."""
 
-    def __init__(self, actor: Actor) -> None:
+    def __init__(self, actor: Actor, use_gear_mask: bool = True) -> None:
         self.actor = actor.eval()
+        self.use_gear_mask = use_gear_mask  # False for policies trained without masks
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Stateless policy: nothing to reset."""
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self.act_batch(np.asarray(obs, np.float32)[None])[0]
+        mask = info.get("gear_mask") if info else None
+        return self.act_batch(np.asarray(obs, np.float32)[None],
+                              {"gear_mask": np.asarray(mask)[None]} if mask is not None
+                              else None)[0]
 
     @torch.no_grad()
-    def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        """Actions [n, 2] for observations [n, obs_dim] in one forward pass."""
-        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)))
+    def act_batch(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        """Actions [n, 2] for observations [n, obs_dim] in one forward pass; info["gear_mask"]
+        [n, 3], if given, keeps the refused gear changes out of the argmax."""
+        mask = info.get("gear_mask") if info and self.use_gear_mask else None
+        m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))
+        mean, _, logits = self.actor(torch.as_tensor(np.asarray(obs, np.float32)), m)
         return torch.stack([mean.clamp(-1.0, 1.0), logits.argmax(-1).float() - 1.0],
                            dim=-1).numpy().astype(np.float32)
 
@@ -39,7 +46,8 @@ def load_controller(path: str | Path) -> HMPOController:
     """Load a training checkpoint's online actor as a deterministic controller."""
     data = load_checkpoint(path)
     try:
-        config = HMPOConfig.from_dict(agent_config_dict(data), strict=False)
+        saved = agent_config_dict(data)
+        config = HMPOConfig.from_dict(saved, strict=False)
         learner = data["learner"]
         actor = Actor(int(learner["obs_dim"]), config.hidden_sizes, config.activation,
                       config.init_std, config.min_std, config.min_gear_prob)
@@ -47,7 +55,7 @@ def load_controller(path: str | Path) -> HMPOController:
     except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
         raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "
                               f"({type(exc).__name__})") from None
-    return HMPOController(actor)
+    return HMPOController(actor, use_gear_mask=bool(saved.get("gear_mask", False)))
 
 
 def agent_config_dict(data: dict[str, Any]) -> dict[str, Any]:

@@ -21,10 +21,12 @@ import torch
 
 from safeacc.errors import CheckpointError, ConfigError
 
-FIELDS = {  # name -> (dtype, per-row shape suffix given obs_dim)
+FIELDS = {  # name -> dtype (obs rows have obs_dim entries, masks 3)
     "obs": np.float32, "next_obs": np.float32, "torque": np.float32, "gear": np.int8,
     "logmu": np.float32, "reward": np.float32, "terminated": np.bool_, "end": np.bool_,
+    "gear_mask": np.bool_, "next_gear_mask": np.bool_,
 }
+NUM_GEARS = 3
 
 
 class SequenceReplay:
@@ -42,8 +44,8 @@ class SequenceReplay:
         self.rng = np.random.default_rng(seed)
         self.data: dict[str, np.ndarray] = {}
         for name, dtype in FIELDS.items():
-            shape = (num_envs, self.per_env) + ((obs_dim,) if "obs" in name else ())
-            self.data[name] = np.zeros(shape, dtype=dtype)
+            extra = (obs_dim,) if "obs" in name else (NUM_GEARS,) if "mask" in name else ()
+            self.data[name] = np.zeros((num_envs, self.per_env) + extra, dtype=dtype)
 
     def __len__(self) -> int:
         """Transitions stored, over all envs."""
@@ -55,10 +57,14 @@ class SequenceReplay:
 
     def add(self, obs: np.ndarray, torque: np.ndarray, gear: np.ndarray, logmu: np.ndarray,
             reward: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
-            next_obs: np.ndarray) -> None:
-        """Append one step of every env (arrays with leading dimension num_envs)."""
+            next_obs: np.ndarray, gear_mask: np.ndarray | None = None,
+            next_gear_mask: np.ndarray | None = None) -> None:
+        """Append one step of every env (arrays with leading dimension num_envs); the gear
+        masks of obs and next_obs default to every change allowed."""
         i = self.ptr
         d = self.data
+        d["gear_mask"][:, i] = True if gear_mask is None else gear_mask
+        d["next_gear_mask"][:, i] = True if next_gear_mask is None else next_gear_mask
         d["obs"][:, i] = obs
         d["next_obs"][:, i] = next_obs
         d["torque"][:, i] = torque
@@ -77,8 +83,9 @@ class SequenceReplay:
             self.data["end"][env_index, (self.ptr - 1) % self.per_env] = True
 
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
-        """B windows of T steps: obs [B, T+1, D] (states 0..T), per-step fields [B, T] and
-        `valid` [B, T] (False after the first episode end and past the newest row)."""
+        """B windows of T steps: obs [B, T+1, D] and gear_mask [B, T+1, 3] (states 0..T),
+        per-step fields [B, T] and `valid` [B, T] (False after the first episode end and past
+        the newest row)."""
         if self.size == 0:
             raise ConfigError("cannot sample from an empty replay")
         T, C = self.seq_len, self.per_env
@@ -92,8 +99,11 @@ class SequenceReplay:
         end = d["end"][e, rows] & in_buf
         valid = in_buf & ((np.cumsum(end, axis=1) - end) == 0)
         obs = np.concatenate([d["obs"][env, rows[:, 0]][:, None], d["next_obs"][e, rows]], 1)
+        mask = np.concatenate([d["gear_mask"][env, rows[:, 0]][:, None],
+                               d["next_gear_mask"][e, rows]], 1)
         return {
-            "obs": obs, "torque": d["torque"][e, rows], "gear": d["gear"][e, rows],
+            "obs": obs, "gear_mask": mask, "torque": d["torque"][e, rows],
+            "gear": d["gear"][e, rows],
             "logmu": d["logmu"][e, rows], "reward": d["reward"][e, rows],
             "terminated": d["terminated"][e, rows] & valid, "valid": valid,
         }
@@ -144,7 +154,13 @@ class SequenceReplay:
                     f"{getattr(self, key)}")
         n = int(state["size"])
         for k, v in self.data.items():
-            v[:, :n] = state["data"][k].numpy()
+            saved = state["data"].get(k)
+            if saved is None and "mask" in k:  # a replay from before the gear masks
+                v[:, :n] = True
+                continue
+            if saved is None or tuple(saved.shape) != (v.shape[0], n, *v.shape[2:]):
+                raise CheckpointError(f"replay field {k} in checkpoint has the wrong shape")
+            v[:, :n] = saved.numpy()
         self.size = n
         self.ptr = n % self.per_env
         self.rng.bit_generator.state = state["rng"]

@@ -7,7 +7,14 @@ from typing import Any, cast
 
 from safeacc.cli.types import add_env_arguments, env_overrides
 from safeacc.envs.acc import TruckACCEnv
-from safeacc.evaluate import CONTROLLER_NAMES, default_filter, evaluate, make_env
+from safeacc.evaluate import (
+    CONTROLLER_NAMES,
+    default_filter,
+    evaluate,
+    make_env,
+    policy_env_kwargs,
+    resolve_checkpoint,
+)
 from safeacc.io import atomic_write_json
 
 TABLE_KEYS = ("mass_kg", "filter", "mpg", "mean_inrange_gap_m", "min_gap_m", "violations",
@@ -48,8 +55,10 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
 
 def main(args: argparse.Namespace) -> int:
     filt = args.filter if args.filter is not None else default_filter(args.controller)
-    env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args))
-    row, trace = evaluate(args.controller, env, args.checkpoint, args.seed)
+    checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
+    env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
+                   **policy_env_kwargs(checkpoint))
+    row, trace = evaluate(args.controller, env, checkpoint, args.seed)
     print_table([row], f"safeacc evaluate: {row['controller']} on {row['scenario']}")
     if args.json:
         atomic_write_json(args.json, row, indent=2)

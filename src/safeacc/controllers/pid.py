@@ -117,9 +117,10 @@ class PIDController:
         step = int(np.sign(target - s["gear"]))
         self.since_shift = 0.0 if step != 0 else self.since_shift + self.dt
         self.last_shift = step if step != 0 else self.last_shift
+        gear = s["gear"] + step
         if step != 0:  # one gear per agent step: recompute torque for the gear we will be in
-            gear = s["gear"] + step
             tm = self.truck
             torque = float(tm.r_w * (tm.equivalent_mass(s["v_host"], gear, s["mass"]) * accel
                                      + tm.resistance(s["v_host"], s["mass"], s["grade"])))
-        return np.array([float(self.env.torque_to_action(torque)), float(step)], dtype=np.float32)
+        a = self.env.torque_map.action(torque, s["v_host"], gear, s["mass"], s["grade"])
+        return np.array([float(a), float(step)], dtype=np.float32)

@@ -44,15 +44,18 @@ def _first(x: Any) -> float:
 def _scalars(info: Mapping[str, Any]) -> dict[str, Any]:
     """Row 0 of an info dict of arrays, as Python scalars (nested dicts too)."""
     return {k: _scalars(v) if isinstance(v, Mapping) else
-            v[0].item() if isinstance(v, np.ndarray) else v for k, v in info.items()}
+            (v[0].item() if v.ndim == 1 else v[0].copy()) if isinstance(v, np.ndarray) else v
+            for k, v in info.items()}
 
 
 class TruckACCEnv(gym.Env):
     """Truck ACC following a drive-cycle lead; Box(8) observation, Box(2) action.
 
-    Action: [torque, gear change] in [-1, 1]. Torque maps piecewise-linearly onto
-    [-`brake_range_nm`, `traction_range_nm`] (fixed, covering full braking and full traction of
-    the heaviest truck); gear change thirds map to -1, 0, +1. Reward: `reward` names a variant
+    Action: [torque, gear change] in [-1, 1]. The torque maps by `action_map`
+    (`safeacc.envs.actions`): "truck" (default) 0 at the road load, +1 / -1 at the gear's full
+    traction / full braking; "fixed" onto [-`brake_range_nm`, `traction_range_nm`]. Gear
+    change thirds map to -1, 0, +1; info["gear_mask"] says which of them the gearbox would
+    carry out from the state the step ends in. Reward: `reward` names a variant
     of `safeacc.envs.reward` ("paper": equations (17)/(18); "shaping": the same plus -1 when
     the gap falls below z0 and -10 on collision), `reward_weights` overrides its weights.
     `filter` installs a safety filter acting at every physics step (info["safety"] reports
@@ -81,7 +84,7 @@ class TruckACCEnv(gym.Env):
         self.base_cycle = c.base_cycle
         self.cycle: DriveCycle = c.base_cycle
         self.traction_range_nm, self.brake_range_nm = c.traction_range_nm, c.brake_range_nm
-        self.action_to_torque, self.torque_to_action = c.action_to_torque, c.torque_to_action
+        self.torque_map = c.torque_map
         self._hook: TorqueFilter | None = c.torque_filter
         self.render_mode = render_mode
         self.observation_space = OBSERVATION_SPACE
@@ -126,6 +129,14 @@ class TruckACCEnv(gym.Env):
     def gap(self) -> float:
         return float(self.core.gap()[0])
 
+    def action_to_torque(self, a: float) -> float:
+        """Wheel torque [N m] of torque action `a` in the current state and gear."""
+        return float(self.core.action_to_torque(np.asarray(a, dtype=float).reshape(1))[0])
+
+    def torque_to_action(self, torque: float) -> float:
+        """The torque action that asks for `torque` [N m] in the current state and gear."""
+        return float(self.core.torque_to_action(np.asarray(torque, dtype=float).reshape(1))[0])
+
     def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
         """Physical values behind an observation (what a model-based controller reads)."""
         return self.core.decode_observation(obs)
@@ -140,7 +151,8 @@ class TruckACCEnv(gym.Env):
         z = self.gap()
         info = {"gap": z, "v_host": self.v, "v_lead": float(self.cycle.speed(0.0)),
                 "gear": self.gear, "mass_kg": self.mass, "in_range": z <= self.z_sr,
-                "time_s": 0.0, "v_set": self.scenario.v_set_mps}
+                "time_s": 0.0, "v_set": self.scenario.v_set_mps,
+                "gear_mask": self.core.gear_mask()[0]}
         return self.core.observe()[0], info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

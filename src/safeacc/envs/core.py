@@ -19,6 +19,7 @@ from gymnasium import spaces
 
 from safeacc.constants import AGENT_PERIOD_S, DT_SIM_S, SENSOR_RANGE_M, Z0_M
 from safeacc.cycles import CycleBatch, DriveCycle, load_cycle
+from safeacc.envs.actions import TorqueMap
 from safeacc.envs.reward import Reward, StepQuantities, make_reward
 from safeacc.envs.scenarios import (
     INITIAL_CLOSING_TIME_S,
@@ -47,7 +48,7 @@ OBSERVATION_SPACE = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 # keyword arguments of ACCBatch (the rest of an env's keywords override scenario fields)
 CORE_KEYS = ("reward", "reward_weights", "filter", "z0_m", "sensor_range_m", "dt_sim_s",
-             "agent_period_s", "truck")
+             "agent_period_s", "truck", "action_map")
 
 
 class ACCBatch:
@@ -62,7 +63,7 @@ class ACCBatch:
                  reward_weights: Mapping[str, float] | None = None, filter: Any = None,
                  z0_m: float = Z0_M, sensor_range_m: float = SENSOR_RANGE_M,
                  dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
-                 truck: str = "clemson_amt") -> None:
+                 truck: str = "clemson_amt", action_map: str = "truck") -> None:
         sc = scenario
         check_range(sc.mass_kg, "mass_kg", 0.0)
         check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
@@ -104,6 +105,8 @@ class ACCBatch:
         t_min, t_max = self.truck.traction_limits(v, gears, m_hi)
         self.traction_range_nm = float(np.ceil(t_max[valid].max() / 1000.0) * 1000.0)
         self.brake_range_nm = float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0)
+        self.torque_map = TorqueMap(action_map, self.truck, self.traction_range_nm,
+                                    self.brake_range_nm)
 
         z = np.zeros(self.n)
         self.t, self.x_host, self.v, self.mass, self.lead_offset = (z.copy() for _ in range(5))
@@ -124,19 +127,26 @@ class ACCBatch:
                            else {"barrier": f"custom:{type(f).__qualname__}"}),
                 "truck": {"name": self.truck_name, "sha256": self.truck.p.sha256},
                 "z0_m": self.z0, "sensor_range_m": self.z_sr, "dt_sim_s": self.dt,
-                "agent_period_s": self.n_sub * self.dt}
+                "agent_period_s": self.n_sub * self.dt, "action_map": self.torque_map.kind}
 
     # ------------------------------------------------------------------ action mapping
     def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
-        """Normalised torque action -> wheel torque [N m] (piecewise linear, clipped)."""
-        a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
-        return np.where(a >= 0, a * self.traction_range_nm, a * self.brake_range_nm)
+        """Normalised torque action -> wheel torque [N m] in every row's current state
+        (`torque_map`; a controller acting on one row calls `torque_map.torque` itself)."""
+        return self.torque_map.torque(a, self.v, self.gear, self.mass, self.grade_at(self.x_host))
 
     def torque_to_action(self, torque: float | np.ndarray) -> np.ndarray:
         """Inverse of `action_to_torque`, clipped to [-1, 1]."""
-        t = np.asarray(torque, dtype=float)
-        return np.clip(np.where(t >= 0, t / self.traction_range_nm, t / self.brake_range_nm),
-                       -1.0, 1.0)
+        return self.torque_map.action(torque, self.v, self.gear, self.mass,
+                                      self.grade_at(self.x_host))
+
+    def gear_mask(self) -> np.ndarray:
+        """(n, 3) bools: which gear changes (down, hold, up) the gearbox would carry out now;
+        a refused one (below gear 1, above the top gear, or out of the engine's speed range at
+        the current speed) would be turned into another."""
+        lo, hi = self.truck.valid_gear_range(self.v)
+        return np.stack([self.gear - 1 >= lo, np.ones(self.n, dtype=bool),
+                         self.gear + 1 <= hi], axis=-1)
 
     @staticmethod
     def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
@@ -179,6 +189,30 @@ class ACCBatch:
             lo, hi = self.truck.valid_gear_range(self.v[row : row + 1])
             self.gear[row] = int(rng.integers(lo[0], hi[0] + 1))
 
+    STATE_KEYS = ("t", "x_host", "v", "mass", "lead_offset", "gear", "prev_engine_torque")
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Every row's state (and its lead trace, noise included) as arrays: what a resumed
+        training run needs to continue its episodes exactly."""
+        out = {k: getattr(self, k).copy() for k in self.STATE_KEYS}
+        out.update(lead_speed=self.lead.speed_mps.copy(), lead_dist=self.lead._dist.copy(),
+                   lead_slope=self.lead._slope.copy())
+        return out
+
+    def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
+        """Restore `state_dict` (same n and cycle; ConfigError otherwise)."""
+        want = {**{k: getattr(self, k).shape for k in self.STATE_KEYS},
+                "lead_speed": self.lead.speed_mps.shape, "lead_dist": self.lead._dist.shape,
+                "lead_slope": self.lead._slope.shape}
+        for k, shape in want.items():
+            if k not in state or tuple(np.shape(state[k])) != shape:
+                raise ConfigError(f"env state: '{k}' missing or not of shape {shape}")
+        for k in self.STATE_KEYS:
+            getattr(self, k)[:] = state[k]
+        self.lead.speed_mps[:] = state["lead_speed"]
+        self.lead._dist[:] = state["lead_dist"]
+        self.lead._slope[:] = state["lead_slope"]
+
     def row_cycle(self, row: int) -> DriveCycle:
         """The lead trace of one row as a DriveCycle (noisy copy included)."""
         return DriveCycle(self.base_cycle.name, self.lead.time_s, self.lead.speed_mps[row])
@@ -208,13 +242,15 @@ class ACCBatch:
         filter must make it safe), a non-finite gear change means no change."""
         tm, sc, n = self.truck, self.scenario, self.n
         a = np.asarray(actions, dtype=float).reshape(n, 2)
-        finite = np.isfinite(a[:, 0])
-        proposed = np.where(finite, self.action_to_torque(np.where(finite, a[:, 0], 0.0)),
-                            a[:, 0])
         gear0 = self.gear.copy()
         gear, overridden = tm.resolve_gear(self.v, self.gear + self.gear_change_from_action(
             np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0)))
         self.gear = gear
+        # the torque action maps in the state the step starts from, in the gear it runs in
+        start = (self.v.copy(), gear.copy(), self.mass.copy(), self.grade_at(self.x_host))
+        finite = np.isfinite(a[:, 0])
+        proposed = np.where(finite, self.torque_map.torque(np.where(finite, a[:, 0], 0.0),
+                                                           *start), a[:, 0])
 
         fuel_g, dist, torque_sum, te_sum, e_trac, e_brake = (np.zeros(n) for _ in range(6))
         violations, inrange_steps, n_done = (np.zeros(n, dtype=np.int64) for _ in range(3))
@@ -283,13 +319,16 @@ class ACCBatch:
         self.prev_engine_torque = te_mean
         reward = self.reward(StepQuantities(
             z, in_range, self.v, sc.v_set_mps, fuel_rate, d_te, np.abs(self.gear - gear0),
-            violations > 0, collision, self.z_sr, tm.fuel_max_g_s, tm.peak_engine_torque_nm))
+            violations > 0, collision, self.z_sr, tm.fuel_max_g_s, tm.peak_engine_torque_nm,
+            self.z0))
         grade = self.grade_at(self.x_host)
         info: dict[str, Any] = {
             "time_s": self.t.copy(), "gap": z, "v_host": self.v.copy(), "v_lead": v_l,
             "a_host": tm.acceleration(self.v, self.gear, self.mass, grade, torque_sum / n_done),
             "a_lead": self.lead.acceleration(self.t - self.dt),
-            "engine_speed_rpm": tm.engine_speed(self.v, self.gear) * 60.0 / (2.0 * np.pi),
+            # at the gear the box will hold at this speed (it resolves at the next physics step)
+            "engine_speed_rpm": tm.engine_speed(self.v, tm.resolve_gear(self.v, self.gear)[0])
+            * 60.0 / (2.0 * np.pi),
             "engine_torque_nm": te_mean, "fuel_rate_g_s": fuel_rate,
             "traction_torque_nm": torque_sum / n_done, "proposed_torque_nm": proposed,
             "gear": self.gear.copy(), "gear_overridden": overridden, "shifted": self.gear != gear0,
@@ -298,11 +337,11 @@ class ACCBatch:
             "traction_energy_j": e_trac, "braking_energy_j": e_brake,
             "sim_steps": n_done, "violations": violations, "collision": collision,
             "min_gap_m": min_gap, "inrange_gap_sum_m": inrange_sum,
-            "inrange_steps": inrange_steps,
+            "inrange_steps": inrange_steps, "gear_mask": self.gear_mask(),
         }
         if safety is not None and safety.steps:
             info["safety"] = safety.summary(getattr(self.torque_filter, "name", "custom"),
-                                            self.torque_to_action)
+                                            lambda t: self.torque_map.action(t, *start))
         return reward, collision, info
 
     def truncated(self) -> np.ndarray:

@@ -38,6 +38,7 @@ class StepQuantities:
     sensor_range_m: float
     fuel_max_g_s: float  # normaliser m_f,max: the fuel map's maximum
     engine_torque_max_nm: float  # normaliser T_e,max: the peak of the full-load curve
+    z0_m: float = 5.0
 
 
 def paper_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
@@ -52,6 +53,34 @@ def paper_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
     return common + np.where(q.in_range, r_in, r_out)
 
 
+def eco_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
+    """The `eco` variant (SPEC 4): the form of equations (17) / (18) with two changes. In
+    range the gap term pays w_z in full inside the headway band z <= z0 + band_margin_m +
+    t_h v_h and decays beyond it as in (18) (normaliser z_excess_m); and the fuel term, the
+    same in and out of range, has a normaliser fuel_norm_g_s far above the map's maximum, so
+    that it is nearly linear in the fuel rate (every gram counts alike: the return ranks
+    controllers by the fuel they burn) and a weight w_f that makes fuel the term that decides
+    inside the band, where only fuel, smoothness, gears and overspeed differ."""
+    v_set = q.v_set_mps
+    common = (w["w_f"] * 0.1 ** (q.fuel_rate_g_s / w["fuel_norm_g_s"])
+              + w["w_T"] * 0.1 ** (q.d_engine_torque_nm / q.engine_torque_max_nm)
+              + w["w_g"] * 0.1 ** q.d_gear.astype(float))
+    band = q.z0_m + w["band_margin_m"] + w["t_h"] * q.v_host_mps
+    excess = np.maximum(q.gap_m - band, 0.0)
+    over = np.maximum(q.v_host_mps - v_set, 0.0)
+    r_in = w["w_z"] * 0.1 ** (excess / w["z_excess_m"]) + w["w_os"] * 0.1 ** (over / v_set)
+    r_out = w["w_v"] * 0.1 ** (np.abs(q.v_host_mps - v_set) / v_set)
+    return common + np.where(q.in_range, r_in, r_out)
+
+
+# eco's settings: the band is the PID baseline's reference gap (docs/pid.md: z0 + 5 m + 3.7 s
+# x v_h), beyond it the gap term decays as in (18); fuel is priced nearly linearly (normaliser
+# 5 x the map's maximum: 0.1^(m_f/100) is within 10 % of a straight line up to 8 g/s) at
+# 0.058 per g/s and step, about 1 m/s of speed error out of range; experiments/eco_calibration.py
+ECO_WEIGHTS: Mapping[str, float] = MappingProxyType({
+    **PAPER_REWARD_WEIGHTS, "w_f": 2.5, "fuel_norm_g_s": 100.0, "t_h": 3.7,
+    "band_margin_m": 5.0, "z_excess_m": 350.0})
+
 PENALTY_KEYS = ("r_violation", "r_collision")
 NO_PENALTY = MappingProxyType({"r_violation": 0.0, "r_collision": 0.0})
 SHAPING_PENALTY = MappingProxyType({"r_violation": SHAPING_VIOLATION_PENALTY,
@@ -62,6 +91,7 @@ VARIANTS: Mapping[str, tuple[Callable[[StepQuantities, Mapping[str, float]], np.
                              Mapping[str, float]]] = MappingProxyType({
     "paper": (paper_reward, MappingProxyType({**PAPER_REWARD_WEIGHTS, **NO_PENALTY})),
     "shaping": (paper_reward, MappingProxyType({**PAPER_REWARD_WEIGHTS, **SHAPING_PENALTY})),
+    "eco": (eco_reward, MappingProxyType({**ECO_WEIGHTS, **NO_PENALTY})),
 })
 
 

@@ -19,7 +19,10 @@ from safeacc.errors import ConfigError
 
 
 class TruckACCVecEnv(VectorEnv):
-    """Vectorised TruckACC: `num_envs` rows, next-step autoreset (Gymnasium's default).
+    """Vectorised TruckACC: `num_envs` rows, next-step autoreset (Gymnasium's default) or, with
+    `autoreset_mode=AutoresetMode.DISABLED`, rows reset only when asked:
+    `reset(seed=[...], options={"reset_mask": mask})` resets the masked rows (each with its
+    seed) and leaves the others running (what a training loop with per-episode seeds uses).
 
     Keywords are `TruckACCEnv`'s (reward, reward_weights, filter, truck, ... and scenario
     fields); a filter acts on all rows in one batched call per physics step.
@@ -29,9 +32,14 @@ class TruckACCVecEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, scenario: str | Scenario = "highway-train",
+                 autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED):
+            raise ConfigError(f"autoreset_mode must be NEXT_STEP or DISABLED, got "
+                              f"{autoreset_mode}")
+        self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
         core_kw, overrides = split_env_kwargs(kwargs)
         sc, self.scenario_name = scenario_from(scenario, overrides)
         self.core = ACCBatch(num_envs, sc, **core_kw)
@@ -64,6 +72,17 @@ class TruckACCVecEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        mask = None if not options or "reset_mask" not in options else np.asarray(
+            options["reset_mask"], dtype=bool).reshape(self.num_envs)
+        if mask is not None:  # partial reset (DISABLED autoreset): only the masked rows
+            rows = np.flatnonzero(mask)
+            if seed is not None:
+                seeds = seed if isinstance(seed, list) else [seed + i for i in range(
+                    self.num_envs)]
+                for r in rows:
+                    self._rngs[r] = np.random.default_rng(seeds[r])
+            self._reset_rows(rows)
+            return self.core.observe(), {"gear_mask": self.core.gear_mask()}
         if seed is not None:
             seeds = seed if isinstance(seed, list) else [seed + i for i in range(self.num_envs)]
             self._rngs = [np.random.default_rng(s) for s in seeds]
@@ -75,14 +94,15 @@ class TruckACCVecEnv(VectorEnv):
                     raise ConfigError(f"{key} must be finite and > 0, got {vals.tolist()}")
                 self._pins[key] = vals.copy()
         self._reset_rows(np.arange(self.num_envs))
-        return self.core.observe(), {}
+        return self.core.observe(), {"gear_mask": self.core.gear_mask()}
 
     def step(self, actions: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
         if self.core.torque_filter is None and not np.all(np.isfinite(a)):
             raise ConfigError("actions are not finite")
-        resetting = self._needs_reset.copy()
+        auto = self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        resetting = self._needs_reset.copy() if auto else np.zeros(self.num_envs, dtype=bool)
         reward, collision, info = self.core.step(a, self._rngs)
         terminated = collision.copy()
         truncated = ~terminated & self.core.truncated()
@@ -94,3 +114,19 @@ class TruckACCVecEnv(VectorEnv):
             info["_reset"] = resetting
         self._needs_reset = terminated | truncated
         return self.core.observe(), reward, terminated, truncated, info
+
+    def state_dict(self) -> dict[str, Any]:
+        """The core's state and every row's RNG state (plain types and arrays)."""
+        return {"core": self.core.state_dict(),
+                "rngs": [dict(r.bit_generator.state) for r in self._rngs],
+                "needs_reset": self._needs_reset.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore `state_dict` (ConfigError if it does not fit this env)."""
+        if len(state["rngs"]) != self.num_envs:
+            raise ConfigError(f"env state has {len(state['rngs'])} rows, this env "
+                              f"{self.num_envs}")
+        self.core.load_state_dict(state["core"])
+        for rng, st in zip(self._rngs, state["rngs"], strict=True):
+            rng.bit_generator.state = st
+        self._needs_reset = np.asarray(state["needs_reset"], dtype=bool).copy()

@@ -28,7 +28,13 @@ class LoopConfig(Settings):
 
     # --- replay
     replay_capacity: int = 1_000_000  # transitions, over all envs
-    replay_action: str = "applied"  # torque stored: "applied" (filter output) | "proposed"
+    # torque stored: "proposed" (the sample the policy drew, with its exact log-probability;
+    # SPEC 5) | "applied" (the filter's output with the density at it: the older, inconsistent
+    # choice, kept for comparison)
+    replay_action: str = "proposed"
+    # learning-signal cost per step on |applied - proposed| torque in action units (0 = off,
+    # the paper's setting; the env's reward and every logged return are unchanged)
+    intervention_cost: float = 0.0
     min_replay: int = 2_000  # transitions before the first update
     # --- collection and updates
     num_envs: int = 4
@@ -63,6 +69,9 @@ class LoopConfig(Settings):
                   f"{name} must be a finite number > 0, got {v}")
         _need(0.0 <= self.bc_gear_smoothing < 1.0,
               f"bc_gear_smoothing must be in [0, 1), got {self.bc_gear_smoothing}")
+        _need(isinstance(self.intervention_cost, (int, float))
+              and math.isfinite(self.intervention_cost) and self.intervention_cost >= 0,
+              f"intervention_cost must be a finite number >= 0, got {self.intervention_cost}")
         _need(self.replay_action in ("applied", "proposed"),
               f"replay_action must be 'applied' or 'proposed', got '{self.replay_action}'")
 
@@ -91,6 +100,14 @@ class RunSettings(Settings):
 
     def __post_init__(self) -> None:
         self.scenarios = tuple(self.scenarios)
+        _need(isinstance(self.steps, int) and self.steps >= 1,
+              f"steps must be an integer >= 1, got {self.steps}")
+        _need(isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 1,
+              f"checkpoint_every must be an integer >= 1, got {self.checkpoint_every}")
+        _need(isinstance(self.seed, int) and self.seed >= 0,
+              f"seed must be an integer >= 0, got {self.seed}")
+        _need(all(isinstance(s, str) and s for s in self.scenarios),
+              f"scenario names must be non-empty, got {self.scenarios}")
         _need(self.safety in SAFETY_MODES,
               f"safety must be one of {', '.join(SAFETY_MODES)}, got '{self.safety}'")
         _need(len(self.scenarios) >= 1, "a run needs at least one training scenario")

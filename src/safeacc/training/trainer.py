@@ -1,12 +1,13 @@
 """The training loop of `safeacc train`: hybrid MPO on the truck ACC envs of an `EnvSpec`.
 
 The loop is synchronous and deterministic (same seed, same numbers): `num_envs` envs step in
-lockstep for `steps_per_iteration` steps with the behaviour policy, then the learner makes
-`updates_per_iteration` updates on replayed 15-step sequences. Checkpoints are taken only
-between iterations and hold everything needed to continue exactly: networks, optimisers, duals,
-the whole replay, every RNG and, for the episodes in progress, the reset seed and the actions
-sent so far (on resume each env is reset with that seed and the actions are replayed, which
-rebuilds its state bit for bit).
+lockstep (`Collector`: one batched env step and one batched filter call per physics step for
+all the rows of a scenario) for `steps_per_iteration` steps with the behaviour policy, then the
+learner makes `updates_per_iteration` updates on replayed 15-step sequences. The replay stores
+the torque the policy proposed and its exact log-probability (SPEC 5; `replay_action="applied"`
+is the older, inconsistent alternative kept for comparison). Checkpoints are taken only between
+iterations and hold everything needed to continue exactly: networks, optimisers, duals, the
+whole replay, every RNG and every env's state.
 
 Output directory: config.json, progress.csv (one row per finished episode), tb/ (TensorBoard),
 checkpoint_<step>.pt (full, the newest `keep_checkpoints`), policy.pt (actor only, for
@@ -39,9 +40,10 @@ from safeacc.agents.replay import SequenceReplay
 from safeacc.console import progress_bar
 from safeacc.errors import CheckpointError, ConfigError
 from safeacc.io import atomic_write_json, atomic_write_text
-from safeacc.metrics import EpisodeMetrics
+from safeacc.training.collector import Collector, Finished
 from safeacc.training.config import RUNTIME_KEYS, LoopConfig, RunSettings
 from safeacc.training.envspec import EnvSpec
+from safeacc.training.probes import GearProbes
 from safeacc.training.progress import CSV_COLUMNS, truncate_progress
 from safeacc.training.warmstart import WarmStart, demo_log_prob
 
@@ -56,60 +58,30 @@ def _learning(loop: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in loop.items() if k not in RUNTIME_KEYS}
 
 
-def episode_seed(seed: int, env_index: int, episode: int) -> int:
-    """Reset seed of an env's k-th episode (independent streams, reproducible on resume)."""
-    return int(np.random.SeedSequence([seed, env_index, episode]).generate_state(1)[0])
+class SettingsMismatch(CheckpointError):
+    """A checkpoint of another configuration: refused outright (no fallback to an older one)."""
 
 
-class EnvSlot:
-    """One of the lockstep envs: its current episode, the actions sent and running stats."""
-
-    def __init__(self, index: int, settings: RunSettings, max_episode_steps: int,
-                 env_spec: EnvSpec) -> None:
-        self.index, self.settings, self.max_steps = index, settings, max_episode_steps
-        self.env_spec = env_spec
-        self.envs: dict[str, Any] = {}
-        self.episode = -1  # incremented by start_episode
-        self.behaviour = "hmpo"  # "pid" while the slot drives demonstrations
-
-    def start_episode(self, episode: int) -> None:
-        sc = self.settings.scenarios
-        self.episode = episode
-        self.scenario = sc[(self.index + episode) % len(sc)]
-        if self.scenario not in self.envs:
-            self.envs[self.scenario] = self.env_spec.make(self.scenario, self.max_steps)
-        self.env = self.envs[self.scenario]
-        self.reset_seed = episode_seed(self.settings.seed, self.index, episode)
-        self.obs, self.info = self.env.reset(seed=self.reset_seed)
-        self.actions: list[np.ndarray] = []
-        self.metrics = EpisodeMetrics(truck=getattr(self.env.unwrapped, "truck", None))
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.actions.append(np.asarray(action, dtype=np.float32).copy())
-        self.metrics.update(info, reward)
-        self.obs, self.info = obs, info
-        return obs, float(reward), bool(terminated), bool(truncated), info
-
-    def state(self) -> dict[str, Any]:
-        acts = np.stack(self.actions) if self.actions else np.zeros((0, 2), np.float32)
-        return {"episode": self.episode, "scenario": self.scenario,
-                "reset_seed": self.reset_seed, "actions": torch.from_numpy(acts),
-                "obs": torch.from_numpy(np.asarray(self.obs, np.float32).copy())}
-
-    def restore(self, state: dict[str, Any]) -> bool:
-        """Rebuild the episode in progress by replaying its actions; False if the env did not
-        reproduce the saved observation (then the caller starts a fresh episode)."""
-        self.start_episode(int(state["episode"]))
-        if self.scenario != state["scenario"] or self.reset_seed != int(state["reset_seed"]):
-            return False
-        for a in state["actions"].numpy():
-            _, _, terminated, truncated, _ = self.step(a)
-            if terminated or truncated:
-                return False
-        return bool(np.array_equal(np.asarray(self.obs, np.float32), state["obs"].numpy()))
+def to_torch(obj: Any) -> Any:
+    """numpy arrays (nested in dicts and lists) as tensors, for weights_only checkpoints."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, dict):
+        return {k: to_torch(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [to_torch(v) for v in obj]
+    return obj
 
 
+def to_numpy(obj: Any) -> Any:
+    """Inverse of `to_torch`."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {k: to_numpy(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [to_numpy(v) for v in obj]
+    return obj
 
 
 class Trainer:
@@ -128,25 +100,22 @@ class Trainer:
         self.env_block = self.env_spec.block()
         self.show_progress = show_progress
         torch.set_num_threads(loop.torch_threads)
-        self.slots = [EnvSlot(i, settings, loop.max_episode_steps, self.env_spec)
-                      for i in range(loop.num_envs)]
-        for slot in self.slots:
-            slot.start_episode(0)
-        obs_dim = int(np.asarray(self.slots[0].obs).shape[0])
-        self.learner = HMPOLearner(obs_dim, agent, settings.seed)
-        self.replay = SequenceReplay(loop.num_envs, loop.replay_capacity, obs_dim,
-                                     agent.retrace_steps, seed=settings.seed)
+        self.collector, self.learner, self.replay = self._fresh()
+        self.obs_dim = self.collector.obs.shape[1]
         self.env_steps = 0
         self.episodes_done = 0
         self.totals = {"violations": 0, "collisions": 0, "interventions": 0}
         self.last_episode: dict[str, Any] = {}
         self.warm = WarmStart(self)
+        self.probes = GearProbes()
         self.stats_sum: dict[str, float] = {}
         self.stats_n = 0
         self.time_offset = 0.0
         self.start_time = time.perf_counter()
         self._console: Any = None
         self.out.mkdir(parents=True, exist_ok=True)
+        for stale in self.out.glob(".*.tmp*"):  # a write killed half-way (kill -9)
+            stale.unlink(missing_ok=True)
         self.progress_path = self.out / "progress.csv"
         if resume and list_checkpoints(self.out):
             self._resume()
@@ -156,6 +125,16 @@ class Trainer:
             atomic_write_text(self.progress_path, ",".join(CSV_COLUMNS) + "\n")
         self._write_config()
         self.writer = SummaryWriter(str(self.out / "tb"), purge_step=self.env_steps)
+
+    def _fresh(self) -> tuple[Collector, HMPOLearner, SequenceReplay]:
+        s, c = self.settings, self.loop
+        collector = Collector(self.env_spec, s.scenarios, c.num_envs, s.seed,
+                              c.max_episode_steps)
+        obs_dim = collector.obs.shape[1]
+        learner = HMPOLearner(obs_dim, self.agent, s.seed)
+        replay = SequenceReplay(c.num_envs, c.replay_capacity, obs_dim, self.agent.retrace_steps,
+                                seed=s.seed)
+        return collector, learner, replay
 
     # ------------------------------------------------------------------ files
     def record(self) -> dict[str, Any]:
@@ -167,14 +146,14 @@ class Trainer:
     def _write_config(self) -> None:
         atomic_write_json(self.out / "config.json", self.record(), indent=2)
 
-    def log_episode(self, slot: EnvSlot, terminated: bool) -> None:
-        s = slot.metrics.summary()
+    def log_episode(self, f: Finished) -> None:
+        s = f.summary
         self.episodes_done += 1
         for k in self.totals:
             self.totals[k] += int(s[k])
         row = {
-            "step": self.env_steps, "episode": self.episodes_done - 1, "env": slot.index,
-            "scenario": slot.scenario, "episode_steps": s["agent_steps"],
+            "step": self.env_steps, "episode": self.episodes_done - 1, "env": f.row,
+            "scenario": f.scenario, "episode_steps": s["agent_steps"],
             "episode_return": f"{s['episode_return']:.6g}", "mpg": f"{s['mpg']:.6g}",
             "violations": s["violations"], "collisions": s["collisions"],
             "interventions": s["interventions"], "infeasible": s["infeasible"],
@@ -182,10 +161,10 @@ class Trainer:
             "min_gap_m": f"{s['min_gap_m']:.6g}", "shifts": s["shifts"],
             "inrange_fraction": f"{s['inrange_fraction']:.4f}",
             "speed_error_out_of_range_mps": f"{s['mean_speed_error_out_of_range_mps']:.4g}",
-            "terminated": int(terminated), "learner_updates": self.learner.steps,
+            "terminated": int(f.terminated), "learner_updates": self.learner.steps,
             "total_violations": self.totals["violations"],
             "total_collisions": self.totals["collisions"],
-            "wall_time_s": f"{self.wall_time():.1f}", "behaviour": slot.behaviour,
+            "wall_time_s": f"{self.wall_time():.1f}", "behaviour": f.behaviour,
         }
         with open(self.progress_path, "a", newline="") as fh:
             csv.DictWriter(fh, fieldnames=CSV_COLUMNS).writerow(row)
@@ -195,7 +174,7 @@ class Trainer:
             v = float(s[k])
             if math.isfinite(v):
                 self.writer.add_scalar(f"episode/{k}", v, self.env_steps)
-        self.last_episode = {"scenario": slot.scenario, **s}
+        self.last_episode = {"scenario": f.scenario, **s}
         self._print_episode(row)
 
     def wall_time(self) -> float:
@@ -203,35 +182,29 @@ class Trainer:
 
     # ------------------------------------------------------------------ acting
     def collect_step(self, demo: bool = False) -> None:
-        """One step of every env with the behaviour policy (or, with `demo`, the PID
-        baseline); rows go to the replay."""
-        obs = np.stack([np.asarray(s.obs, np.float32) for s in self.slots])
-        E = len(self.slots)
+        """One lockstep step of every env with the behaviour policy (or, with `demo`, the PID
+        baseline); the rows go to the replay."""
+        col, c = self.collector, self.loop
         if demo:
             actions, stored, gear = self.warm.demo_actions()
         else:
-            out = self.learner.act(obs)
+            out = self.learner.act(col.obs, col.gear_mask)
             actions, stored, gear = out.env_action(), out.torque.copy(), out.gear
-        rewards = np.zeros(E, np.float32)
-        term = np.zeros(E, bool)
-        trunc = np.zeros(E, bool)
-        next_obs = np.zeros_like(obs)
-        for e, slot in enumerate(self.slots):
-            next_obs[e], rewards[e], term[e], trunc[e], info = slot.step(actions[e])
-            safety = info.get("safety")
-            if (self.loop.replay_action == "applied" and safety and safety.get("intervened")
-                    and "applied_action" in safety):
-                stored[e] = float(safety["applied_action"])
-        logmu = (np.full(E, demo_log_prob(self.loop), np.float32) if demo
+        b = col.step(actions)
+        if c.replay_action == "applied":  # the filter's output with the density at it (old)
+            stored = np.where(b.intervened, b.applied_action, stored).astype(np.float32)
+        logmu = (np.full(col.num_envs, demo_log_prob(c), np.float32) if demo
                  else out.log_prob(stored))
-        self.replay.add(obs, stored, gear, logmu, rewards, term, trunc, next_obs)
-        self.env_steps += E
-        for e, slot in enumerate(self.slots):
-            if term[e] or trunc[e]:
-                self.log_episode(slot, bool(term[e]))
-                slot.start_episode(slot.episode + 1)
-                if demo:
-                    self.warm.pid(slot).reset(slot.obs, slot.info)
+        reward = b.reward
+        if c.intervention_cost > 0.0:  # a learning signal only: the env's reward is unchanged
+            reward = reward - c.intervention_cost * np.abs(b.applied_action - actions[:, 0])
+        self.replay.add(b.obs, stored, gear, logmu, reward, b.terminated, b.truncated,
+                        b.next_obs, b.gear_mask, b.next_gear_mask)
+        self.env_steps += col.num_envs
+        for f in b.finished:
+            self.log_episode(f)
+            if demo:
+                self.warm.pid(f.row).reset(col.obs[f.row], {})
 
     # ------------------------------------------------------------------ learning
     def _learn(self) -> None:
@@ -247,6 +220,8 @@ class Trainer:
                 for k, total in self.stats_sum.items():
                     self.writer.add_scalar(k, total / self.stats_n, self.env_steps)
                 self.stats_sum, self.stats_n = {}, 0
+                for name, p in self.probes.scalars(self.learner.actor).items():
+                    self.writer.add_scalar(name, p, self.env_steps)
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self) -> Path:
@@ -257,7 +232,7 @@ class Trainer:
             "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
             "trainer": {"env_steps": self.env_steps, "episodes_done": self.episodes_done,
                         "totals": dict(self.totals), "wall_time_s": self.wall_time(),
-                        "slots": [s.state() for s in self.slots]},
+                        "collector": to_torch(self.collector.state_dict())},
             "rng": global_rng_state(),
         }
         save_checkpoint(path, payload)
@@ -272,44 +247,55 @@ class Trainer:
         return path
 
     def _resume(self) -> None:
-        data, errors = None, []
+        """Continue from the newest checkpoint that loads whole; an unreadable or damaged one
+        (bad shapes, a missing part, a bad RNG state) is reported and the previous one tried."""
+        errors = []
         for path in reversed(list_checkpoints(self.out)):
             try:
-                data = load_checkpoint(path)
-                break
+                self._restore(path)
+            except SettingsMismatch:
+                raise
             except CheckpointError as exc:
                 errors.append(str(exc))
-                self.say(f"[yellow]skipping unreadable checkpoint: {exc}")
-        if data is None:
-            raise CheckpointError("; ".join(errors) or f"no checkpoint in {self.out}")
+                self.say(f"[yellow]skipping checkpoint {path.name}: {exc}")
+                self.collector, self.learner, self.replay = self._fresh()
+                continue
+            kept = truncate_progress(self.progress_path, self.env_steps)
+            self.say(f"resumed from {path.name} at step {self.env_steps} "
+                     f"({self.learner.steps} updates, {kept} episodes logged)")
+            return
+        raise CheckpointError("; ".join(errors) or f"no checkpoint in {self.out}")
+
+    def _restore(self, path: Path) -> None:
+        data = load_checkpoint(path)
         try:  # through from_dict: a checkpoint from before a new (defaulted) field matches
             theirs = {"agent": HMPOConfig.from_dict(data["agent"]).to_dict(),
                       "loop": _learning(LoopConfig.from_dict(data["loop"]).to_dict()),
                       "env": data["env"]}
         except (ConfigError, KeyError, TypeError) as exc:
-            raise CheckpointError(f"{path}: unreadable run settings ({exc})") from None
+            raise CheckpointError(f"unreadable run settings ({exc})") from None
         mine = {"agent": self.agent.to_dict(), "loop": _learning(self.loop.to_dict()),
                 "env": self.env_block}
         for what in ("agent", "loop", "env"):
             if theirs[what] != mine[what]:
-                raise CheckpointError(f"{path}: its {what} settings differ from this run's")
-        self.learner.load_state_dict(data["learner"])
-        self.replay.load_state_dict(data["replay"])
-        tr = data["trainer"]
-        self.env_steps = int(tr["env_steps"])
-        self.episodes_done = int(tr["episodes_done"])
-        self.totals = {k: int(v) for k, v in tr["totals"].items()}
-        self.time_offset = float(tr["wall_time_s"])
-        for slot, state in zip(self.slots, tr["slots"], strict=True):
-            if not slot.restore(state):
-                self.say(f"[yellow]env {slot.index}: episode did not replay identically; "
-                          "starting its next episode")
-                self.replay.mark_end(slot.index)
-                slot.start_episode(int(state["episode"]) + 1)
-        set_global_rng_state(data["rng"])
-        kept = truncate_progress(self.progress_path, self.env_steps)
-        self.say(f"resumed from {path.name} at step {self.env_steps} "
-                  f"({self.learner.steps} updates, {kept} episodes logged)")
+                raise SettingsMismatch(f"{path}: its {what} settings differ from this run's")
+        try:
+            tr = data["trainer"]
+            self.learner.load_state_dict(data["learner"])
+            self.replay.load_state_dict(data["replay"])
+            self.collector.load_state_dict(to_numpy(tr["collector"]))
+            env_steps, episodes = int(tr["env_steps"]), int(tr["episodes_done"])
+            if env_steps != tr["env_steps"] or episodes != tr["episodes_done"]:
+                raise ValueError("non-integer counters")
+            totals = {k: int(tr["totals"][k]) for k in self.totals}
+            wall = float(tr["wall_time_s"])
+            set_global_rng_state(data["rng"])
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise CheckpointError(f"damaged ({type(exc).__name__}: {exc})"[:200]) from None
+        self.env_steps, self.episodes_done, self.totals = env_steps, episodes, totals
+        self.time_offset = wall
 
     # ------------------------------------------------------------------ console
     def say(self, text: str) -> None:
@@ -336,9 +322,15 @@ class Trainer:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> dict[str, Any]:
-        """Train until `settings.steps` env steps; checkpoint every `checkpoint_every`."""
+        """Train until `settings.steps` env steps (rounded up to whole iterations, said so);
+        checkpoint every `checkpoint_every`."""
         from rich.console import Console
+
         c, s = self.loop, self.settings
+        per_iter = c.steps_per_iteration * c.num_envs
+        if s.steps > self.env_steps and s.steps % per_iter:
+            self.say(f"[yellow]--steps {s.steps}: a run stops after whole iterations of "
+                     f"{per_iter} env steps, so at {math.ceil(s.steps / per_iter) * per_iter}")
         console = Console(stderr=True)
         self._console = console if self.show_progress else None
         progress = progress_bar("train", console=console,
@@ -361,7 +353,7 @@ class Trainer:
                 self._learn()
                 t2 = time.perf_counter()
                 t_env, t_learn = t_env + t1 - t0, t_learn + t2 - t1
-                n_env += c.steps_per_iteration * c.num_envs
+                n_env += per_iter
                 n_upd += self.learner.steps - u0
                 if self.env_steps >= next_ckpt or self.env_steps >= s.steps:
                     self.checkpoint()

@@ -20,7 +20,7 @@ from safeacc.controllers.pid import PIDController
 from safeacc.training.config import LoopConfig
 
 if TYPE_CHECKING:
-    from safeacc.training.trainer import EnvSlot, Trainer
+    from safeacc.training.trainer import Trainer
 
 
 def demo_log_prob(loop: LoopConfig) -> float:
@@ -78,35 +78,36 @@ class WarmStart:
 
     def __init__(self, trainer: Trainer) -> None:
         self.t = trainer
-        self._pids: dict[tuple[int, str], PIDController] = {}
+        self._pids: dict[int, PIDController] = {}
 
-    def pid(self, slot: EnvSlot) -> PIDController:
-        """The PID demonstrator of the slot's current env (one per env: it keeps state)."""
-        key = (slot.index, slot.scenario)
-        if key not in self._pids:
-            self._pids[key] = PIDController(slot.env.unwrapped)  # starts reset
-        return self._pids[key]
+    def pid(self, row: int) -> PIDController:
+        """The PID demonstrator of an env row (one per row: it keeps state)."""
+        if row not in self._pids:
+            core, _ = self.t.collector.core_of(row)
+            self._pids[row] = PIDController(core)  # starts reset
+        return self._pids[row]
 
     def demo_actions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(env actions, stored torques, gear indices) of the PID in every slot."""
-        actions = np.stack([self.pid(s).act(s.obs, s.info) for s in self.t.slots]
+        """(env actions, stored torques, gear indices) of the PID in every row."""
+        col = self.t.collector
+        actions = np.stack([self.pid(r).act(col.obs[r], {}) for r in range(col.num_envs)]
                            ).astype(np.float32)
         return actions, actions[:, 0].copy(), (np.rint(actions[:, 1]) + 1).astype(np.int8)
 
     def run(self, advance: Callable[[], None]) -> None:
         """Demonstrations, then cloning and critic regression as configured; checkpoint."""
         t, c = self.t, self.t.loop
-        for slot in t.slots:
-            slot.behaviour = "pid"
-            self.pid(slot).reset(slot.obs, slot.info)
+        col = t.collector
+        col.behaviour[:] = "pid"
+        for r in range(col.num_envs):
+            self.pid(r).reset(col.obs[r], {})
         for _ in range(c.demo_steps):
             t.collect_step(demo=True)
             advance()
-        for slot in t.slots:  # cut the demonstrations in progress; log what they did
-            t.log_episode(slot, False)
-            t.replay.mark_end(slot.index)
-            slot.behaviour = "hmpo"
-            slot.start_episode(slot.episode + 1)
+        for f in col.end_episodes("hmpo"):  # cut the demonstrations in progress; log them
+            t.log_episode(f)
+        for r in range(col.num_envs):
+            t.replay.mark_end(r)
         if c.bc_updates:
             self._clone_actor()
         if c.critic_pretrain_updates:
@@ -131,7 +132,7 @@ class WarmStart:
                     t.writer.add_scalar(k, v, i + 1)
                 acc, n = {}, 0
         t.say(f"behaviour cloning: {c.bc_updates} updates on "
-              f"{c.demo_steps * len(t.slots)} demonstration steps, torque rmse "
+              f"{c.demo_steps * t.collector.num_envs} demonstration steps, torque rmse "
               f"{last['bc/torque_rmse']:.4f}, gear accuracy {last['bc/gear_accuracy']:.3f}")
 
     def _pretrain_critic(self) -> None:

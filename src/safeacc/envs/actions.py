@@ -1,0 +1,71 @@
+"""The torque action's scaling (SPEC 4): how the normalised torque a in [-1, 1] becomes a wheel
+torque.
+
+* ``"truck"`` (default): state dependent and affine on each side of the road load, so that
+  a = 0 holds the speed and a = +1 / -1 are the current gear's full traction T_max / full
+  braking T_min: T = T_road + a (T_max - T_road) for a >= 0, T_road + a (T_road - T_min) for
+  a < 0, with T_road = r_w F_r(v, m, grade) clipped to [T_min, T_max]. A Gaussian policy then
+  regulates around a cruise with a resolution that is the same in every gear and at every
+  speed (with the fixed map a 9 t cruise is 0.046 and the whole usable traction of gears 8-10
+  at 25 m/s lies in 0..0.14).
+* ``"fixed"``: piecewise linear onto [-brake_range, +traction_range] (full braking and full
+  traction of the heaviest truck in any gear), the map of the policies shipped in 2026-12.
+
+The state is (host speed, gear in force for the step, mass, grade); a controller that reads the
+observation passes what it decoded, the env passes its exact state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safeacc.errors import ConfigError
+from safeacc.truck import ArrayLike, TruckModel
+
+ACTION_MAPS = ("truck", "fixed")
+
+
+class TorqueMap:
+    """Normalised torque action <-> wheel torque [N m] for one truck (batch-first)."""
+
+    def __init__(self, kind: str, truck: TruckModel, traction_range_nm: float,
+                 brake_range_nm: float) -> None:
+        if kind not in ACTION_MAPS:
+            raise ConfigError(f"action_map must be one of {', '.join(ACTION_MAPS)}, got '{kind}'")
+        self.kind, self.truck = kind, truck
+        self.traction_range_nm, self.brake_range_nm = traction_range_nm, brake_range_nm
+
+    def anchors(self, v: ArrayLike, gear: ArrayLike, mass: ArrayLike, grade: ArrayLike
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T_min, T_road, T_max): the torques a = -1, 0, +1 stand for."""
+        if self.kind == "fixed":
+            shape = np.broadcast_shapes(np.shape(v), np.shape(gear), np.shape(mass))
+            return (np.full(shape, -self.brake_range_nm), np.zeros(shape),
+                    np.full(shape, self.traction_range_nm))
+        tm = self.truck
+        t_min, t_max = tm.traction_limits(v, gear, mass)
+        t_road = np.clip(tm.r_w * tm.resistance(v, mass, grade), t_min, t_max)
+        return t_min, t_road, t_max
+
+    def torque(self, a: ArrayLike, v: ArrayLike, gear: ArrayLike, mass: ArrayLike,
+               grade: ArrayLike) -> np.ndarray:
+        """Wheel torque of action a (clipped to [-1, 1])."""
+        a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
+        if self.kind == "fixed":
+            return np.where(a >= 0, a * self.traction_range_nm, a * self.brake_range_nm)
+        t_min, t_road, t_max = self.anchors(v, gear, mass, grade)
+        return np.where(a >= 0, t_road + a * (t_max - t_road), t_road + a * (t_road - t_min))
+
+    def action(self, torque: ArrayLike, v: ArrayLike, gear: ArrayLike, mass: ArrayLike,
+               grade: ArrayLike) -> np.ndarray:
+        """Inverse of `torque`, clipped to [-1, 1]."""
+        t = np.asarray(torque, dtype=float)
+        if self.kind == "fixed":
+            return np.clip(np.where(t >= 0, t / self.traction_range_nm,
+                                    t / self.brake_range_nm), -1.0, 1.0)
+        t_min, t_road, t_max = self.anchors(v, gear, mass, grade)
+        up, down = t_max - t_road, t_road - t_min
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = np.where(t >= t_road, np.where(up > 0, (t - t_road) / up, 1.0),
+                         np.where(down > 0, (t - t_road) / down, -1.0))
+        return np.clip(a, -1.0, 1.0)

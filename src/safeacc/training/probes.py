@@ -1,0 +1,46 @@
+"""Fixed probe states whose gear-change probabilities and torque a training run logs to
+TensorBoard: steady cruise at v_set, out of sensor range, 9 t, in each cruise gear (highway
+25 m/s in gears 7-10, town 15 m/s in gears 6-9). A collapsing gear head shows here first: a head
+that says "hold" with p ~ 1 in every gear never upshifts to the cheap gear."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from safeacc.agents.networks import Actor
+from safeacc.envs.acc import TruckACCEnv
+
+PROBES = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
+CHANGES = ("down", "hold", "up")
+
+
+class GearProbes:
+    """The probe observations and gear masks, built once from the env."""
+
+    def __init__(self) -> None:
+        names, obs, masks = [], [], []
+        for scenario, v, gears in PROBES:
+            env = TruckACCEnv(scenario)
+            env.reset(seed=0)
+            for gear in gears:
+                env.core.v[:] = v
+                env.core.gear[:] = gear
+                names.append(f"{scenario.split('-')[0]}_{v:g}mps_g{gear}")
+                obs.append(env.core.observe()[0])
+                masks.append(env.core.gear_mask()[0])
+        self.names = names
+        self.obs = torch.as_tensor(np.stack(obs))
+        self.masks = torch.as_tensor(np.stack(masks))
+
+    @torch.no_grad()
+    def scalars(self, actor: Actor) -> dict[str, float]:
+        """{"gear/<probe>/p_<change>": probability, "torque/<probe>": mean action}."""
+        mean, _, logits = actor(self.obs, self.masks)
+        p = torch.softmax(logits, -1)
+        out = {}
+        for i, name in enumerate(self.names):
+            for j, change in enumerate(CHANGES):
+                out[f"gear/{name}/p_{change}"] = float(p[i, j])
+            out[f"torque/{name}"] = float(mean[i])
+        return out
