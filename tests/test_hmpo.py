@@ -424,3 +424,57 @@ def test_gear_uniform_updates_hold_the_gear_head_uniform_then_release_it() -> No
     assert float(probs[:, 1].min()) > 0.99
     with pytest.raises(ConfigError, match="gear_uniform_updates"):
         HMPOConfig(gear_uniform_updates=-1)
+
+
+# ---------------------------------------------------------------------------- gear masks
+def test_masked_gear_changes_are_never_sampled_and_get_no_e_step_weight() -> None:
+    """A refused change has probability 0 in the behaviour policy, 0 weight in the E-step,
+    no share of V(s'), and every log-probability stays finite."""
+    cfg = _tiny_config()
+    learner = HMPOLearner(8, cfg, seed=4)
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (500, 8)).astype(np.float32)
+    mask = np.ones((500, 3), dtype=bool)
+    mask[:250, 0] = False  # downshift refused (lowest valid gear)
+    mask[250:, 2] = False  # upshift refused (top gear)
+    out = learner.act(obs, mask)
+    assert not np.any(out.gear[:250] == 0) and not np.any(out.gear[250:] == 2)
+    assert np.all(np.isfinite(out.log_prob(out.torque)))
+    # E-step weights over (torque sample, gear) at masked states
+    states = torch.as_tensor(obs[:8])
+    m = torch.as_tensor(mask[:8])
+    _, _, logits = learner.target_actor(states, m)
+    logp = torch.log_softmax(logits, -1)
+    assert torch.all(logp[~m] < -1e8) and torch.all(torch.isfinite(logp))
+    q = torch.randn(cfg.num_samples * 3, 8) * 5.0
+    w = L.e_step_weights(q, L.hybrid_log_prior(logp, cfg.num_samples), torch.tensor(1.0))
+    w = w.reshape(cfg.num_samples, 3, 8).sum(0)  # [3, S]
+    assert torch.all(w.T[~m] == 0.0)
+    assert torch.allclose(w.sum(0), torch.ones(8))
+
+
+def test_replay_stores_the_proposed_sample_with_its_exact_log_probability(tmp_path) -> None:
+    """With the ECBF filter intervening, the replay holds the sample the policy drew (not the
+    filter's output) and log mu is the behaviour policy's exact density at it: log N(u) +
+    log Cat(g) with the refused gears masked, as torch.distributions computes it."""
+    from safeacc.training import LoopConfig, RunSettings, Trainer
+
+    agent = HMPOConfig(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5)
+    loop = LoopConfig(num_envs=4, replay_capacity=4_000, min_replay=10**6,
+                      steps_per_iteration=10, updates_per_iteration=0, torch_threads=1)
+    settings = RunSettings(safety="ecbf", scenarios=("urban-train", "highway-train"),
+                           profile="test", steps=200, checkpoint_every=10**6)
+    trainer = Trainer(tmp_path, settings, agent, loop, show_progress=False)
+    for _ in range(50):
+        trainer.collect_step()
+    d = trainer.replay.rows()
+    obs = torch.as_tensor(d["obs"].reshape(-1, 8))
+    mask = torch.as_tensor(d["gear_mask"].reshape(-1, 3))
+    u = torch.as_tensor(d["torque"].reshape(-1))
+    g = torch.as_tensor(d["gear"].reshape(-1)).long()
+    with torch.no_grad():
+        mean, std, logits = trainer.learner.actor(obs, mask)
+    expect = Normal(mean, std).log_prob(u) + Categorical(logits=logits).log_prob(g)
+    np.testing.assert_allclose(d["logmu"].reshape(-1), expect.numpy(), rtol=1e-5, atol=1e-5)
+    assert np.abs(d["torque"]).max() > 0.0 and not np.all(mask.numpy())
+    assert trainer.collector.cores[0].barrier is not None

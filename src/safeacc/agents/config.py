@@ -25,7 +25,9 @@ class HMPOConfig(Settings):
     # --- networks (paper: 3 hidden layers of 256 for actor torso and critic)
     hidden_sizes: tuple[int, ...] = (256, 256, 256)
     activation: str = "elu"
-    init_std: float = 0.5  # initial torque std (normalised units)
+    # initial torque std (normalised units): with the env's truck action map, at a 9 t 25 m/s
+    # cruise in gear 10 one std is +0.11 / -0.72 m/s^2 (docs/agent.md)
+    init_std: float = 0.2
     min_std: float = 1e-3
     # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
     # shifts sampled after the gear head collapses to "hold" (experiments/LOG.md, session 3)
@@ -46,7 +48,9 @@ class HMPOConfig(Settings):
     gear_mask: bool = True
     # --- MPO (Table 1)
     gamma: float = 0.99
-    num_samples: int = 20  # torque samples per state in the E-step (gears are enumerated)
+    # torque samples per state in the E-step (x 3 enumerated gears = 30 candidates); 10 rather
+    # than 20 halves the update (benchmarks/bench_train.py)
+    num_samples: int = 10
     epsilon: float = 0.1  # temperature dual bound, KL(q || pi_old)
     epsilon_mean: float = 0.1
     epsilon_std: float = 0.001

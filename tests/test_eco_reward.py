@@ -1,0 +1,82 @@
+"""The `eco` reward (SPEC 4): on a sweep of controllers that follow inside its headway band,
+more MPG means more return; the paper's reward, on the same sweep, prefers the closer
+followers whatever their fuel."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from safeacc.controllers.pid import PIDController, PIDGains
+from safeacc.envs.reward import StepQuantities, make_reward
+from safeacc.evaluate import make_env
+from safeacc.rollout import run_episode
+
+# two lead traces the truck can follow inside the band (the lead never outruns v_set): town
+# from a close start, and HWFET with a set speed above the lead's top speed
+SETUPS = {"urban": ("urban-eval", {"initial_gap_m": 15.0}),
+          "hwfet": ("highway-eval", {"cycle": "hwfet", "v_set_mps": 30.0,
+                                     "initial_gap_m": 40.0})}
+GRID = [dict(t_headway_s=t, kp_gap=k, accel_max=a) for t in (1.5, 2.0, 2.5)
+        for k in (0.02, 0.04, 0.08) for a in (1.0, 1.5)]
+
+
+def _episode(scenario: str, kw: dict, gains: PIDGains) -> tuple[float, StepQuantities]:
+    env = make_env(scenario, reward="eco", **kw)
+    steps: list[dict] = []
+    summary, _ = run_episode(env, PIDController(env, gains), seed=0, on_step=steps.append)
+    a = {k: np.array([s[k] for s in steps]) for k in (
+        "gap", "in_range", "v_host", "fuel_rate_g_s", "engine_torque_nm", "gear",
+        "violations", "collision")}
+    te = a["engine_torque_nm"]
+    q = StepQuantities(a["gap"], a["in_range"].astype(bool), a["v_host"], env.scenario.v_set_mps,
+                       a["fuel_rate_g_s"], np.abs(np.diff(te, prepend=te[0])),
+                       np.abs(np.diff(a["gear"], prepend=1)), a["violations"] > 0,
+                       a["collision"].astype(bool), env.z_sr, env.truck.fuel_max_g_s,
+                       env.truck.peak_engine_torque_nm, env.z0)
+    return summary["mpg"], q
+
+
+@pytest.fixture(scope="module")
+def sweeps() -> dict[str, list[tuple[float, StepQuantities]]]:
+    eco = make_reward("eco")
+    w = eco.weights
+    out = {}
+    for name, (scenario, kw) in SETUPS.items():
+        inside = []
+        for g in GRID:
+            gains = replace(PIDGains(), standstill_margin_m=2.0, **g)
+            mpg, q = _episode(scenario, kw, gains)
+            band = q.z0_m + w["band_margin_m"] + w["t_h"] * q.v_host_mps
+            beyond = float(np.mean((q.gap_m > band)[q.in_range]))
+            if beyond <= 0.1 and not q.violated.any() and not q.collision.any():
+                inside.append((mpg, q))
+        assert len(inside) >= 5, (name, len(inside))
+        out[name] = inside
+    return out
+
+
+def _discordant(episodes: list[tuple[float, StepQuantities]], reward_name: str) -> int:
+    reward = make_reward(reward_name)
+    ret = [float(reward(q).sum()) for _, q in episodes]
+    mpg = [m for m, _ in episodes]
+    return sum(1 for i in range(len(mpg)) for j in range(len(mpg))
+               if mpg[i] > mpg[j] * 1.005 and ret[i] <= ret[j])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("setup", sorted(SETUPS))
+def test_inside_the_band_more_mpg_means_more_eco_return(sweeps, setup) -> None:
+    episodes = sweeps[setup]
+    spread = max(m for m, _ in episodes) / min(m for m, _ in episodes) - 1.0
+    assert spread > 0.005  # the sweep really differs in MPG
+    assert _discordant(episodes, "eco") == 0
+
+
+@pytest.mark.slow
+def test_the_paper_reward_does_not_rank_by_mpg(sweeps) -> None:
+    """What makes the test above able to fail: on the same controllers the paper reward
+    disagrees with MPG (it pays for the short gap)."""
+    assert sum(_discordant(e, "paper") for e in sweeps.values()) > 0
