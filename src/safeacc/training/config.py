@@ -131,14 +131,15 @@ class Profile:
 
 # Both profiles raise the critic lr from Table 1's 1e-5 to 1e-4: measured (experiments/LOG.md),
 # at 1e-5 the critic needs far more updates than two CPU cores give in an hour. The paper
-# profile steps 64 envs in lockstep (32 per scenario) and makes one update per 32 env steps
-# (each transition replayed ~7.5 times); docs/agent.md, "Training loop".
+# profile steps 32 envs in lockstep (16 per scenario) and makes one update per 16 env steps
+# (each transition replayed ~15 times, as before 2026-12-15: half that learned half as fast per
+# env step; experiments/LOG.md, session 7).
 PROFILES: dict[str, Profile] = {
     "quick": Profile(12_000, 4_000, ("highway-train",),
                      {"num_envs": 4, "steps_per_iteration": 8, "updates_per_iteration": 2,
                       "max_episode_steps": 1_000, "min_replay": 1_000,
                       "replay_capacity": 100_000, "critic_lr": 1e-4, "log_every": 25}),
     "paper": Profile(1_000_000, 50_000, ("urban-train", "highway-train"),
-                     {"critic_lr": 1e-4, "num_envs": 64, "steps_per_iteration": 8,
+                     {"critic_lr": 1e-4, "num_envs": 32, "steps_per_iteration": 8,
                       "updates_per_iteration": 16, "min_replay": 8_192}),
 }
