@@ -34,3 +34,14 @@ V_SET_HIGHWAY_MPS = 25.0
 EVAL_MASS_KG = 9000.0  # Table 2
 EVAL_MASSES_KG = (5000.0, 6000.0, 7000.0, 8000.0, 9000.0, 10000.0)  # Table 3
 EVAL_INITIAL_GAP_M = 1500.0
+
+# ---------------------------------------------------------------- plausibility (docs/physics.md)
+MASS_TOLERANCE = 0.2  # a mass within the preset's mass range widened by 20 % (4-12 t)
+GRADE_MAX = 0.2  # |grade|, rise over run: steeper than any road a truck uses; obs range
+# what a safety filter accepts as a state (wider than what the env can produce from plausible
+# inputs); any other state gets full braking, reported infeasible (docs/safety.md 1.3)
+FILTER_GAP_MAX_M = 1e7
+FILTER_SPEED_MAX_MPS = 100.0
+FILTER_ACCEL_MAX_MPS2 = 50.0
+FILTER_DT_MIN_S = 1e-3  # dt in [FILTER_DT_MIN_S, FILTER_DT_MAX_S]
+FILTER_DT_MAX_S = 1.0

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from safeacc.constants import MASS_TOLERANCE
 from safeacc.errors import ConfigError, UnknownNameError
 
 G = 9.81  # m/s^2
@@ -72,6 +73,26 @@ class TruckParams:
     def n_gears(self) -> int:
         return len(self.gear_ratios)
 
+    @property
+    def plausible_mass_kg(self) -> tuple[float, float]:
+        """The masses this preset can mean: its mass range widened by MASS_TOLERANCE."""
+        lo, hi = self.mass_range_kg
+        return lo * (1.0 - MASS_TOLERANCE), hi * (1.0 + MASS_TOLERANCE)
+
+    def check_mass(self, mass: float, what: str = "mass") -> float:
+        """`mass` as a float if the preset can mean it, else a ConfigError naming `what`."""
+        lo, hi = self.plausible_mass_kg
+        try:
+            m = float(mass)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{what} must be a number, got {mass!r}") from None
+        if not lo <= m <= hi:  # False for NaN too
+            raise ConfigError(
+                f"{what} {m:g} kg is outside the plausible {lo:g}-{hi:g} kg of truck {self.name} "
+                f"(its mass range {self.mass_range_kg[0]:g}-{self.mass_range_kg[1]:g} kg "
+                f"+- {MASS_TOLERANCE:.0%})")
+        return m
+
     @classmethod
     def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
                   ) -> TruckParams:
@@ -124,6 +145,7 @@ class TruckParams:
              "fuel map must be (torques, speeds)"),
             (bool(np.all(np.diff(self.gear_ratios) < 0)), "gear ratios must decrease"),
             (self.wheel_radius_m > 0 and self.mass_range_kg[0] > 0, "radius and mass must be > 0"),
+            (self.mass_range_kg[0] <= self.mass_range_kg[1], "mass range must be (low, high)"),
             (0 < self.idle_speed_rpm < self.max_speed_rpm, "need 0 < idle speed < max speed"),
         ]
         for ok, msg in checks:

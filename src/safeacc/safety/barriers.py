@@ -18,6 +18,11 @@ truck model: every field of a `FollowState` may be an array.
 * ``"stopping"`` (`safeacc.safety.stopping`): a stopping-distance barrier that holds where the
   paper's ECBF cannot (a lead that out-brakes the truck).
 
+A filter fails safe: a state with a non-finite or impossible field (outside the admissible
+ranges of `BarrierFilter.admissible`) gets the strongest braking torque its admissible worst
+case allows, reported infeasible and intervened, whatever was proposed; the other rows of a
+batch are computed exactly as if it were not there.
+
 `docs/safety.md` has the choices and the measured numbers.
 """
 
@@ -31,7 +36,8 @@ import numpy as np
 
 from safeacc.constants import DT_SIM_S, K1, K2, STEP_GUARD_MARGIN_M, Z0_M
 from safeacc.errors import ConfigError
-from safeacc.truck import ArrayLike, TruckModel
+from safeacc.safety.admissible import all_admissible, engine_brake_floor, field_checks
+from safeacc.truck import ArrayLike, G, TruckModel
 
 BARRIERS = ("ecbf", "stopping")
 INTERVENTION_TOL_NM = 1e-3  # |applied - clip(proposed)| above this counts as an intervention
@@ -129,6 +135,8 @@ def step_gap_bound(truck: TruckModel, state: FollowState, z0: float, margin: flo
     return speed_to_torque(truck, state, v_g), v_g, v_g >= 0.0
 
 
+
+
 class BarrierFilter:
     """Common part of the torque filters: limits, the QP's clip, intervention flags.
 
@@ -143,6 +151,34 @@ class BarrierFilter:
             raise ConfigError(f"z0 must be a finite number >= 0, got {z0_m}")
         self.truck = truck if truck is not None else TruckModel()
         self.z0 = float(z0_m)
+        self.mass_range_kg = self.truck.p.plausible_mass_kg
+        self._engine_brake_floor = engine_brake_floor(self.truck)
+
+    def admissible(self, state: FollowState) -> np.ndarray:
+        """True where every field of `state` is finite and inside the filter's admissible
+        ranges (`safeacc.safety.admissible`)."""
+        return field_checks(state, self.mass_range_kg, self.truck.p.n_gears)[0]
+
+    def _sanitised(self, state: FollowState) -> tuple[FollowState, np.ndarray, np.ndarray]:
+        """(state with every bad field replaced by a harmless admissible value, the
+        admissible mask, the strongest braking torque per row): admissible rows keep their
+        values exactly. The braking torque is T_min at the row's own speed, gear and mass
+        where those are admissible, else the strongest over what they may be (the heaviest
+        plausible mass, the strongest engine braking over every speed and valid gear)."""
+        ok, f = field_checks(state, self.mass_range_kg, self.truck.p.n_gears)
+        heavy = self.mass_range_kg[1]
+        v_h = np.where(f["v_host"], f["v_host_val"], 0.0)
+        gear = np.where(f["gear"], f["gear_val"], 1.0).astype(np.int64)
+        mass = np.where(f["mass"], f["mass_val"], heavy)
+        safe = FollowState(np.where(f["gap"], f["gap_val"], self.z0 + 100.0), v_h,
+                           np.where(f["v_lead"], f["v_lead_val"], 0.0),
+                           np.where(f["accel"], f["accel_val"], 0.0), mass,
+                           np.where(f["grade"], f["grade_val"], 0.0), gear,
+                           state.dt_s if f["dt"] else DT_SIM_S)
+        t_min, _ = self.truck.traction_limits(v_h, gear, mass)
+        service = self.truck.p.service_brake_max_decel_g * mass * G * self.truck.r_w
+        strongest = np.where(f["v_host"] & f["gear"], t_min, self._engine_brake_floor - service)
+        return safe, ok, strongest
 
     def torque_bound(self, state: FollowState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(upper bound on T_t [N m], barrier value h, barrier-side feasibility)."""
@@ -153,8 +189,23 @@ class BarrierFilter:
         return {"barrier": self.name, "z0_m": self.z0}
 
     def __call__(self, state: FollowState, proposed: ArrayLike) -> FilterResult:
-        """Project `proposed` wheel torque(s) onto the safe set for `state` (batched)."""
+        """Project `proposed` wheel torque(s) onto the safe set for `state` (batched). Rows
+        whose state is not admissible get full braking (`_sanitised`), infeasible, intervened."""
         p = np.asarray(proposed, dtype=float)
+        if all_admissible(state, self.mass_range_kg, self.truck.p.n_gears):
+            return self._project(state, p, state)
+        safe, good, strongest = self._sanitised(state)
+        r = self._project(safe, p, state)
+        bad = ~good
+        shape = np.shape(r.applied_nm)
+        return FilterResult(
+            np.where(bad, strongest, r.applied_nm), p, np.where(bad, -np.inf, r.bound_nm),
+            np.where(bad, strongest, r.t_min_nm), np.broadcast_to(r.t_max_nm, shape).copy(),
+            np.where(bad, -np.inf, r.h), np.where(bad, False, r.feasible),
+            np.where(bad, True, r.intervened), state)
+
+    def _project(self, state: FollowState, p: np.ndarray, record: FollowState) -> FilterResult:
+        """The QP on an admissible state (`record` is the state as given, kept in the result)."""
         t_min, t_max = self.truck.traction_limits(state.v_host_mps, state.gear, state.mass_kg)
         bound, h, ok = self.torque_bound(state)
         feasible = ok & (bound >= t_min)
@@ -163,7 +214,7 @@ class BarrierFilter:
         plant = np.minimum(np.maximum(p, t_min), t_max)  # NaN stays NaN: no warning
         changed = np.abs(applied - plant) > INTERVENTION_TOL_NM
         intervened = ~finite | changed
-        return FilterResult(applied, p, bound, t_min, t_max, h, feasible, intervened, state)
+        return FilterResult(applied, p, bound, t_min, t_max, h, feasible, intervened, record)
 
     def safe_torque(self, state: FollowState, proposed: ArrayLike) -> np.ndarray:
         """Only the applied torque (batched)."""

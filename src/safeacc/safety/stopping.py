@@ -15,7 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.constants import STEP_GUARD_MARGIN_M, Z0_M
+from safeacc.constants import (
+    FILTER_ACCEL_MAX_MPS2,
+    FILTER_SPEED_MAX_MPS,
+    GRADE_MAX,
+    STEP_GUARD_MARGIN_M,
+    Z0_M,
+)
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BarrierFilter, FollowState, lead_step, speed_to_torque
 from safeacc.truck import ArrayLike, TruckModel
@@ -80,12 +86,23 @@ class StoppingFilter(BarrierFilter):
                  v_top_mps: float = 60.0, decel_safety: float = 0.99,
                  cache_size: int = 4096) -> None:
         super().__init__(truck, z0_m)
-        checks = [(alpha > 0, "alpha must be > 0"), (lead_decel_mps2 > 0, "lead_decel must be > 0"),
-                  (margin_m >= 0, "margin must be >= 0"), (mass_step_kg > 0, "mass step > 0"),
-                  (grade_step > 0, "grade step > 0"), (0 < du_mps <= 1, "du in (0, 1]"),
-                  (v_top_mps > 1, "v_top > 1"), (0 < decel_safety <= 1, "decel_safety in (0, 1]")]
+        checks = [(alpha > 0, "alpha must be > 0"),
+                  (0.1 <= lead_decel_mps2 <= FILTER_ACCEL_MAX_MPS2,
+                   f"lead_decel must be in [0.1, {FILTER_ACCEL_MAX_MPS2:g}] m/s^2"),
+                  (margin_m >= 0, "margin must be >= 0"),
+                  (1.0 <= mass_step_kg <= 1000.0, "mass step in [1, 1000] kg"),
+                  # a table row's code holds grade cells in [-4096, 4096)
+                  (GRADE_MAX / 4000.0 <= grade_step <= 0.1,
+                   f"grade step in [{GRADE_MAX / 4000.0:g}, 0.1]"),
+                  (0.01 <= du_mps <= 1, "du in [0.01, 1] m/s"),
+                  (1 < v_top_mps <= FILTER_SPEED_MAX_MPS,
+                   f"v_top in (1, {FILTER_SPEED_MAX_MPS:g}] m/s"),
+                  (0 < decel_safety <= 1, "decel_safety in (0, 1]"),
+                  (cache_size >= 1, "cache_size >= 1")]
+        numbers = [alpha, lead_decel_mps2, margin_m, mass_step_kg, grade_step, du_mps, v_top_mps,
+                   decel_safety, cache_size]
         for ok, msg in checks:
-            if not (ok and np.isfinite([alpha, lead_decel_mps2, margin_m]).all()):
+            if not (ok and np.isfinite(numbers).all()):
                 raise ConfigError(f"stopping barrier: {msg}")
         self.alpha = float(alpha)
         self.b_l = float(lead_decel_mps2)
@@ -242,7 +259,12 @@ class StoppingFilter(BarrierFilter):
 
     # ------------------------------------------------------------ the constraint
     def barrier(self, state: FollowState) -> np.ndarray:
-        """h_s = z - (z0 + margin) - D_h(v_h) + v_l^2 / (2 b_l) [m]."""
+        """h_s = z - (z0 + margin) - D_h(v_h) + v_l^2 / (2 b_l) [m]; -inf where the state is
+        not admissible (`BarrierFilter.admissible`)."""
+        ok = self.admissible(state)
+        if not ok.all():
+            safe, _, _ = self._sanitised(state)
+            return np.where(ok, self.barrier(safe), -np.inf)
         mass = np.asarray(state.mass_kg, dtype=float)
         grade = np.asarray(state.grade, dtype=float)
         b, d, _, rows = self._rows(mass, grade, float(state.dt_s))
