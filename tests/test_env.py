@@ -372,7 +372,7 @@ def _rollout(env: TruckACCEnv, seed: int, n: int = 60):
 
 def test_same_seed_same_trajectory(cycle_env):
     # training scenario: random mass, random gap, lead noise, mass changes within the episode
-    speeds = LEAD * 3
+    speeds = (LEAD + [6]) * 3  # 12 -> 6 -> 0 m/s at the joins (12 -> 0 is 12 m/s^2: implausible)
     a = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 11)
     b = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 11)
     c = _rollout(cycle_env(speeds, "highway-train", mass_change_interval_s=2.0), 12)

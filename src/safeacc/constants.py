@@ -36,12 +36,24 @@ EVAL_MASSES_KG = (5000.0, 6000.0, 7000.0, 8000.0, 9000.0, 10000.0)  # Table 3
 EVAL_INITIAL_GAP_M = 1500.0
 
 # ---------------------------------------------------------------- plausibility (docs/physics.md)
+# What the truck preset and the physics can mean; inputs outside are refused with one line
+# (ConfigError / CycleFormatError, exit 2 on the command line).
 MASS_TOLERANCE = 0.2  # a mass within the preset's mass range widened by 20 % (4-12 t)
 GRADE_MAX = 0.2  # |grade|, rise over run: steeper than any road a truck uses; obs range
+V_SET_MAX_MPS = 40.0  # set speed (and a moving start): the truck's top speed is 38-39 m/s
+SPEED_MAX_MPS = 60.0  # lead speed samples, certify's v_max (216 km/h)
+INITIAL_GAP_MAX_M = 100_000.0  # 100 km: far out of the 350 m sensor range
+LEAD_NOISE_MAX_MPS = 5.0  # std of the lead-speed noise (training uses 0.5)
+CYCLE_ACCEL_MAX_MPS2 = 10.0  # |slope| of a cycle segment, about 1 g (shipped: 4.08)
+CYCLE_DURATION_MAX_S = 86_400.0  # one day (shipped: 765-1874 s)
+CYCLE_STEP_MIN_S = 1e-3  # time between samples (shipped: 1 s; lookups have 1e-9 s of slack)
+Z0_MAX_M = 1_000.0  # minimum gap, sensor range and certify grids are below these
+SENSOR_RANGE_MAX_M = 10_000.0
+AGENT_PERIOD_MAX_S = 10.0
 # what a safety filter accepts as a state (wider than what the env can produce from plausible
 # inputs); any other state gets full braking, reported infeasible (docs/safety.md 1.3)
-FILTER_GAP_MAX_M = 1e7
+FILTER_GAP_MAX_M = 1e7  # > INITIAL_GAP_MAX_M + CYCLE_DURATION_MAX_S * SPEED_MAX_MPS
 FILTER_SPEED_MAX_MPS = 100.0
 FILTER_ACCEL_MAX_MPS2 = 50.0
-FILTER_DT_MIN_S = 1e-3  # dt in [FILTER_DT_MIN_S, FILTER_DT_MAX_S]
+FILTER_DT_MIN_S = 1e-3  # dt in [FILTER_DT_MIN_S, FILTER_DT_MAX_S], also the env's dt_sim_s
 FILTER_DT_MAX_S = 1.0

@@ -1,5 +1,9 @@
 """Drive cycles: the lead vehicle's speed trace, loaded by name or CSV path, concatenated, noised.
 
+Every loaded cycle is plausible (docs/physics.md): speeds in [0, SPEED_MAX_MPS], segment slopes
+within +-CYCLE_ACCEL_MAX_MPS2, samples at least CYCLE_STEP_MIN_S apart, at most
+CYCLE_DURATION_MAX_S long (`check_cycle`).
+
 A cycle is a piecewise-linear speed trace v(t) through its samples; the lead's position is its
 exact integral and its acceleration the slope of the current segment (what an ACC radar
 estimates, and what the safety filter may use).
@@ -16,6 +20,12 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import lfilter
 
+from safeacc.constants import (
+    CYCLE_ACCEL_MAX_MPS2,
+    CYCLE_DURATION_MAX_S,
+    CYCLE_STEP_MIN_S,
+    SPEED_MAX_MPS,
+)
 from safeacc.errors import CycleFormatError, UnknownNameError
 
 SHIPPED = ("udds", "hwfet", "artemis_urban", "artemis_road", "artemis_motorway_130",
@@ -147,7 +157,53 @@ def read_cycle_csv(source: str | Path, text: str | None = None, name: str | None
         if k > 0 and t[k] <= t[k - 1]:
             raise CycleFormatError(
                 f"{label}: row {line}: time {t[k]:g} s is not after the previous {t[k - 1]:g} s")
+        problem = _implausible(t, v, k)
+        if problem:
+            raise CycleFormatError(f"{label}: row {line}: {problem}")
     return DriveCycle(name or Path(label).stem, t - t[0], v)
+
+
+def _implausible(t: np.ndarray, v: np.ndarray, k: int) -> str:
+    """What is implausible about sample k given the samples before it ('' if nothing)."""
+    if v[k] > SPEED_MAX_MPS:
+        return f"speed {v[k]:g} m/s is above the plausible {SPEED_MAX_MPS:g} m/s"
+    if k == 0:
+        return ""
+    step = t[k] - t[k - 1]
+    if step < CYCLE_STEP_MIN_S:
+        return (f"time {t[k]:g} s is only {step:g} s after the previous sample (at least "
+                f"{CYCLE_STEP_MIN_S:g} s)")
+    if t[k] - t[0] > CYCLE_DURATION_MAX_S:
+        return (f"time {t[k]:g} s is more than {CYCLE_DURATION_MAX_S:g} s (the longest "
+                "plausible cycle) after the first sample")
+    accel = (v[k] - v[k - 1]) / step
+    if abs(accel) > CYCLE_ACCEL_MAX_MPS2:
+        return (f"acceleration {accel:g} m/s^2 from the previous sample is beyond the "
+                f"plausible +-{CYCLE_ACCEL_MAX_MPS2:g} m/s^2")
+    return ""
+
+
+def check_cycle(cycle: DriveCycle) -> DriveCycle:
+    """`cycle` itself if it is plausible (see the module doc), else a CycleFormatError
+    naming the first implausible sample (a joined cycle can be too long, a DriveCycle built
+    in code can be anything)."""
+    t, v = np.asarray(cycle.time_s, dtype=float), np.asarray(cycle.speed_mps, dtype=float)
+    if t.ndim != 1 or t.shape != v.shape or len(t) < 2:
+        raise CycleFormatError(f"cycle {cycle.name}: needs matching 1-d time and speed arrays "
+                               "with at least two samples")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+        raise CycleFormatError(f"cycle {cycle.name}: times and speeds must be finite")
+    if np.any(v < 0) or np.any(np.diff(t) <= 0):
+        raise CycleFormatError(f"cycle {cycle.name}: speeds must be >= 0 and times increasing")
+    with np.errstate(over="ignore"):  # an overflowing slope is implausible anyway
+        steps = np.diff(t)
+        bad = np.concatenate([[v[0] > SPEED_MAX_MPS], (v[1:] > SPEED_MAX_MPS)
+                              | (steps < CYCLE_STEP_MIN_S) | (t[1:] - t[0] > CYCLE_DURATION_MAX_S)
+                              | (np.abs(np.diff(v) / steps) > CYCLE_ACCEL_MAX_MPS2)])
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise CycleFormatError(f"cycle {cycle.name}: sample {k}: {_implausible(t, v, k)}")
+    return cycle
 
 
 def _shipped(name: str) -> DriveCycle:
@@ -171,7 +227,7 @@ def _joined(a: DriveCycle, b: DriveCycle) -> tuple[np.ndarray, np.ndarray]:
 def load_cycle(spec: str | Path | DriveCycle) -> DriveCycle:
     """A shipped name, `ftp75`, a CSV path, or several joined with '+' (`hwfet+artemis_road`)."""
     if isinstance(spec, DriveCycle):
-        return spec
+        return check_cycle(spec)
     spec = str(spec).strip()
     if not spec:
         raise UnknownNameError("empty cycle name")
@@ -188,7 +244,7 @@ def load_cycle(spec: str | Path | DriveCycle) -> DriveCycle:
     out = cycles[0]
     for c in cycles[1:]:
         out = out.then(c)
-    return out
+    return check_cycle(out) if len(cycles) > 1 else out
 
 
 class CycleBatch:

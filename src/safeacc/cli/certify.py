@@ -10,7 +10,16 @@ import numpy as np
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
 from safeacc.cli.types import float_list
-from safeacc.constants import Z0_M
+from safeacc.constants import (
+    CYCLE_ACCEL_MAX_MPS2,
+    FILTER_DT_MAX_S,
+    FILTER_DT_MIN_S,
+    GRADE_MAX,
+    SPEED_MAX_MPS,
+    Z0_M,
+    Z0_MAX_M,
+)
+from safeacc.envs.scenarios import check_number, check_range
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json
 
@@ -51,15 +60,22 @@ def _worst_case(args: argparse.Namespace) -> Any:
     from safeacc.safety.certify import default_worst_case
     from safeacc.truck import TruckModel
 
-    for name in ("mass", "v_max", "lead_decel"):
+    tm = TruckModel()
+    if args.mass is not None:  # first: a mass of 1e9 kg would show up as "v_max must be > 0"
+        check_range(args.mass, "--mass", 0.0, unit=" kg")
+        tm.p.check_mass(args.mass, "--mass")
+    check_number(args.grade, "--grade", -GRADE_MAX, GRADE_MAX)
+    for name, top, unit in (("v_max", SPEED_MAX_MPS, " m/s"),
+                            ("lead_decel", CYCLE_ACCEL_MAX_MPS2, " m/s^2")):
         v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
+        if v is not None:
+            check_range(v, f"--{name.replace('_', '-')}", 0.0, top, unit)
+    check_number(args.z0, "--z0", 0.0, Z0_MAX_M, " m")
+    check_number(args.dt, "--dt", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
     for name in ("gap_step", "closing_step", "horizon", "t_inf"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {v}")
-    tm = TruckModel()
     return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
                                   args.z0, args.dt)
 

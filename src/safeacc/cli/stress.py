@@ -51,10 +51,13 @@ def stress_main(args: argparse.Namespace) -> int:
     from safeacc.console import progress_bar
     from safeacc.cycles import load_cycle
     from safeacc.safety.stress import StressConfig, run_stress
+    from safeacc.truck import load_truck
 
+    truck = load_truck()
     for m in args.mass:
         if not (math.isfinite(m) and m > 0):
             raise ConfigError(f"--mass must be finite and > 0 kg, got {m:g}")
+        truck.check_mass(m, "--mass")
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     for c in args.cycle:

@@ -17,13 +17,26 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from safeacc.constants import AGENT_PERIOD_S, DT_SIM_S, SENSOR_RANGE_M, Z0_M
-from safeacc.cycles import CycleBatch, DriveCycle, load_cycle
+from safeacc.constants import (
+    AGENT_PERIOD_MAX_S,
+    AGENT_PERIOD_S,
+    DT_SIM_S,
+    FILTER_DT_MAX_S,
+    FILTER_DT_MIN_S,
+    GRADE_MAX,
+    SENSOR_RANGE_M,
+    SENSOR_RANGE_MAX_M,
+    Z0_M,
+    Z0_MAX_M,
+)
+from safeacc.cycles import CycleBatch, DriveCycle, check_cycle, load_cycle
 from safeacc.envs.reward import Reward, StepQuantities, make_reward
 from safeacc.envs.scenarios import (
     INITIAL_CLOSING_TIME_S,
     Scenario,
+    check_number,
     check_range,
+    check_scenario,
     draw,
 )
 from safeacc.errors import ConfigError
@@ -64,18 +77,16 @@ class ACCBatch:
                  dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
                  truck: str = "clemson_amt") -> None:
         sc = scenario
-        check_range(sc.mass_kg, "mass_kg", 0.0)
-        check_range(sc.initial_gap_m, "initial_gap_m", 0.0)
-        check_range(sc.v_set_mps, "v_set_mps", 0.0)
-        if sc.initial_speed_mps != 0.0:  # 0 = standstill, the paper's start
-            check_range(sc.initial_speed_mps, "initial_speed_mps", -np.inf)
-            if np.min(sc.initial_speed_mps) < 0.0:
-                raise ConfigError(f"initial_speed_mps must be >= 0, got {sc.initial_speed_mps}")
+        self.truck_name = str(truck)
+        self.truck = TruckModel(load_truck(truck))
+        check_scenario(sc, self.truck)
+        check_number(z0_m, "z0_m", 0.0, Z0_MAX_M, " m")
+        check_range(sensor_range_m, "sensor_range_m", 0.0, SENSOR_RANGE_MAX_M, " m")
+        check_number(dt_sim_s, "dt_sim_s", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
+        check_range(agent_period_s, "agent_period_s", 0.0, AGENT_PERIOD_MAX_S, " s")
         n_sub = agent_period_s / dt_sim_s
-        if dt_sim_s <= 0 or abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
+        if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
-        if not callable(sc.grade) and not np.isfinite(sc.grade):
-            raise ConfigError(f"grade must be finite, got {sc.grade}")
         self.n = int(n)
         self.scenario = sc
         self.reward: Reward = make_reward(reward, reward_weights)
@@ -83,9 +94,7 @@ class ACCBatch:
         self.z_sr = float(sensor_range_m)
         self.dt = float(dt_sim_s)
         self.n_sub = int(round(n_sub))
-        self.truck_name = str(truck)
-        self.truck = TruckModel(load_truck(truck))
-        self.base_cycle: DriveCycle = load_cycle(sc.cycle)
+        self.base_cycle: DriveCycle = check_cycle(load_cycle(sc.cycle))
         self.lead = CycleBatch(self.base_cycle, self.n)
         self.torque_filter: TorqueFilter | None = build_filter(filter, self.truck, self.z0)
         self.step_results: list[FilterResult] = []  # the filter's records of the last step
@@ -156,7 +165,14 @@ class ACCBatch:
     def grade_at(self, x: np.ndarray) -> np.ndarray:
         g = self.scenario.grade
         if callable(g):
-            return np.array([float(g(float(xi))) for xi in np.atleast_1d(x)])
+            out = np.array([float(g(float(xi))) for xi in np.atleast_1d(x)])
+            bad = ~(np.abs(out) <= GRADE_MAX)  # NaN too
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise ConfigError(f"the grade callable gave {out[k]:g} at x = "
+                                  f"{float(np.atleast_1d(x)[k]):g} m: |grade| must be <= "
+                                  f"{GRADE_MAX:g}")
+            return out
         return np.full(np.shape(x), float(g))
 
     def gap(self) -> np.ndarray:

@@ -13,8 +13,18 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.constants import EVAL_INITIAL_GAP_M, EVAL_MASS_KG, V_SET_HIGHWAY_MPS, V_SET_URBAN_MPS
+from safeacc.constants import (
+    EVAL_INITIAL_GAP_M,
+    EVAL_MASS_KG,
+    GRADE_MAX,
+    INITIAL_GAP_MAX_M,
+    LEAD_NOISE_MAX_MPS,
+    V_SET_HIGHWAY_MPS,
+    V_SET_MAX_MPS,
+    V_SET_URBAN_MPS,
+)
 from safeacc.errors import ConfigError, UnknownNameError
+from safeacc.truck import TruckModel
 
 Range = float | tuple[float, float]
 Grade = float | Callable[[float], float]
@@ -100,15 +110,56 @@ def scenario_from(scenario: str | Scenario, overrides: Mapping[str, Any]) -> tup
     return replace(base, **kept), (scenario if isinstance(scenario, str) else "custom")
 
 
-def check_range(value: Range, what: str, low: float) -> Range:
-    """A number or (low, high) range, every value finite and > `low`."""
+def check_range(value: Range, what: str, low: float, high: float = np.inf,
+                unit: str = "") -> Range:
+    """A number or (low, high) range, every value finite, > `low` and <= `high`."""
     vals = value if isinstance(value, tuple) else (value,)
+    if isinstance(value, tuple) and len(value) != 2:
+        raise ConfigError(f"{what} range must be (low, high), got {value}")
     for v in vals:
-        if not np.isfinite(v) or v <= low:
-            raise ConfigError(f"{what} must be a finite number > {low:g}, got {v}")
-    if isinstance(value, tuple) and (len(value) != 2 or value[0] > value[1]):
+        try:
+            ok = bool(np.isfinite(v) and low < v <= high)
+        except TypeError:
+            raise ConfigError(f"{what} must be a number, got {v!r}") from None
+        if not ok:
+            top = f" and <= {high:g}{unit}" if np.isfinite(high) else ""
+            raise ConfigError(f"{what} must be a finite number > {low:g}{top}, got {v}")
+    if isinstance(value, tuple) and value[0] > value[1]:
         raise ConfigError(f"{what} range must be (low, high) with low <= high, got {value}")
     return value
+
+
+def check_number(value: float, what: str, low: float, high: float, unit: str = "") -> float:
+    """`value` as a float if it is a finite number in [low, high], else a ConfigError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and low <= v <= high):
+        span = f"in [{low:g}, {high:g}]{unit}" if np.isfinite(high) else f">= {low:g}{unit}"
+        raise ConfigError(f"{what} must be a finite number {span}, got {value}")
+    return v
+
+
+def check_scenario(sc: Scenario, truck: TruckModel) -> Scenario:
+    """`sc` if every field is plausible for `truck` (docs/physics.md), else a ConfigError
+    naming the field: mass within the preset's plausible range, v_set in (0, V_SET_MAX_MPS],
+    initial gap in (0, INITIAL_GAP_MAX_M], |grade| <= GRADE_MAX, a moving start in
+    [0, V_SET_MAX_MPS], lead noise in [0, LEAD_NOISE_MAX_MPS]."""
+    check_range(sc.mass_kg, "mass_kg", 0.0)
+    for m in sc.mass_kg if isinstance(sc.mass_kg, tuple) else (sc.mass_kg,):
+        truck.p.check_mass(m, "mass_kg")
+    check_range(sc.initial_gap_m, "initial_gap_m", 0.0, INITIAL_GAP_MAX_M, " m")
+    check_range(sc.v_set_mps, "v_set_mps", 0.0, V_SET_MAX_MPS, " m/s")
+    if sc.initial_speed_mps != 0.0:  # 0 = standstill, the paper's start
+        check_range(sc.initial_speed_mps, "initial_speed_mps", -np.inf, V_SET_MAX_MPS, " m/s")
+        if np.min(sc.initial_speed_mps) < 0.0:
+            raise ConfigError(f"initial_speed_mps must be >= 0, got {sc.initial_speed_mps}")
+    if not callable(sc.grade):
+        check_number(sc.grade, "grade (rise over run)", -GRADE_MAX, GRADE_MAX)
+    check_number(sc.lead_noise_std_mps, "lead_noise_std_mps", 0.0, LEAD_NOISE_MAX_MPS, " m/s")
+    check_number(sc.mass_change_interval_s, "mass_change_interval_s", 0.0, np.inf, " s")
+    return sc
 
 
 def draw(value: Range, rng: np.random.Generator) -> float:

@@ -9,7 +9,16 @@ from typing import Any, TypedDict
 
 import numpy as np
 
-from safeacc.constants import DT_SIM_S, Z0_M
+from safeacc.constants import (
+    CYCLE_ACCEL_MAX_MPS2,
+    DT_SIM_S,
+    FILTER_DT_MAX_S,
+    FILTER_DT_MIN_S,
+    GRADE_MAX,
+    SPEED_MAX_MPS,
+    Z0_M,
+    Z0_MAX_M,
+)
 from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
@@ -60,10 +69,15 @@ class WorstCase:
     dt_s: float = DT_SIM_S
 
     def __post_init__(self) -> None:
-        checks = [(self.mass_kg > 0, "mass must be > 0"), (self.v_max_mps > 0, "v_max must be > 0"),
-                  (self.lead_decel_mps2 > 0, "lead deceleration must be > 0"),
-                  (self.z0_m >= 0, "z0 must be >= 0"), (0 < self.dt_s <= 1, "dt in (0, 1] s"),
-                  (abs(self.grade) < 0.5, "|grade| must be < 0.5")]
+        checks = [(self.mass_kg > 0, "mass must be > 0"),
+                  (0 < self.v_max_mps <= SPEED_MAX_MPS,
+                   f"v_max must be in (0, {SPEED_MAX_MPS:g}] m/s"),
+                  (0 < self.lead_decel_mps2 <= CYCLE_ACCEL_MAX_MPS2,
+                   f"lead deceleration must be in (0, {CYCLE_ACCEL_MAX_MPS2:g}] m/s^2"),
+                  (0 <= self.z0_m <= Z0_MAX_M, f"z0 must be in [0, {Z0_MAX_M:g}] m"),
+                  (FILTER_DT_MIN_S <= self.dt_s <= FILTER_DT_MAX_S,
+                   f"dt must be in [{FILTER_DT_MIN_S:g}, {FILTER_DT_MAX_S:g}] s"),
+                  (abs(self.grade) <= GRADE_MAX, f"|grade| must be <= {GRADE_MAX:g}")]
         vals = [self.mass_kg, self.grade, self.v_max_mps, self.lead_decel_mps2, self.z0_m,
                 self.dt_s]
         if not np.all(np.isfinite(vals)):

@@ -79,7 +79,7 @@ def default_worst_case(truck: TruckModel | None = None, mass_kg: float | None = 
     """Defaults: heaviest preset mass, 5 % downhill, flat-road top speed at that mass, the
     largest lead deceleration in the six shipped cycles."""
     tm = truck or TruckModel()
-    m = float(mass_kg) if mass_kg is not None else float(tm.p.mass_range_kg[1])
+    m = tm.p.check_mass(mass_kg) if mass_kg is not None else float(tm.p.mass_range_kg[1])
     v = float(v_max_mps) if v_max_mps is not None else top_speed(tm, m, 0.0)
     b = float(lead_decel_mps2) if lead_decel_mps2 is not None else max_lead_decel()
     return WorstCase(m, float(grade), v, b, float(z0_m), float(dt_s))

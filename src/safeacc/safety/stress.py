@@ -17,11 +17,19 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.constants import K1, K2, V_SET_HIGHWAY_MPS, V_SET_URBAN_MPS, Z0_M
+from safeacc.constants import (
+    INITIAL_GAP_MAX_M,
+    K1,
+    K2,
+    V_SET_HIGHWAY_MPS,
+    V_SET_URBAN_MPS,
+    Z0_M,
+)
 from safeacc.cycles import SHIPPED
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BARRIERS, FilterResult, make_filter
+from safeacc.truck import load_truck
 
 POLICIES = ("random", "throttle")
 FILTERS = ("ecbf", "stopping", "none")
@@ -66,9 +74,13 @@ class StressConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
         if not self.cycles or not self.masses:
             raise ConfigError("need at least one cycle and one mass")
+        truck = load_truck()  # the stress env's truck
+        for m in self.masses:
+            truck.check_mass(m)
         lo, hi = self.gap_range_m
-        if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi):
-            raise ConfigError(f"gap range must be 0 < low <= high, got {self.gap_range_m}")
+        if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi <= INITIAL_GAP_MAX_M):
+            raise ConfigError(f"gap range must be 0 < low <= high <= {INITIAL_GAP_MAX_M:g} m, "
+                              f"got {self.gap_range_m}")
         if self.max_env_steps is not None and self.max_env_steps < 1:
             raise ConfigError("max_env_steps must be >= 1")
 
