@@ -22,3 +22,7 @@ class ConfigError(SafeACCError, ValueError):
 
 class CheckpointError(SafeACCError):
     """A checkpoint file that is missing, corrupted or not one of ours."""
+
+
+class OutputPathError(SafeACCError):
+    """An output file or directory that cannot be written (checked before computing)."""

@@ -2,7 +2,8 @@
 then rename over it, so a kill leaves either the old file or the new one, never half of one.
 
 Every writer of the package goes through `atomic_write`; JSON is strict (NaN and infinities
-become null, which every JSON parser reads).
+become null, which every JSON parser reads). `check_output_file` / `check_output_dir` say
+before a computation whether its outputs can be written at all (one OutputPathError line).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from safeacc.errors import OutputPathError
 
 
 def _umask() -> int:
@@ -103,3 +106,62 @@ def atomic_savez(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
     """np.savez_compressed to `path` (which should end in .npz), atomically."""
     # numpy >= 2.1 stubs: a **mapping might bind its allow_pickle flag (numpy 1.x has none)
     atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))  # type: ignore[arg-type]
+
+
+def _existing_ancestor(path: Path, what: str) -> Path:
+    """The nearest ancestor of `path` that exists; it must be a directory."""
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputPathError(f"{what} {path}: {parent} is a file, not a directory")
+            return parent
+    return Path(".")  # a relative path with no existing ancestor: the working directory
+
+
+def _probe(directory: Path, what: str, path: Path) -> None:
+    """Create and remove a file in `directory` (an empty directory where it must be made):
+    the one reliable test that writing there works (permissions, read-only mounts, /sys)."""
+    try:
+        if directory.exists():
+            fd, name = tempfile.mkstemp(dir=directory, prefix=".safeacc-probe-")
+            os.close(fd)
+            os.unlink(name)
+        else:
+            base = _existing_ancestor(directory / "x", what)
+            os.rmdir(tempfile.mkdtemp(dir=base, prefix=".safeacc-probe-"))
+    except OSError as exc:
+        raise OutputPathError(f"{what} {path}: cannot write there "
+                              f"({exc.strerror or type(exc).__name__})") from None
+
+
+def check_output_file(path: str | Path, what: str = "output",
+                      suffixes: tuple[str, ...] | None = None) -> Path:
+    """`path` as a Path if a file can be written there later (its directory exists or can be
+    made, and is writable; the path is not a directory; its suffix is one of `suffixes`),
+    else an OutputPathError naming `what` (the option) and the reason."""
+    text = str(path)
+    if not text.strip():
+        raise OutputPathError(f"{what}: empty path")
+    p = Path(text)
+    if p.is_dir() or text.endswith(("/", os.sep)):
+        raise OutputPathError(f"{what} {p}: is a directory, not a file")
+    if suffixes is not None and p.suffix.lower().lstrip(".") not in suffixes:
+        raise OutputPathError(f"{what} {p}: unsupported file type '{p.suffix or '(none)'}' "
+                              f"(use one of {', '.join('.' + s for s in suffixes)})")
+    _existing_ancestor(p, what)
+    _probe(p.parent, what, p)
+    return p
+
+
+def check_output_dir(path: str | Path, what: str = "--out") -> Path:
+    """`path` as a Path if it is or can be made a writable directory, else an
+    OutputPathError naming `what` and the reason."""
+    text = str(path)
+    if not text.strip():
+        raise OutputPathError(f"{what}: empty path")
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise OutputPathError(f"{what} {p}: exists and is not a directory")
+    _existing_ancestor(p, what)
+    _probe(p, what, p)
+    return p

@@ -3,6 +3,7 @@ certificate's h(t) and certified regions. Written atomically; matplotlib's Agg b
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -11,7 +12,8 @@ from typing import Any
 import numpy as np
 
 from safeacc.constants import SENSOR_RANGE_M
-from safeacc.io import atomic_savefig
+from safeacc.errors import OutputPathError
+from safeacc.io import atomic_savefig, check_output_file
 from safeacc.safety.certificate import Certificate
 
 
@@ -22,6 +24,27 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def check_plot_path(path: str | Path, what: str = "--plot") -> Path:
+    """`path` as a Path if a figure can be saved there (see `check_output_file`) in the
+    format its suffix names: one of matplotlib's, and one this machine can write (a tiny
+    figure is saved in memory: .pgf needs LaTeX, some raster formats a Pillow plugin)."""
+    plt = _pyplot()
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    p = check_output_file(path, what, tuple(sorted(FigureCanvasBase.get_supported_filetypes())))
+    fig = plt.figure(figsize=(1, 1))
+    fig.text(0.5, 0.5, "h(t) [m]")  # text: the pgf backend lays it out with LaTeX
+    try:
+        fig.savefig(io.BytesIO(), format=p.suffix.lower().lstrip("."))
+    except Exception as exc:  # any backend failure: the format is not usable here
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
+        raise OutputPathError(f"{what} {p}: cannot write {p.suffix} figures here ({first})"
+                              ) from None
+    finally:
+        plt.close(fig)
+    return p
 
 
 def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,

@@ -1,7 +1,9 @@
 """`safeacc` command line: one module per sub-command, each with `register(subparsers)` setting
 `func(args) -> int`.
 
-Bad input raises a `SafeACCError`; `main` prints its one-line message and exits 2.
+Bad input raises a `SafeACCError`; `main` prints its one-line message and exits 2, and does
+the same for an OSError (an output that could not be written after all) or a MemoryError.
+Output paths are checked before any computation (`safeacc.io.check_output_file`).
 """
 
 from __future__ import annotations
@@ -34,10 +36,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except SafeACCError as exc:
-        print(f"safeacc: error: {exc}", file=sys.stderr)
-        return 2
+        return _fail(str(exc))
+    except OSError as exc:  # writing an output failed after all (disk full, removed dir, ...)
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        return _fail(f"{exc.strerror or type(exc).__name__}{where}")
+    except MemoryError:
+        return _fail("out of memory (a grid, a horizon or a cycle too large for this machine)")
     except KeyboardInterrupt:
         print("safeacc: interrupted", file=sys.stderr)
         return 130
+
+
+def _fail(message: str) -> int:
+    """Print one error line (a multi-line message folded) and return exit code 2."""
+    print(f"safeacc: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
 
 

@@ -21,7 +21,7 @@ from safeacc.constants import (
 )
 from safeacc.envs.scenarios import check_number, check_range
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -82,9 +82,15 @@ def _worst_case(args: argparse.Namespace) -> Any:
 
 def certify_main(args: argparse.Namespace) -> int:
     """Run the certification (or the gain search), print the verdict, write JSON / plot."""
-    from safeacc.plots import plot_certificate
+    from safeacc.plots import check_plot_path, plot_certificate
     from safeacc.safety.certify import certify, default_grid, gain_search
 
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.plot:
+        if args.search:
+            raise ConfigError("--plot draws one certificate: it does not go with --search")
+        check_plot_path(args.plot)
     tm, wc = _worst_case(args)
     if args.gap_max <= wc.z0_m:
         raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")

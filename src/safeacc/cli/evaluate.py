@@ -8,7 +8,7 @@ from typing import Any, cast
 from safeacc.cli.types import add_env_arguments, env_overrides
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import CONTROLLER_NAMES, default_filter, evaluate, make_env
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 TABLE_KEYS = ("mass_kg", "filter", "mpg", "mean_inrange_gap_m", "min_gap_m", "violations",
               "collisions", "interventions", "infeasible", "shifts", "distance_m", "fuel_kg",
@@ -47,6 +47,12 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.plot:
+        from safeacc.plots import check_plot_path
+
+        check_plot_path(args.plot)
     filt = args.filter if args.filter is not None else default_filter(args.controller)
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args))
     row, trace = evaluate(args.controller, env, args.checkpoint, args.seed)

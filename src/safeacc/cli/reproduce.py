@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
 
 from safeacc.cli.types import positive_int
-from safeacc.errors import ConfigError
+from safeacc.io import check_output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,9 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     from safeacc.reproduce import Reproduction, pretrained_sources, train_sources
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a directory")
+    out = check_output_dir(args.out, "--out")
     show = not args.no_progress
     if args.pretrained:
         sources = pretrained_sources(args.seeds)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from safeacc.cli.types import positive_int
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +28,8 @@ def main(args: argparse.Namespace) -> int:
 
     from safeacc.selection import VALIDATION_SEED, run_candidates, select
 
+    if args.json:
+        check_output_file(args.json, "--json")
     torch.set_num_threads(1)
     candidates = run_candidates(args.run, args.last)
     print(f"validation: {args.episodes} episodes per training scenario (seeds "

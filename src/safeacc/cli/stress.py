@@ -9,7 +9,7 @@ from typing import Any
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,6 +53,8 @@ def stress_main(args: argparse.Namespace) -> int:
     from safeacc.safety.stress import StressConfig, run_stress
     from safeacc.truck import load_truck
 
+    if args.json:
+        check_output_file(args.json, "--json")
     truck = load_truck()
     for m in args.mass:
         if not (math.isfinite(m) and m > 0):

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from safeacc.cli.types import positive_int
+from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES, SAFETY_MODES
 
 
@@ -46,6 +47,7 @@ def main(args: argparse.Namespace) -> int:
     from safeacc.training.runs import plan_run
     from safeacc.training.trainer import Trainer
 
+    check_output_dir(args.out, "--out")
     plan = plan_run(args.out, resume=args.resume, safety=args.safety, profile=args.profile,
                     seed=args.seed, scenarios=args.scenario.split(",") if args.scenario else None,
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,

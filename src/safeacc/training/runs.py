@@ -11,6 +11,7 @@ from pathlib import Path
 from safeacc.agents.config import HMPOConfig
 from safeacc.envs.scenarios import get_scenario
 from safeacc.errors import ConfigError
+from safeacc.io import check_output_dir
 from safeacc.settings import parse_float_overrides, parse_override
 from safeacc.training.config import PROFILES, RUNTIME_KEYS, LoopConfig, RunSettings
 from safeacc.training.envspec import EnvSpec
@@ -47,7 +48,7 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
     """A new run from a profile and overrides, or (`resume`) the run in `out` as it was
     started, with only the number of steps, the checkpoint period and the runtime keys
     (torch_threads, log_every, keep_checkpoints) allowed to change."""
-    out = Path(out)
+    out = check_output_dir(out, "run directory")
     saved_path = out / "config.json"
     weights = parse_float_overrides(reward_sets, "--reward-set")
     filt = parse_float_overrides(filter_sets, "--filter-set")
