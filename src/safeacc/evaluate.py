@@ -46,7 +46,8 @@ def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -
     if checkpoint is None and name == "rl":
         raise ConfigError("--controller rl needs --checkpoint PATH (a train run's policy.pt or "
                           "checkpoint_*.pt)")
-    return load_controller(checkpoint or default_checkpoint(name))
+    obs_dim = int(env.observation_space.shape[0])
+    return load_controller(checkpoint or default_checkpoint(name), obs_dim)
 
 
 def make_env(scenario: str | None = None, cycles: Sequence[str] = (), *,

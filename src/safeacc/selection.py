@@ -18,6 +18,7 @@ import numpy as np
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
+from safeacc.envs.core import OBSERVATION_SPACE
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
 from safeacc.rollout import run_batch
@@ -57,7 +58,7 @@ def run_env_spec(data: dict[str, Any]) -> tuple[EnvSpec, tuple[str, ...]]:
 def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED) -> Validation:
     """`episodes` validation episodes per training scenario of the checkpoint's run."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
-    policy = load_controller(path)
+    policy = load_controller(path, OBSERVATION_SPACE.shape[0])
     mpg, ret, viol, coll = [], [], 0, 0
     for sc in scenarios:
         vec = TruckACCVecEnv(episodes, spec.scenario(sc), **spec.env_kwargs())

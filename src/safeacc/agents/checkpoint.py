@@ -19,6 +19,8 @@ CHECKPOINT_FORMAT = "safeacc-hmpo"
 # "config" (the shipped policies of 2026-12); both load
 CHECKPOINT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
+# the blocks that are dicts whenever a checkpoint has them
+DICT_BLOCKS = ("agent", "config", "loop", "env", "run", "learner", "replay", "trainer", "rng")
 
 
 def global_rng_state() -> dict[str, Any]:
@@ -73,4 +75,26 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     for key in ("agent" if data["version"] >= 2 else "config", "learner"):
         if key not in data:
             raise CheckpointError(f"{path}: checkpoint lacks '{key}'")
+    for key in DICT_BLOCKS:
+        if key in data and not isinstance(data[key], dict):
+            raise CheckpointError(f"{path}: checkpoint's '{key}' is a "
+                                  f"{type(data[key]).__name__}, not a dict")
+    check_learner(data["learner"], path)
     return data
+
+
+def check_learner(learner: dict[str, Any], path: str | Path) -> None:
+    """The learner block's shape, as far as loading the actor needs it: an integer obs_dim >=
+    1 and an actor state dict of tensors (CheckpointError naming what is wrong)."""
+    obs_dim = learner.get("obs_dim")
+    if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
+        raise CheckpointError(f"{path}: checkpoint's obs_dim must be an integer >= 1, got "
+                              f"{obs_dim!r}"[:200])
+    actor = learner.get("actor")
+    if not isinstance(actor, dict) or not actor:
+        raise CheckpointError(f"{path}: checkpoint's learner holds no actor state dict (got "
+                              f"{type(actor).__name__})")
+    bad = [str(k) for k, v in actor.items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise CheckpointError(f"{path}: checkpoint's actor entries are not tensors: "
+                              f"{', '.join(bad[:3])}")

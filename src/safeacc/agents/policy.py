@@ -35,19 +35,38 @@ class HMPOController:
                            dim=-1).numpy().astype(np.float32)
 
 
-def load_controller(path: str | Path) -> HMPOController:
-    """Load a training checkpoint's online actor as a deterministic controller."""
+def load_controller(path: str | Path, obs_dim: int | None = None) -> HMPOController:
+    """Load a training checkpoint's online actor as a deterministic controller; `obs_dim` is
+    the observation size of the env it will drive (checked when given). Every way the file can
+    fail to hold such an actor is one CheckpointError line naming the file."""
     data = load_checkpoint(path)
+    learner = data["learner"]
+    n = learner["obs_dim"]  # an integer >= 1: load_checkpoint checked it
+    if obs_dim is not None and n != obs_dim:
+        raise CheckpointError(f"{path}: the policy takes {n} observations, the env gives "
+                              f"{obs_dim}")
     try:
         config = HMPOConfig.from_dict(agent_config_dict(data), strict=False)
-        learner = data["learner"]
-        actor = Actor(int(learner["obs_dim"]), config.hidden_sizes, config.activation,
-                      config.init_std, config.min_std, config.min_gear_prob)
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: checkpoint's agent config is unusable ({exc})"
+                              ) from None
+    try:
+        actor = Actor(n, config.hidden_sizes, config.activation, config.init_std,
+                      config.min_std, config.min_gear_prob)
         actor.load_state_dict(learner["actor"])
-    except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
-        raise CheckpointError(f"{path}: checkpoint does not hold a usable HMPO actor "
-                              f"({type(exc).__name__})") from None
-    return HMPOController(actor)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        text = " ".join(str(exc).split()).replace("Error(s) in loading state_dict for Actor: ",
+                                                  "")
+        raise CheckpointError(f"{path}: checkpoint's actor does not fit an HMPO actor of "
+                              f"{n} inputs and hidden sizes {config.hidden_sizes} "
+                              f"({(text or type(exc).__name__)[:200]})") from None
+    if not all(bool(torch.isfinite(t).all()) for t in actor.state_dict().values()):
+        raise CheckpointError(f"{path}: checkpoint's actor has non-finite weights")
+    controller = HMPOController(actor)
+    probe = controller.act_batch(np.zeros((1, n), np.float32))
+    if probe.shape != (1, 2) or not np.all(np.isfinite(probe)):
+        raise CheckpointError(f"{path}: checkpoint's actor gives no usable action")
+    return controller
 
 
 def agent_config_dict(data: dict[str, Any]) -> dict[str, Any]:
@@ -55,5 +74,5 @@ def agent_config_dict(data: dict[str, Any]) -> dict[str, Any]:
     "config" that also held the loop's."""
     cfg = data.get("agent", data.get("config"))
     if not isinstance(cfg, dict):
-        raise CheckpointError("checkpoint lacks its agent config")
+        raise CheckpointError("checkpoint lacks its agent config (a dict)")
     return dict(cfg)
