@@ -101,3 +101,31 @@ def test_certify_and_stress_bounds() -> None:
         StressConfig(masses=(1e9,))
     with pytest.raises(ConfigError, match="gap range"):
         StressConfig(gap_range_m=(5.5, 1e12))
+
+
+def test_certification_work_is_capped_before_it_starts() -> None:
+    """Issue 15 item 5: no hang, no TiB allocation: each cap is refused at once."""
+    import time
+
+    from safeacc.safety.certify import algorithm1, certify, default_grid, gain_search
+
+    wc = default_worst_case()
+    t0 = time.perf_counter()
+    for call, match in [
+        (lambda: default_grid(wc, gap_step_m=1e-9), "grid of 1.95e\\+11 gaps"),
+        (lambda: default_grid(wc, closing_step_mps=1e-9), "closing speeds"),
+        (lambda: default_grid(wc, gap_max_m=math.nan), "finite"),
+        (lambda: default_grid(wc, gap_max_m=1.0), "must exceed its start"),
+        (lambda: certify(wc=wc, horizon_s=1e9), "horizon"),
+        (lambda: certify(wc=wc, t_inf_s=1e12), "t_inf"),
+        (lambda: certify(wc=wc, gaps_m=np.linspace(5, 200, 1000)), "grid points"),
+        (lambda: certify("stopping", wc=wc, gaps_m=np.linspace(5, 200, 400), horizon_s=600.0),
+         "plant steps"),
+        (lambda: gain_search(np.linspace(0.1, 1, 100), np.linspace(1, 10, 100), wc),
+         "plant steps"),
+        (lambda: algorithm1(0.2, 5.0, np.zeros(10**5), 0.0, -1.0, 1.0, 0.1, 600.0),
+         "Algorithm 1 samples"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            call()
+    assert time.perf_counter() - t0 < 5.0

@@ -22,6 +22,7 @@ from safeacc.constants import (
 from safeacc.envs.scenarios import check_number, check_range
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
+from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,10 +73,12 @@ def _worst_case(args: argparse.Namespace) -> Any:
             check_range(v, f"--{name.replace('_', '-')}", 0.0, top, unit)
     check_number(args.z0, "--z0", 0.0, Z0_MAX_M, " m")
     check_number(args.dt, "--dt", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
-    for name in ("gap_step", "closing_step", "horizon", "t_inf"):
+    for name in ("gap_max", "gap_step", "closing_step", "horizon", "t_inf"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+            raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
+    check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
+    check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
     return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
                                   args.z0, args.dt)
 

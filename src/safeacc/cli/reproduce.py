@@ -7,7 +7,10 @@ import argparse
 import os
 
 from safeacc.cli.types import positive_int
+from safeacc.errors import ConfigError
 from safeacc.io import check_output_dir
+
+MAX_JOBS = 64  # evaluation processes
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,6 +41,8 @@ def main(args: argparse.Namespace) -> int:
         sources = pretrained_sources(args.seeds)
     else:
         sources = train_sources(out, args.profile, args.seeds or 3, args.steps, show)
+    if args.jobs is not None and args.jobs > MAX_JOBS:
+        raise ConfigError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     jobs = args.jobs or max(1, min(4, os.cpu_count() or 1))
     rep = Reproduction(out, sources, show_progress=show, jobs=jobs)
     rep.run()

@@ -11,6 +11,8 @@ from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 
+MAX_WORKERS = 64  # worker processes (each a full Python with numpy)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `safeacc stress`."""
@@ -60,8 +62,8 @@ def stress_main(args: argparse.Namespace) -> int:
         if not (math.isfinite(m) and m > 0):
             raise ConfigError(f"--mass must be finite and > 0 kg, got {m:g}")
         truck.check_mass(m, "--mass")
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     for c in args.cycle:
         load_cycle(c)  # a bad name or CSV fails here with its own message
     barrier = "stopping" if args.filter == "stopping" else args.barrier

@@ -4,6 +4,7 @@ certificate as JSON-able values."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, TypedDict
 
@@ -22,6 +23,41 @@ from safeacc.constants import (
 from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+
+# work caps of a certification (docs/safety.md section 2): estimated before anything is
+# allocated, so a fine step or a long horizon is refused at once instead of hanging or asking
+# for TiB (the defaults use 3,476 grid points, 2.1e7 plant steps and 2.1e6 Alg. 1 samples)
+GRID_MAX_POINTS = 20_000  # initial (gap, closing speed) points
+HORIZON_MAX_S = 600.0  # plant: seconds simulated after the lead and host could have stopped
+T_INF_MAX_S = 600.0  # Algorithm 1's t_inf
+PLANT_STEP_BUDGET = 2e8  # plant trajectories x physics steps (~10x the default's, minutes)
+ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
+
+
+def grid_count(start: float, stop: float, step: float, what: str) -> int:
+    """Number of points of np.arange(start, stop + 1e-9, step), computed without allocating
+    them; a ConfigError naming `what` for non-finite or non-positive inputs."""
+    if not (np.isfinite([start, stop, step]).all() and step > 0):
+        raise ConfigError(f"{what}: need finite numbers and a step > 0, got {start:g}.."
+                          f"{stop:g} step {step:g}")
+    if stop + 1e-9 <= start:
+        raise ConfigError(f"{what}: the grid's end {stop:g} must exceed its start {start:g}")
+    n = math.floor((stop + 1e-9 - start) / step)
+    return n + 1 if start + n * step < stop + 1e-9 else n
+
+
+def check_work(count: float, budget: float, what: str, hint: str) -> None:
+    """A ConfigError if an estimated amount of work exceeds its documented cap."""
+    if not count <= budget:
+        raise ConfigError(f"{what}: {count:.3g} exceeds the cap of {budget:.3g} ({hint})")
+
+
+def check_duration(value: float, cap: float, what: str) -> float:
+    """`value` if it is a finite number in (0, cap] s, else a ConfigError naming `what`."""
+    if not (np.isfinite(value) and 0 < value <= cap):
+        raise ConfigError(f"{what} must be a finite number of seconds in (0, {cap:g}], "
+                          f"got {value}")
+    return float(value)
 
 
 class TraceStart(TypedDict):

@@ -16,6 +16,9 @@ Verdict: a barrier is certified when every grid point of its admissible initial 
 safe. The admissible set is where the barrier's own guarantee starts: for the ECBF h0 >= 0 and
 h0' + p h0 >= 0 (p the faster real root of s^2 + k2 s + k1; h0 >= 0 only for complex roots),
 for the stopping barrier h_s0 >= 0.
+
+The worst-case conditions (`default_worst_case`, `top_speed`, `max_lead_decel`, `mu_bounds`)
+live in `safeacc.safety.worstcase` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -27,73 +30,30 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from safeacc.constants import DT_SIM_S, K1, K2, Z0_M
-from safeacc.cycles import SHIPPED, load_cycle
+from safeacc.constants import DT_SIM_S, K1, K2
 from safeacc.errors import ConfigError
-from safeacc.safety.barriers import (
-    BarrierFilter,
-    ECBFFilter,
-    FollowState,
-    lead_step,
-    make_filter,
-    mu,
-)
+from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, lead_step, make_filter
 from safeacc.safety.certificate import (
+    ALG1_SAMPLE_BUDGET,
+    GRID_MAX_POINTS,
     H_TOL_M,
+    HORIZON_MAX_S,
+    PLANT_STEP_BUDGET,
+    T_INF_MAX_S,
     Certificate,
     PlantTrace,
     PlantWorstTrace,
     Region,
     WorstCase,
+    check_duration,
+    check_work,
+    grid_count,
 )
 from safeacc.safety.stopping import StoppingFilter
+from safeacc.safety.worstcase import default_worst_case, mu_bounds
+from safeacc.safety.worstcase import max_lead_decel as max_lead_decel  # re-exported
+from safeacc.safety.worstcase import top_speed as top_speed  # re-exported
 from safeacc.truck import TruckModel
-
-
-# ---------------------------------------------------------------- worst-case conditions
-def max_lead_decel(cycles: tuple[str, ...] = SHIPPED) -> float:
-    """Largest lead deceleration in the given cycles [m/s^2] (1 Hz segment slopes)."""
-    worst = 0.0
-    for name in cycles:
-        c = load_cycle(name)
-        worst = max(worst, float(-np.min(np.diff(c.speed_mps) / np.diff(c.time_s))))
-    return worst
-
-
-def top_speed(truck: TruckModel, mass: float, grade: float = 0.0) -> float:
-    """Highest speed the truck reaches at full traction torque (flat road by default) [m/s]."""
-    v = np.arange(0.0, 60.0, 0.01)
-    gears = np.arange(1, truck.p.n_gears + 1)
-    lo, hi = truck.valid_gear_range(v)
-    valid = (gears >= lo[:, None]) & (gears <= hi[:, None])
-    _, t_max = truck.traction_limits(v[:, None], gears, mass)
-    acc = np.where(valid, truck.acceleration(v[:, None], gears, mass, grade, t_max), -np.inf)
-    stuck = np.nonzero(acc.max(axis=1) <= 0.0)[0]
-    return float(v[stuck[0]]) if len(stuck) else float(v[-1])
-
-
-def default_worst_case(truck: TruckModel | None = None, mass_kg: float | None = None,
-                       grade: float = -0.05, v_max_mps: float | None = None,
-                       lead_decel_mps2: float | None = None, z0_m: float = Z0_M,
-                       dt_s: float = DT_SIM_S) -> WorstCase:
-    """Defaults: heaviest preset mass, 5 % downhill, flat-road top speed at that mass, the
-    largest lead deceleration in the six shipped cycles."""
-    tm = truck or TruckModel()
-    m = tm.p.check_mass(mass_kg) if mass_kg is not None else float(tm.p.mass_range_kg[1])
-    v = float(v_max_mps) if v_max_mps is not None else top_speed(tm, m, 0.0)
-    b = float(lead_decel_mps2) if lead_decel_mps2 is not None else max_lead_decel()
-    return WorstCase(m, float(grade), v, b, float(z0_m), float(dt_s))
-
-
-def mu_bounds(truck: TruckModel, wc: WorstCase) -> tuple[float, float]:
-    """(mu_Tmax_xrm, mu_Tmin_xrm) of eq. (11) at the worst case, worst over the gears valid at
-    v_max: the strongest acceleration and the weakest braking the plant can show."""
-    v = wc.v_max_mps
-    lo, hi = truck.valid_gear_range(v)
-    gears = np.arange(int(lo), int(hi) + 1)
-    t_min, t_max = truck.traction_limits(v, gears, wc.mass_kg)
-    state = FollowState(0.0, v, 0.0, -wc.lead_decel_mps2, wc.mass_kg, wc.grade, gears, wc.dt_s)
-    return float(np.min(mu(truck, state, t_max))), float(np.min(mu(truck, state, t_min)))
 
 
 # ---------------------------------------------------------------- Algorithm 1
@@ -135,9 +95,12 @@ def algorithm1(k1: Any, k2: Any, h0: Any, h_dot0: Any, mu_tmax_xrm: float,
         raise ConfigError(f"need mu_Tmax_xrm <= mu_Tmin_xrm, got {mu_tmax_xrm} > {mu_tmin_xrm}")
     if not (dt > 0 and t_inf > 0):
         raise ConfigError("dt and t_inf must be > 0")
+    check_duration(t_inf, T_INF_MAX_S, "t_inf")
     k1, k2, h, hd = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (k1, k2, h0, h_dot0)))
     phi, gam = double_integrator_zoh(dt)
     n = int(math.ceil(t_inf / dt - 1e-9))
+    check_work(float(h.size) * (n + 1), ALG1_SAMPLE_BUDGET, "Algorithm 1 samples (gains x "
+               "grid points x time steps)", "a coarser grid, a longer dt or a shorter t_inf")
     hs, hds, mus = [h.copy()], [hd.copy()], []
     mu = -k1 * h - k2 * hd  # mu_0
     for _ in range(n):
@@ -185,6 +148,17 @@ class PlantRollout:
         return self.t_s, self.h_m, self.v_host_mps, self.v_lead_mps
 
 
+def plant_steps(truck: TruckModel, wc: WorstCase, v_lead_max: float, horizon_s: float) -> int:
+    """Physics steps of a plant rollout: until a lead from `v_lead_max` and the host (at its
+    weakest braking) could have stopped, plus `horizon_s` (at most HORIZON_MAX_S)."""
+    check_duration(horizon_s, HORIZON_MAX_S, "horizon")
+    dec = StoppingFilter(truck).decel_at_tmin(np.linspace(0.0, wc.v_max_mps, 200), wc.mass_kg,
+                                              wc.grade)
+    b_min = max(float(dec.min()), 0.1)
+    t_end = v_lead_max / wc.lead_decel_mps2 + wc.v_max_mps / b_min + horizon_s
+    return int(math.ceil(t_end / wc.dt_s))
+
+
 def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, gear_req: Any,
                   horizon_s: float = 30.0, trace: bool = False) -> PlantRollout:
     """Simulate TruckModel + filter at wc.dt from host at v_max, lead at v_max - closing, the
@@ -203,11 +177,9 @@ def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, 
     v_l = np.maximum(wc.v_max_mps - c0, 0.0)
     z = g0.copy()
     b_l = wc.lead_decel_mps2
-    dec = StoppingFilter(tm).decel_at_tmin(np.linspace(0.0, wc.v_max_mps, 200), wc.mass_kg,
-                                           wc.grade)
-    b_min = max(float(dec.min()), 0.1)
-    t_end = float(v_l.max(initial=0.0)) / b_l + wc.v_max_mps / b_min + horizon_s
-    n = int(math.ceil(t_end / dt))
+    n = plant_steps(tm, wc, float(v_l.max(initial=0.0)), horizon_s)
+    check_work(float(g0.size) * n, PLANT_STEP_BUDGET, "plant steps (trajectories x physics "
+               "steps)", "a coarser grid, fewer gear requests or a shorter horizon")
     min_h = z - wc.z0_m
     infeasible = np.zeros(g0.shape, dtype=np.int64)
     hs, vhs, vls = [z - wc.z0_m], [v_h.copy()], [v_l.copy()]
@@ -238,9 +210,29 @@ def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, 
 
 
 # ---------------------------------------------------------------- the certification
+def check_budgets(truck: TruckModel, wc: WorstCase, grid_points: int, gears: int, gains: int,
+                  horizon_s: float, t_inf_s: float | None) -> None:
+    """Refuse (ConfigError) a certification whose grid, plant steps or Algorithm 1 samples
+    exceed their caps, before anything is computed (`t_inf_s` None: no Algorithm 1)."""
+    check_work(float(grid_points), GRID_MAX_POINTS, "grid points", "a coarser grid")
+    n = plant_steps(truck, wc, wc.v_max_mps + 5.0, horizon_s)  # the grid's fastest lead
+    check_work(float(grid_points) * gears * gains * n, PLANT_STEP_BUDGET, "plant steps "
+               "(trajectories x physics steps)", "a coarser grid or a shorter horizon")
+    if t_inf_s is not None:
+        check_duration(t_inf_s, T_INF_MAX_S, "t_inf")
+        steps = math.ceil(t_inf_s / wc.dt_s - 1e-9) + 1
+        check_work(float(grid_points) * gains * steps, ALG1_SAMPLE_BUDGET, "Algorithm 1 "
+                   "samples (gains x grid points x time steps)", "a coarser grid or a longer dt")
+
+
 def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.5,
                  closing_step_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Initial gaps z0..gap_max and closing speeds -5..v_max (lead from v_max + 5 down to 0)."""
+    """Initial gaps z0..gap_max and closing speeds -5..v_max (lead from v_max + 5 down to 0);
+    at most GRID_MAX_POINTS, counted before they are made."""
+    n_g = grid_count(wc.z0_m, gap_max_m, gap_step_m, "gap grid (z0..gap max, gap step)")
+    n_c = grid_count(-5.0, wc.v_max_mps, closing_step_mps, "closing-speed grid (closing step)")
+    check_work(float(n_g) * n_c, GRID_MAX_POINTS, f"grid of {n_g:.3g} gaps x {n_c:.3g} "
+               "closing speeds", "a coarser gap or closing step, or a smaller gap max")
     gaps = np.arange(wc.z0_m, gap_max_m + 1e-9, gap_step_m)
     closing = np.arange(-5.0, wc.v_max_mps + 1e-9, closing_step_mps)
     return gaps, closing
@@ -258,6 +250,8 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     gaps = np.asarray(g_def if gaps_m is None else gaps_m, dtype=float)
     closing = np.asarray(c_def if closing_mps is None else closing_mps, dtype=float)
     gears = tuple(range(1, tm.p.n_gears + 1)) if gears is None else tuple(gears)
+    check_budgets(tm, wc, gaps.size * closing.size, len(gears), 1, horizon_s,
+                  t_inf_s if barrier == "ecbf" else None)
     filt = make_filter(barrier, tm, wc.z0_m, k1, k2, **barrier_kwargs)
     mu_lo, mu_hi = mu_bounds(tm, wc)
     G, C = np.meshgrid(gaps, closing, indexing="ij")
@@ -328,6 +322,8 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
                       dtype=float)
     closing = np.asarray(np.arange(0.0, wc.v_max_mps + 1e-9, 4.0) if closing_mps is None
                          else closing_mps, dtype=float)
+    check_budgets(tm, wc, gaps.size * closing.size, len(gears),
+                  np.size(k1s) * np.size(k2s), horizon_s, t_inf_s)
     K1, K2 = np.meshgrid(np.asarray(k1s, dtype=float), np.asarray(k2s, dtype=float),
                          indexing="ij")
     K1, K2 = K1.ravel(), K2.ravel()

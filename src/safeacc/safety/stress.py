@@ -199,6 +199,7 @@ def run_stress(cfg: StressConfig, workers: int = 1,
     tasks = _tasks(cfg)
     t0 = time.perf_counter()
     results: list[EpisodeStats] = []
+    workers = min(workers, len(tasks))  # more processes than tasks would only idle
     if workers > 1 and len(tasks) > 1:
         import multiprocessing as mp
 
