@@ -118,14 +118,17 @@ def read_cycle_csv(source: str | Path, text: str | None = None, name: str | None
     """Parse `time_s,speed_mps` CSV; every problem raises CycleFormatError naming file and row."""
     label = str(source)
     if text is None:
+        if Path(source).is_dir():
+            raise CycleFormatError(f"{label}: is a directory, not a cycle CSV file")
         try:
-            text = Path(source).read_text()
+            text = Path(source).read_text(encoding="utf-8-sig")  # a BOM is not the header
         except FileNotFoundError:
             raise UnknownNameError(
                 f"unknown cycle '{label}': not a shipped cycle ({', '.join(CYCLE_NAMES)}) "
                 "nor an existing CSV file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise CycleFormatError(f"{label}: cannot read ({exc})") from None
+    text = text.removeprefix("\ufeff")
     rows = list(csv.reader(io.StringIO(text)))
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
@@ -232,6 +235,9 @@ def load_cycle(spec: str | Path | DriveCycle) -> DriveCycle:
     if not spec:
         raise UnknownNameError("empty cycle name")
     parts = [p.strip() for p in spec.split("+")] if not Path(spec).is_file() else [spec]
+    if not all(parts):
+        raise UnknownNameError(f"cycle '{spec}': empty name around '+' (join cycles as "
+                               "'a+b', each a shipped name or a CSV path)")
     cycles = []
     for part in parts:
         key = part.lower()

@@ -31,6 +31,9 @@ def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -
     if name not in CONTROLLER_NAMES:
         raise ConfigError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")
     if name == "pid":
+        if checkpoint is not None:
+            raise ConfigError("--checkpoint is for the rl controllers; the pid controller "
+                              "takes none")
         from safeacc.controllers.pid import PIDController
 
         return PIDController(env.unwrapped)
@@ -72,6 +75,8 @@ def make_env(scenario: str | None = None, cycles: Sequence[str] = (), *,
 def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = None,
              seed: int = 0) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Run one episode: (a row of the paper's metrics, labelled, and the per-step trace)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     ctrl = make_controller(controller, env, checkpoint)
     summary, trace = run_episode(env, ctrl, seed=seed)
     base = cast(TruckACCEnv, env.unwrapped)  # the env itself, or the one a wrapper holds

@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
+from safeacc.cli.types import non_negative_int
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 
@@ -30,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "random gears")
     p.add_argument("--episodes", type=int, default=3,
                    help="episodes per (cycle, mass); 3 x 6 cycles x 6 masses = 1.14e6 sim steps")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--cycle", nargs="+", default=list(SHIPPED), metavar="NAME_OR_CSV")
     p.add_argument("--mass", nargs="+", type=float, default=list(DEFAULT_MASSES), metavar="KG")
     p.add_argument("--gap-min", type=float, default=5.5, help="initial gap drawn uniformly "

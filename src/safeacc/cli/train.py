@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from safeacc.cli.types import positive_int
+from safeacc.cli.types import non_negative_int, positive_int
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES, SAFETY_MODES
 
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
                    help="quick: minutes, for smoke checks (default); paper: the paper's setting")
     p.add_argument("--steps", type=positive_int, default=None, help="total env steps")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=None)
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="env steps between checkpoints")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -49,7 +49,8 @@ def main(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, "--out")
     plan = plan_run(args.out, resume=args.resume, safety=args.safety, profile=args.profile,
-                    seed=args.seed, scenarios=args.scenario.split(",") if args.scenario else None,
+                    seed=args.seed,
+                    scenarios=args.scenario.split(",") if args.scenario is not None else None,
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
                     reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,

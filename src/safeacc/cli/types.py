@@ -31,6 +31,17 @@ def positive_int(text: str) -> int:
     return v
 
 
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+    return v
+
+
 def float_list(text: str, what: str) -> list[float]:
     """'a,b,c' -> finite floats (ConfigError naming `what` otherwise)."""
     try:
@@ -51,7 +62,7 @@ def add_env_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mass", type=finite_float, metavar="KG", help="truck mass")
     p.add_argument("--initial-gap", type=finite_float, metavar="M", help="initial gap")
     p.add_argument("--grade", type=finite_float, metavar="G", help="road grade (rise/run)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (>= 0)")
 
 
 def env_overrides(args: argparse.Namespace) -> dict[str, float | None]:

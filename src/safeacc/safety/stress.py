@@ -72,6 +72,8 @@ class StressConfig:
             raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got '{self.policy}'")
         if self.episodes < 1:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not self.cycles or not self.masses:
             raise ConfigError("need at least one cycle and one mass")
         truck = load_truck()  # the stress env's truck

@@ -94,6 +94,10 @@ class RunSettings(Settings):
         _need(self.safety in SAFETY_MODES,
               f"safety must be one of {', '.join(SAFETY_MODES)}, got '{self.safety}'")
         _need(len(self.scenarios) >= 1, "a run needs at least one training scenario")
+        for name, low in (("steps", 1), ("checkpoint_every", 1), ("seed", 0)):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and not isinstance(v, bool) and v >= low,
+                  f"{name} must be an integer >= {low}, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,16 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
     started, with only the number of steps, the checkpoint period and the runtime keys
     (torch_threads, log_every, keep_checkpoints) allowed to change."""
     out = check_output_dir(out, "run directory")
+    if scenarios is not None:
+        scenarios = tuple(x.strip() for x in scenarios)
+        if not scenarios or not all(scenarios):
+            raise ConfigError(f"--scenario: empty scenario name in {','.join(scenarios)!r} "
+                              "(give one or more names separated by commas)")
+    for what, count, low in (("--seed", seed, 0), ("--steps", steps, 1),
+                             ("--checkpoint-every", checkpoint_every, 1)):
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int)
+                                  or count < low):
+            raise ConfigError(f"{what} must be an integer >= {low}, got {count!r}")
     saved_path = out / "config.json"
     weights = parse_float_overrides(reward_sets, "--reward-set")
     filt = parse_float_overrides(filter_sets, "--filter-set")

@@ -1,0 +1,89 @@
+"""The smaller items of issue 15 (item 6), in the library: seeds, strict JSON, a BOM, empty
+names, a checkpoint the PID cannot use, and a run config with checkpoint_every 0."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safeacc.cli import main
+from safeacc.cycles import load_cycle, read_cycle_csv
+from safeacc.errors import ConfigError, CycleFormatError, UnknownNameError
+from safeacc.evaluate import evaluate, make_controller, make_env
+from safeacc.safety.stress import StressConfig
+from safeacc.training.config import RunSettings
+from safeacc.training.runs import plan_run
+
+
+def test_a_bom_csv_loads(tmp_path: Path) -> None:
+    path = tmp_path / "bom.csv"
+    path.write_bytes("\ufefftime_s,speed_mps\r\n0,0\r\n1,2.5\r\n2,2.5\r\n".encode())
+    c = load_cycle(str(path))
+    np.testing.assert_array_equal(c.speed_mps, [0.0, 2.5, 2.5])
+    assert read_cycle_csv("x.csv", text="\ufefftime_s,speed_mps\n0,0\n1,1\n").duration_s == 1.0
+
+
+@pytest.mark.parametrize("spec", ["udds+", "+udds", "udds++hwfet", " + "])
+def test_empty_part_of_a_joined_cycle(spec: str) -> None:
+    with pytest.raises(UnknownNameError, match="empty name around"):
+        load_cycle(spec)
+
+
+def test_a_directory_is_not_a_cycle(tmp_path: Path) -> None:
+    with pytest.raises(CycleFormatError, match="is a directory"):
+        load_cycle(str(tmp_path))
+
+
+def test_negative_seeds_are_refused() -> None:
+    env = make_env("urban-eval")
+    with pytest.raises(ConfigError, match="seed"):
+        evaluate("pid", env, seed=-1)
+    with pytest.raises(ConfigError, match="seed"):
+        StressConfig(seed=-1)
+    with pytest.raises(ConfigError, match="seed"):
+        RunSettings(seed=-1)
+
+
+def test_pid_takes_no_checkpoint() -> None:
+    with pytest.raises(ConfigError, match="pid controller takes none"):
+        make_controller("pid", make_env("urban-eval"), "some.pt")
+
+
+def test_evaluate_json_is_strict(tmp_path: Path, write_cycle) -> None:
+    """A lead never in range: the in-range gap is NaN in the row; the file says null."""
+    out = tmp_path / "e.json"
+    lead = write_cycle([10.0] * 12)
+    assert main(["evaluate", "--cycle", str(lead), "--initial-gap", "50000", "--json",
+                 str(out)]) == 0
+    text = out.read_text()
+
+    def refuse(token: str) -> None:
+        raise ValueError(f"non-strict JSON token {token}")
+
+    row = json.loads(text, parse_constant=refuse)
+    assert row["mean_inrange_gap_m"] is None and "NaN" not in text and "Infinity" not in text
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"scenarios": [""]}, "empty scenario name"), ({"scenarios": ["urban-train", " "]}, "empty"),
+    ({"seed": -1}, "--seed"), ({"steps": 0}, "--steps"), ({"checkpoint_every": 0}, "--checkpoint"),
+    ({"steps": 2.5}, "--steps")])
+def test_plan_run_refuses(tmp_path: Path, kw: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        plan_run(tmp_path / "run", **kw)
+
+
+def test_resume_refuses_checkpoint_every_0_in_its_config(tmp_path: Path) -> None:
+    """A config.json with checkpoint_every 0 gave ZeroDivisionError on resume."""
+    plan = plan_run(tmp_path / "run")
+    run = plan.settings.to_dict()
+    run["checkpoint_every"] = 0
+    plan.out.mkdir()
+    (plan.out / "config.json").write_text(json.dumps({
+        "run": run, "agent": plan.agent.to_dict(), "loop": plan.loop.to_dict(),
+        "env": plan.env.block()}))
+    with pytest.raises(ConfigError, match="checkpoint_every must be an integer >= 1"):
+        plan_run(plan.out, resume=True)
