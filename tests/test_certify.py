@@ -4,6 +4,7 @@ check against the env itself, the verdicts, the gain search and `safeacc certify
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,8 +90,28 @@ def test_mu_bounds_eq11() -> None:
     assert hi == pytest.approx(np.min(-4.0 + f_r / m_eq - t_min / (m_eq * TM.r_w)))
 
 
+def _hardest_braking_in_the_csv_files() -> tuple[float, str]:
+    """(largest lead deceleration, its cycle) read from the shipped CSV files themselves."""
+    import csv
+
+    import safeacc
+
+    worst, where = 0.0, ""
+    for path in sorted((Path(safeacc.__file__).parent / "data" / "cycles").glob("*.csv")):
+        rows = list(csv.DictReader(path.read_text().splitlines()))
+        t = np.array([float(r["time_s"]) for r in rows])
+        v = np.array([float(r["speed_mps"]) for r in rows])
+        decel = float(-np.min(np.diff(v) / np.diff(t)))
+        if decel > worst:
+            worst, where = decel, path.stem
+    return worst, where
+
+
 def test_defaults_and_admissible_set() -> None:
-    assert max_lead_decel() == pytest.approx(4.0833, abs=1e-3)  # artemis_road
+    worst, where = _hardest_braking_in_the_csv_files()
+    assert where == "artemis_road" and 4.0 < worst < 4.2  # docs/safety.md: 4.083 m/s^2
+    assert max_lead_decel() == pytest.approx(worst, rel=1e-12)
+    assert default_worst_case(TM).lead_decel_mps2 == pytest.approx(worst, rel=1e-12)
     v_top = top_speed(TM, 10000.0)
     assert 30.0 < v_top < 45.0
     wc = default_worst_case(TM)
@@ -152,17 +173,38 @@ def test_certify_verdicts_coarse_grid() -> None:
     assert e2.plant.certified
 
 
-def test_gain_search_shapes() -> None:
+def test_gain_search_equals_certify_gain_by_gain() -> None:
+    """The gain search runs every gain in one batch; each row must be what `certify` finds for
+    that gain alone on the same grid (plant and Algorithm 1, admissible grid and its
+    zero-closing column), and the verdicts must differ between gains (not all alike)."""
     wc = WorstCase(10000.0, 0.0, 20.0, 1.5)
-    rows = gain_search([0.2, 1.0], [2.0, 5.0], wc, TM, gaps_m=np.array([10.0, 40.0]),
-                       closing_mps=np.array([0.0, 4.0]), gears=(10,), horizon_s=5.0,
-                       t_inf_s=30.0)
-    assert len(rows) == 4
-    assert {r["k1"] for r in rows} == {0.2, 1.0} and {r["k2"] for r in rows} == {2.0, 5.0}
+    gaps, closing = np.array([10.0, 40.0]), np.array([0.0, 4.0])
+    kw = dict(gears=(10,), horizon_s=5.0, t_inf_s=30.0)
+    rows = gain_search([0.2, 1.0], [2.0, 5.0], wc, TM, gaps_m=gaps, closing_mps=closing, **kw)
+    assert [(r["k1"], r["k2"]) for r in rows] == [(0.2, 2.0), (0.2, 5.0), (1.0, 2.0), (1.0, 5.0)]
+    j0 = int(np.argmin(np.abs(closing)))
     for r in rows:
-        assert isinstance(r["plant_certified"], bool) and np.isfinite(r["plant_min_h_m"])
-        assert isinstance(r["plant_certified_zero_closing"], bool)
-    assert any(r["plant_certified"] for r in rows)
+        cert = certify("ecbf", r["k1"], r["k2"], wc, TM, gaps, closing, **kw)
+        plant, alg1 = cert.plant, cert.alg1
+        assert alg1 is not None
+
+        def lowest(reg, col=slice(None)):
+            return float(np.min(np.where(reg.admissible[:, col], reg.min_h_m[:, col], np.inf)))
+
+        assert r["plant_min_h_m"] == cert.min_h_m == lowest(plant)
+        assert r["plant_certified"] is plant.certified
+        assert r["algorithm1_min_h_m"] == lowest(alg1)
+        assert r["algorithm1_certified"] is alg1.certified
+        assert r["plant_min_h_m_zero_closing"] == lowest(plant, j0)
+        assert r["plant_certified_zero_closing"] is (lowest(plant, j0) >= -1e-9)
+        assert r["algorithm1_certified_zero_closing"] is (lowest(alg1, j0) >= -1e-9)
+        assert r["plant_safe_fraction"] == float(plant.safe[plant.admissible].mean())
+        g0 = plant.min_safe_gap()[j0]
+        assert r["min_safe_gap_m_at_zero_closing"] == (None if np.isnan(g0) else float(g0))
+    assert {r["plant_certified"] for r in rows} == {True, False}
+    # the fast gain (k1 = 1, k2 = 2: a double closed-loop pole at -1 /s) lets the truck close in
+    # too late; the slow ones hold from both gaps
+    assert [r["plant_certified"] for r in rows] == [True, True, False, True]
 
 
 def test_cli_certify_json_and_plot(tmp_path, capsys) -> None:

@@ -235,7 +235,15 @@ def test_header_only_or_single_row_csv(tmp_path):
 
 
 def test_cycle_format_error_is_a_value_error(tmp_path):
+    """Our own error, not whatever ValueError float('x') raises: a CycleFormatError (also a
+    ValueError and a SafeACCError, so callers catching either see it) naming file, row, column
+    and value in one line."""
+    from safeacc.errors import CycleFormatError, SafeACCError
+
     path = tmp_path / "bad.csv"
     path.write_text("time_s,speed_mps\n0,0\n1,x\n")
-    with pytest.raises(ValueError):
+    with pytest.raises(CycleFormatError) as exc:
         read_cycle_csv(path)
+    assert type(exc.value) is CycleFormatError
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, SafeACCError)
+    assert str(exc.value) == f"{path}: row 3: speed_mps 'x' is not a number"

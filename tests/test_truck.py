@@ -100,10 +100,12 @@ def test_energy_balance_25mps_flat_9t(preset, truck, gear):
     v, m = 25.0, 9000.0
     hand = hand_steady_state(preset, v, m, gear)
     op = truck.operating_point(v, gear, m, hand["t_wheel"])
-    assert float(op.engine_speed_rpm) == pytest.approx(hand["rpm"], rel=1e-6)
-    assert float(op.engine_torque_nm) == pytest.approx(hand["t_e"], rel=0.01)
-    assert float(op.fuel_rate_g_s) == pytest.approx(hand["fuel"], rel=0.02)
-    assert float(op.service_brake_torque_nm) == pytest.approx(0.0, abs=1e-6)
+    # the model and the hand calculation agree to rounding (measured: <= 2.2e-16 relative);
+    # an 8 N m accessory error moves them by 0.8 % (test_energy_balance_catches_8_nm)
+    assert float(op.engine_speed_rpm) == pytest.approx(hand["rpm"], rel=1e-12)
+    assert float(op.engine_torque_nm) == pytest.approx(hand["t_e"], rel=1e-12)
+    assert float(op.fuel_rate_g_s) == pytest.approx(hand["fuel"], rel=1e-12)
+    assert float(op.service_brake_torque_nm) == pytest.approx(0.0, abs=1e-9)  # rounding: 2e-13
     # the model's own resistance agrees, so the hand torque is the steady-state torque
     assert float(truck.resistance(v, m)) == pytest.approx(hand["f_r"], rel=1e-9)
 
@@ -115,7 +117,20 @@ def test_energy_balance_25mps_flat_9t(preset, truck, gear):
         fuel += float(op.fuel_rate_g_s) * 0.1
         assert float(dx) == pytest.approx(2.5, rel=1e-9)
     assert float(speed) == pytest.approx(v, abs=1e-9)
-    assert fuel / 5.0 == pytest.approx(hand["fuel"], rel=0.02)
+    assert fuel / 5.0 == pytest.approx(hand["fuel"], rel=1e-12)
+
+
+@pytest.mark.parametrize("gear", [10, 9])
+def test_energy_balance_catches_8_nm(preset, gear):
+    """The tolerances above are tight enough to see 8 N m of extra accessory torque."""
+    import dataclasses
+
+    params = load_truck()
+    off = TruckModel(dataclasses.replace(params, accessory_other_nm=params.accessory_other_nm + 8))
+    hand = hand_steady_state(preset, 25.0, 9000.0, gear)
+    op = off.operating_point(25.0, gear, 9000.0, hand["t_wheel"])
+    assert abs(float(op.engine_torque_nm) / hand["t_e"] - 1.0) > 1e-3
+    assert abs(float(op.fuel_rate_g_s) / hand["fuel"] - 1.0) > 1e-3
 
 
 def test_hand_steady_state_numbers_are_plausible(preset):
@@ -159,18 +174,20 @@ def test_env_holding_25mps_burns_hand_fuel_rate(preset, write_cycle, gear):
         metrics.update(info, reward)
         assert not term and not trunc
         assert info["gear"] == gear and not info["gear_overridden"]
-        assert info["v_host"] == pytest.approx(25.0, abs=1e-3)
-        assert info["fuel_rate_g_s"] == pytest.approx(hand["fuel"], rel=0.02)
-        assert info["engine_speed_rpm"] == pytest.approx(hand["rpm"], rel=1e-3)
+        # the only error is the float32 action's rounding of the torque (measured: 4e-8 m/s,
+        # 1.2e-8 relative in fuel); 8 N m of accessory torque would be 0.8 %
+        assert info["v_host"] == pytest.approx(25.0, abs=1e-6)
+        assert info["fuel_rate_g_s"] == pytest.approx(hand["fuel"], rel=1e-6)
+        assert info["engine_speed_rpm"] == pytest.approx(hand["rpm"], rel=1e-7)
         assert not info["in_range"]
     s = metrics.summary()
-    assert s["distance_m"] == pytest.approx(25.0 * 10.0, rel=1e-3)
-    assert s["fuel_kg"] * 1000.0 == pytest.approx(hand["fuel"] * 10.0, rel=0.02)
+    assert s["distance_m"] == pytest.approx(25.0 * 10.0, rel=1e-7)
+    assert s["fuel_kg"] * 1000.0 == pytest.approx(hand["fuel"] * 10.0, rel=1e-6)
     expected_mpg = (25.0 / 1609.344) / (hand["fuel"] / 1000.0 / 0.835 / 3.785411784)
-    assert s["mpg"] == pytest.approx(expected_mpg, rel=0.02)
+    assert s["mpg"] == pytest.approx(expected_mpg, rel=1e-6)
     # steady cruise: the wheels deliver the resistance work and nothing is braked away
     resist = float(env.truck.resistance(25.0, 9000.0))
-    assert s["traction_energy_mj"] * 1e6 == pytest.approx(resist * s["distance_m"], rel=1e-3)
+    assert s["traction_energy_mj"] * 1e6 == pytest.approx(resist * s["distance_m"], rel=1e-6)
     assert s["braking_energy_mj"] == 0.0
 
 
