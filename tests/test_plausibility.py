@@ -11,6 +11,7 @@ import pytest
 from safeacc.constants import CYCLE_DURATION_MAX_S, INITIAL_GAP_MAX_M, V_SET_MAX_MPS
 from safeacc.cycles import DriveCycle, check_cycle, load_cycle, read_cycle_csv
 from safeacc.envs import TruckACCEnv
+from safeacc.envs.scenarios import check_mass
 from safeacc.errors import ConfigError, CycleFormatError
 from safeacc.safety.certify import default_worst_case
 from safeacc.safety.stress import StressConfig
@@ -20,10 +21,10 @@ from safeacc.truck import load_truck
 def test_mass_range_of_the_preset() -> None:
     p = load_truck()
     assert p.plausible_mass_kg == (4000.0, 12000.0)
-    assert p.check_mass(12000.0) == 12000.0 and p.check_mass(4000) == 4000.0
-    for bad in (1e9, 1e-9, 3999.0, 12000.1, math.nan, math.inf, 1e308):
+    assert check_mass(p, 12000.0) == 12000.0 and check_mass(p, 4000) == 4000.0
+    for bad in (1e9, 1e-9, 3999.0, 12000.1, math.nan, math.inf, 1e308, "9000", None):
         with pytest.raises(ConfigError, match="mass"):
-            p.check_mass(bad)
+            check_mass(p, bad)
 
 
 @pytest.mark.parametrize("kw,match", [

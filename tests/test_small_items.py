@@ -87,3 +87,75 @@ def test_resume_refuses_checkpoint_every_0_in_its_config(tmp_path: Path) -> None
         "env": plan.env.block()}))
     with pytest.raises(ConfigError, match="checkpoint_every must be an integer >= 1"):
         plan_run(plan.out, resume=True)
+
+
+# ---------------------------------------------------------------- beyond the issue's list
+def test_truck_preset_with_nan_or_wrong_types(tmp_path: Path) -> None:
+    """json.loads reads NaN: a preset with one would make every result NaN; a list where a
+    dict belongs or text where a number belongs gave raw TypeError / ValueError."""
+    from importlib import resources
+
+    from safeacc.truck import load_truck
+
+    text = (resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json").read_text()
+    good = json.loads(text)
+    for edit, match in ((lambda d: d["body"].update(frontal_area_m2=float("nan")), "frontal"),
+                        (lambda d: d.update(body=[1, 2]), "malformed"),
+                        (lambda d: d["body"].update(drag_coefficient="x"), "malformed"),
+                        (lambda d: d["transmission"].update(final_drive_efficiency=1.5),
+                         "final_drive_efficiency")):
+        d = json.loads(text)
+        edit(d)
+        path = tmp_path / "t.json"
+        path.write_text(json.dumps(d))
+        with pytest.raises(ConfigError, match=match):
+            load_truck(path)
+    assert good["body"]["mass_range_kg"] == [5000, 10000]
+
+
+@pytest.mark.parametrize("kw", [{"k1": "abc"}, {"z0_m": "x"}, {"margin_m": [1, 2]},
+                                {"barrier": "stopping", "alpha": "x"},
+                                {"barrier": "stopping", "mass_step_kg": 1e-9},
+                                {"barrier": "stopping", "grade_step": 1e-6},
+                                {"barrier": "stopping", "du_mps": 1e-9},
+                                {"barrier": "stopping", "lead_decel_mps2": 1e-300}])
+def test_filter_settings_are_numbers_in_range(kw: dict) -> None:
+    from safeacc.safety import make_filter
+
+    with pytest.raises(ConfigError):
+        make_filter(**kw)
+
+
+def test_vector_reset_pins_are_plausible() -> None:
+    from safeacc.envs import TruckACCVecEnv
+
+    vec = TruckACCVecEnv(2, "urban-eval")
+    with pytest.raises(ConfigError, match="mass_kg 1e\\+09 kg"):
+        vec.reset(seed=0, options={"mass_kg": [9000.0, 1e9]})
+    with pytest.raises(ConfigError, match="initial_gap_m"):
+        vec.reset(seed=0, options={"initial_gap_m": 1e12})
+    vec.reset(seed=0, options={"mass_kg": [5000.0, 10000.0]})
+
+
+def test_stress_config_checks_its_filter_before_the_workers() -> None:
+    with pytest.raises(ConfigError, match="margin"):
+        StressConfig(barrier_kwargs={"margin_m": -1.0})
+    with pytest.raises(ConfigError, match="no options \\['nope'\\]"):
+        StressConfig(barrier_kwargs={"nope": 1.0})
+    with pytest.raises(ConfigError, match="barrier options"):
+        StressConfig(barrier="stopping", barrier_kwargs={"nope": 1.0})
+
+
+def test_loop_caps() -> None:
+    from safeacc.training.config import LoopConfig
+
+    with pytest.raises(ConfigError, match="replay_capacity"):
+        LoopConfig(replay_capacity=10**12)
+    with pytest.raises(ConfigError, match="num_envs"):
+        LoopConfig(num_envs=100_000)
+
+
+def test_main_returns_argparse_codes(capsys: pytest.CaptureFixture) -> None:
+    assert main(["--help"]) == 0
+    assert main(["stress", "--episodes", "0"]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("safeacc: error:")

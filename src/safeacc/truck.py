@@ -75,23 +75,10 @@ class TruckParams:
 
     @property
     def plausible_mass_kg(self) -> tuple[float, float]:
-        """The masses this preset can mean: its mass range widened by MASS_TOLERANCE."""
+        """The masses this preset can mean: its mass range widened by MASS_TOLERANCE
+        (`safeacc.envs.scenarios.check_mass` refuses others)."""
         lo, hi = self.mass_range_kg
         return lo * (1.0 - MASS_TOLERANCE), hi * (1.0 + MASS_TOLERANCE)
-
-    def check_mass(self, mass: float, what: str = "mass") -> float:
-        """`mass` as a float if the preset can mean it, else a ConfigError naming `what`."""
-        lo, hi = self.plausible_mass_kg
-        try:
-            m = float(mass)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{what} must be a number, got {mass!r}") from None
-        if not lo <= m <= hi:  # False for NaN too
-            raise ConfigError(
-                f"{what} {m:g} kg is outside the plausible {lo:g}-{hi:g} kg of truck {self.name} "
-                f"(its mass range {self.mass_range_kg[0]:g}-{self.mass_range_kg[1]:g} kg "
-                f"+- {MASS_TOLERANCE:.0%})")
-        return m
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
@@ -133,11 +120,28 @@ class TruckParams:
             )
         except KeyError as exc:
             raise ConfigError(f"truck preset {name or ''}: missing key {exc}") from None
+        except (TypeError, ValueError, IndexError) as exc:  # a list for a dict, text for a number
+            raise ConfigError(f"truck preset {name or ''}: malformed ({exc})") from None
         p._validate()
         return p
 
     def _validate(self) -> None:
         n = self.n_gears
+        fields = [f for f in self.__dataclass_fields__ if f not in ("name", "provenance",
+                                                                    "sha256", "extra")]
+        bad = [f for f in fields if not np.all(np.isfinite(getattr(self, f)))]  # JSON has NaN
+        bad += [f for f in ("frontal_area_m2", "drag_coefficient", "air_density_kg_m3",
+                            "final_drive_ratio", "final_drive_efficiency", "gear_ratios",
+                            "gear_eff_table", "service_brake_max_decel_g", "metres_per_mile",
+                            "diesel_density_kg_per_l", "litres_per_us_gallon")
+                if not np.all(np.asarray(getattr(self, f)) > 0)]
+        bad += [f for f in ("rolling_resistance_coefficient", "wheel_inertia_kg_m2",
+                            "engine_inertia_kg_m2", "accessory_other_nm") if getattr(self, f) < 0]
+        bad += [f for f in ("final_drive_efficiency", "gear_eff_table")
+                if np.any(np.asarray(getattr(self, f)) > 1)]
+        if bad or n < 1:
+            raise ConfigError(f"truck preset {self.name}: not finite or out of range: "
+                              f"{', '.join(dict.fromkeys(bad)) or 'no gears'}")
         checks = [
             (self.gear_eff_table.shape == (len(self.gear_eff_speed_rpm), n),
              "gear_efficiency table must be (speeds, gears)"),

@@ -19,7 +19,7 @@ from safeacc.constants import (
     Z0_M,
     Z0_MAX_M,
 )
-from safeacc.envs.scenarios import check_number, check_range
+from safeacc.envs.scenarios import check_mass, check_number, check_range
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
@@ -64,7 +64,7 @@ def _worst_case(args: argparse.Namespace) -> Any:
     tm = TruckModel()
     if args.mass is not None:  # first: a mass of 1e9 kg would show up as "v_max must be > 0"
         check_range(args.mass, "--mass", 0.0, unit=" kg")
-        tm.p.check_mass(args.mass, "--mass")
+        check_mass(tm.p, args.mass, "--mass")
     check_number(args.grade, "--grade", -GRADE_MAX, GRADE_MAX)
     for name, top, unit in (("v_max", SPEED_MAX_MPS, " m/s"),
                             ("lead_decel", CYCLE_ACCEL_MAX_MPS2, " m/s^2")):
@@ -88,9 +88,9 @@ def certify_main(args: argparse.Namespace) -> int:
     from safeacc.plots import check_plot_path, plot_certificate
     from safeacc.safety.certify import certify, default_grid, gain_search
 
-    if args.json:
+    if args.json is not None:
         check_output_file(args.json, "--json")
-    if args.plot:
+    if args.plot is not None:
         if args.search:
             raise ConfigError("--plot draws one certificate: it does not go with --search")
         check_plot_path(args.plot)
@@ -102,7 +102,7 @@ def certify_main(args: argparse.Namespace) -> int:
                            float_list(args.k2_grid, "--k2-grid"), wc, tm,
                            horizon_s=args.horizon, t_inf_s=args.t_inf)
         _print_search(rows, wc)
-        if args.json:
+        if args.json is not None:
             ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
             ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
                    and r["plant_certified_zero_closing"]]
@@ -115,9 +115,9 @@ def certify_main(args: argparse.Namespace) -> int:
                    **barrier_kwargs(args, args.barrier))
     d = cert.to_dict()
     _print_certificate(d)
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, d)
-    if args.plot:
+    if args.plot is not None:
         plot_certificate(cert, args.plot)
     return 0
 

@@ -47,9 +47,9 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.json:
+    if args.json is not None:
         check_output_file(args.json, "--json")
-    if args.plot:
+    if args.plot is not None:
         from safeacc.plots import check_plot_path
 
         check_plot_path(args.plot)
@@ -57,9 +57,9 @@ def main(args: argparse.Namespace) -> int:
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args))
     row, trace = evaluate(args.controller, env, args.checkpoint, args.seed)
     print_table([row], f"safeacc evaluate: {row['controller']} on {row['scenario']}")
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, row, indent=2)
-    if args.plot:
+    if args.plot is not None:
         from safeacc.plots import plot_trace
 
         plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}",

@@ -28,7 +28,7 @@ def main(args: argparse.Namespace) -> int:
 
     from safeacc.selection import VALIDATION_SEED, run_candidates, select
 
-    if args.json:
+    if args.json is not None:
         check_output_file(args.json, "--json")
     torch.set_num_threads(1)
     candidates = run_candidates(args.run, args.last)
@@ -39,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
         f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} {r.violations:10d} "
         f"{r.collisions:10d}", flush=True))
     print(f"pick: {best.checkpoint.name}")
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, {"pick": best.checkpoint.name, "by": args.by,
                                       "episodes": args.episodes,
                                       "candidates": [r.to_dict() for r in results]})

@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
-from safeacc.cli.types import non_negative_int
+from safeacc.cli.types import non_negative_int, positive_int
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", choices=POLICIES, default="random",
                    help="random: uniform torque and gear actions; throttle: full traction, "
                         "random gears")
-    p.add_argument("--episodes", type=int, default=3,
+    p.add_argument("--episodes", type=positive_int, default=3,
                    help="episodes per (cycle, mass); 3 x 6 cycles x 6 masses = 1.14e6 sim steps")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--cycle", nargs="+", default=list(SHIPPED), metavar="NAME_OR_CSV")
@@ -37,8 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gap-min", type=float, default=5.5, help="initial gap drawn uniformly "
                                                              "in [gap-min, gap-max] m")
     p.add_argument("--gap-max", type=float, default=300.0)
-    p.add_argument("--max-steps", type=int, default=None, help="cap env steps per episode")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (same numbers)")
+    p.add_argument("--max-steps", type=positive_int, default=None,
+                   help="cap env steps per episode")
+    p.add_argument("--workers", type=positive_int, default=1,
+                   help=f"worker processes, at most {MAX_WORKERS} (same numbers)")
     add_barrier_args(p)
     p.add_argument("--check", action="store_true",
                    help="exit 1 if any violation or collision happened")
@@ -53,16 +55,17 @@ def stress_main(args: argparse.Namespace) -> int:
 
     from safeacc.console import progress_bar
     from safeacc.cycles import load_cycle
+    from safeacc.envs.scenarios import check_mass
     from safeacc.safety.stress import StressConfig, run_stress
     from safeacc.truck import load_truck
 
-    if args.json:
+    if args.json is not None:
         check_output_file(args.json, "--json")
     truck = load_truck()
     for m in args.mass:
         if not (math.isfinite(m) and m > 0):
             raise ConfigError(f"--mass must be finite and > 0 kg, got {m:g}")
-        truck.check_mass(m, "--mass")
+        check_mass(truck, m, "--mass")
     if not 1 <= args.workers <= MAX_WORKERS:
         raise ConfigError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     for c in args.cycle:
@@ -98,7 +101,7 @@ def stress_main(args: argparse.Namespace) -> int:
     con.print(f"  violations {out['violations']}, collisions {out['collisions']}, "
               f"interventions {out['interventions']:,}, infeasible {out['infeasible']:,}, "
               f"min gap {out['min_gap_m']:.3f} m")
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, out)
     if args.check and (out["violations"] or out["collisions"]):
         print(f"safeacc: stress check failed: {out['violations']} violations, "

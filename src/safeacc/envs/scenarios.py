@@ -19,12 +19,13 @@ from safeacc.constants import (
     GRADE_MAX,
     INITIAL_GAP_MAX_M,
     LEAD_NOISE_MAX_MPS,
+    MASS_TOLERANCE,
     V_SET_HIGHWAY_MPS,
     V_SET_MAX_MPS,
     V_SET_URBAN_MPS,
 )
 from safeacc.errors import ConfigError, UnknownNameError
-from safeacc.truck import TruckModel
+from safeacc.truck import TruckModel, TruckParams
 
 Range = float | tuple[float, float]
 Grade = float | Callable[[float], float]
@@ -141,6 +142,20 @@ def check_number(value: float, what: str, low: float, high: float, unit: str = "
     return v
 
 
+def check_mass(params: TruckParams, mass: float, what: str = "mass") -> float:
+    """`mass` as a float if the truck preset can mean it (`TruckParams.plausible_mass_kg`),
+    else a ConfigError naming `what`."""
+    lo, hi = params.plausible_mass_kg
+    m = float(mass) if isinstance(mass, (int, float, np.number)) else float("nan")
+    if not lo <= m <= hi:  # False for NaN too
+        raise ConfigError(
+            f"{what} {mass:g} kg is outside the plausible {lo:g}-{hi:g} kg of truck "
+            f"{params.name} (its mass range {params.mass_range_kg[0]:g}-"
+            f"{params.mass_range_kg[1]:g} kg +- {MASS_TOLERANCE:.0%})" if m == m else
+            f"{what} must be a finite number in {lo:g}-{hi:g} kg, got {mass!r}")
+    return m
+
+
 def check_scenario(sc: Scenario, truck: TruckModel) -> Scenario:
     """`sc` if every field is plausible for `truck` (docs/physics.md), else a ConfigError
     naming the field: mass within the preset's plausible range, v_set in (0, V_SET_MAX_MPS],
@@ -148,7 +163,7 @@ def check_scenario(sc: Scenario, truck: TruckModel) -> Scenario:
     [0, V_SET_MAX_MPS], lead noise in [0, LEAD_NOISE_MAX_MPS]."""
     check_range(sc.mass_kg, "mass_kg", 0.0)
     for m in sc.mass_kg if isinstance(sc.mass_kg, tuple) else (sc.mass_kg,):
-        truck.p.check_mass(m, "mass_kg")
+        check_mass(truck.p, m, "mass_kg")
     check_range(sc.initial_gap_m, "initial_gap_m", 0.0, INITIAL_GAP_MAX_M, " m")
     check_range(sc.v_set_mps, "v_set_mps", 0.0, V_SET_MAX_MPS, " m/s")
     if sc.initial_speed_mps != 0.0:  # 0 = standstill, the paper's start

@@ -13,8 +13,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from safeacc.constants import INITIAL_GAP_MAX_M
 from safeacc.envs.core import ACTION_SPACE, OBSERVATION_SPACE, ACCBatch, split_env_kwargs
-from safeacc.envs.scenarios import Scenario, scenario_from
+from safeacc.envs.scenarios import Scenario, check_mass, check_range, scenario_from
 from safeacc.errors import ConfigError
 
 
@@ -73,6 +74,11 @@ class TruckACCVecEnv(VectorEnv):
                 vals = np.broadcast_to(np.asarray(options[key], dtype=float), (self.num_envs,))
                 if not np.all(np.isfinite(vals) & (vals > 0)):
                     raise ConfigError(f"{key} must be finite and > 0, got {vals.tolist()}")
+                for v in vals:  # the plausibility bounds of the env's own settings
+                    if key == "mass_kg":
+                        check_mass(self.core.truck.p, v, key)
+                    else:
+                        check_range(float(v), key, 0.0, INITIAL_GAP_MAX_M, " m")
                 self._pins[key] = vals.copy()
         self._reset_rows(np.arange(self.num_envs))
         return self.core.observe(), {}

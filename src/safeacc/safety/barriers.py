@@ -81,6 +81,14 @@ class FilterResult:
     state: FollowState | None = None
 
 
+def _number(value: Any, what: str) -> float:
+    """A filter setting as a float (ConfigError naming it when it is not a number)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a number, got {value!r}") from None
+
+
 def solve_qp(proposed: ArrayLike, bound: ArrayLike, t_min: ArrayLike, t_max: ArrayLike,
              feasible: ArrayLike | None = None) -> np.ndarray:
     """Exact solution of eq. (16) with torque limits: clip to the bound, then to [T_min, T_max];
@@ -147,6 +155,7 @@ class BarrierFilter:
     name = "barrier"
 
     def __init__(self, truck: TruckModel | None = None, z0_m: float = Z0_M) -> None:
+        z0_m = _number(z0_m, "z0")
         if not (np.isfinite(z0_m) and z0_m >= 0):
             raise ConfigError(f"z0 must be a finite number >= 0, got {z0_m}")
         self.truck = truck if truck is not None else TruckModel()
@@ -232,11 +241,15 @@ class ECBFFilter(BarrierFilter):
                  k1: ArrayLike = K1, k2: ArrayLike = K2, step_guard: bool = True,
                  margin_m: float = STEP_GUARD_MARGIN_M) -> None:
         super().__init__(truck, z0_m)
+        margin_m = _number(margin_m, "margin")
         if not (np.isfinite(margin_m) and margin_m >= 0):
             raise ConfigError(f"margin must be a finite number >= 0, got {margin_m}")
         self.step_guard = bool(step_guard)
         self.margin = float(margin_m)
-        k1a, k2a = np.asarray(k1, dtype=float), np.asarray(k2, dtype=float)
+        try:
+            k1a, k2a = np.asarray(k1, dtype=float), np.asarray(k2, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"ECBF gains must be numbers, got k1={k1!r}, k2={k2!r}") from None
         if not (np.all(np.isfinite(k1a)) and np.all(np.isfinite(k2a))
                 and np.all(k1a > 0) and np.all(k2a > 0)):
             raise ConfigError(f"ECBF gains must be finite and > 0, got k1={k1}, k2={k2}")

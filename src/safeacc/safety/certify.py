@@ -324,6 +324,7 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
                          else closing_mps, dtype=float)
     check_budgets(tm, wc, gaps.size * closing.size, len(gears),
                   np.size(k1s) * np.size(k2s), horizon_s, t_inf_s)
+    ECBFFilter(tm, wc.z0_m, np.asarray(k1s, dtype=float), np.asarray(k2s, dtype=float))  # gains
     K1, K2 = np.meshgrid(np.asarray(k1s, dtype=float), np.asarray(k2s, dtype=float),
                          indexing="ij")
     K1, K2 = K1.ravel(), K2.ravel()

@@ -23,7 +23,13 @@ from safeacc.constants import (
     Z0_M,
 )
 from safeacc.errors import ConfigError
-from safeacc.safety.barriers import BarrierFilter, FollowState, lead_step, speed_to_torque
+from safeacc.safety.barriers import (
+    BarrierFilter,
+    FollowState,
+    _number,
+    lead_step,
+    speed_to_torque,
+)
 from safeacc.truck import ArrayLike, TruckModel
 
 
@@ -86,6 +92,12 @@ class StoppingFilter(BarrierFilter):
                  v_top_mps: float = 60.0, decel_safety: float = 0.99,
                  cache_size: int = 4096) -> None:
         super().__init__(truck, z0_m)
+        alpha, lead_decel_mps2, margin_m, mass_step_kg, grade_step, du_mps, v_top_mps, \
+            decel_safety, cache_n = (_number(v, k) for k, v in (
+                ("alpha", alpha), ("lead_decel", lead_decel_mps2), ("margin", margin_m),
+                ("mass step", mass_step_kg), ("grade step", grade_step), ("du", du_mps),
+                ("v_top", v_top_mps), ("decel_safety", decel_safety),
+                ("cache_size", cache_size)))
         checks = [(alpha > 0, "alpha must be > 0"),
                   (0.1 <= lead_decel_mps2 <= FILTER_ACCEL_MAX_MPS2,
                    f"lead_decel must be in [0.1, {FILTER_ACCEL_MAX_MPS2:g}] m/s^2"),
@@ -98,9 +110,9 @@ class StoppingFilter(BarrierFilter):
                   (1 < v_top_mps <= FILTER_SPEED_MAX_MPS,
                    f"v_top in (1, {FILTER_SPEED_MAX_MPS:g}] m/s"),
                   (0 < decel_safety <= 1, "decel_safety in (0, 1]"),
-                  (cache_size >= 1, "cache_size >= 1")]
+                  (cache_n >= 1, "cache_size >= 1")]
         numbers = [alpha, lead_decel_mps2, margin_m, mass_step_kg, grade_step, du_mps, v_top_mps,
-                   decel_safety, cache_size]
+                   decel_safety, cache_n]
         for ok, msg in checks:
             if not (ok and np.isfinite(numbers).all()):
                 raise ConfigError(f"stopping barrier: {msg}")
@@ -116,7 +128,7 @@ class StoppingFilter(BarrierFilter):
         self.safety = float(decel_safety)
         self._corner_cache: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._stores: dict[float, _TableStore] = {}
-        self._cache_size = int(cache_size)
+        self._cache_size = int(cache_n)
         self._samples = self._sample_speeds()
 
     def settings(self) -> dict[str, Any]:

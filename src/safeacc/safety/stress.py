@@ -27,6 +27,7 @@ from safeacc.constants import (
 )
 from safeacc.cycles import SHIPPED
 from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.scenarios import check_mass
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BARRIERS, FilterResult, make_filter
 from safeacc.truck import load_truck
@@ -78,13 +79,19 @@ class StressConfig:
             raise ConfigError("need at least one cycle and one mass")
         truck = load_truck()  # the stress env's truck
         for m in self.masses:
-            truck.check_mass(m)
+            check_mass(truck, m)
         lo, hi = self.gap_range_m
         if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi <= INITIAL_GAP_MAX_M):
             raise ConfigError(f"gap range must be 0 < low <= high <= {INITIAL_GAP_MAX_M:g} m, "
                               f"got {self.gap_range_m}")
         if self.max_env_steps is not None and self.max_env_steps < 1:
             raise ConfigError("max_env_steps must be >= 1")
+        if self.effective_barrier is not None:  # a bad gain or option fails here, not in a worker
+            try:
+                make_filter(self.effective_barrier, None, self.z0_m, self.k1, self.k2,
+                            **self.barrier_kwargs)
+            except TypeError as exc:
+                raise ConfigError(f"barrier options {self.barrier_kwargs}: {exc}") from None
 
     @property
     def effective_barrier(self) -> str | None:

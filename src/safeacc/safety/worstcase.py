@@ -8,6 +8,7 @@ import numpy as np
 
 from safeacc.constants import DT_SIM_S, Z0_M
 from safeacc.cycles import SHIPPED, load_cycle
+from safeacc.envs.scenarios import check_mass
 from safeacc.safety.barriers import FollowState, mu
 from safeacc.safety.certificate import WorstCase
 from safeacc.truck import TruckModel
@@ -41,7 +42,7 @@ def default_worst_case(truck: TruckModel | None = None, mass_kg: float | None = 
     """Defaults: heaviest preset mass, 5 % downhill, flat-road top speed at that mass, the
     largest lead deceleration in the six shipped cycles."""
     tm = truck or TruckModel()
-    m = tm.p.check_mass(mass_kg) if mass_kg is not None else float(tm.p.mass_range_kg[1])
+    m = check_mass(tm.p, mass_kg) if mass_kg is not None else float(tm.p.mass_range_kg[1])
     v = float(v_max_mps) if v_max_mps is not None else top_speed(tm, m, 0.0)
     b = float(lead_decel_mps2) if lead_decel_mps2 is not None else max_lead_decel()
     return WorstCase(m, float(grade), v, b, float(z0_m), float(dt_s))

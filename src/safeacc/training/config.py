@@ -15,6 +15,8 @@ from safeacc.errors import ConfigError
 from safeacc.settings import Settings
 
 SAFETY_MODES = ("ecbf", "reward-shaping", "none")
+MAX_REPLAY_CAPACITY = 10_000_000  # ~0.9 GB of replay, allocated up front (default 1 M)
+MAX_NUM_ENVS = 256
 
 
 def _need(cond: bool, msg: str) -> None:
@@ -57,6 +59,11 @@ class LoopConfig(Settings):
                      "bc_updates", "critic_pretrain_updates"):
             v = getattr(self, name)
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        _need(self.replay_capacity <= MAX_REPLAY_CAPACITY,
+              f"replay_capacity must be <= {MAX_REPLAY_CAPACITY:,} transitions (88 bytes each), "
+              f"got {self.replay_capacity:,}")
+        _need(self.num_envs <= MAX_NUM_ENVS,
+              f"num_envs must be <= {MAX_NUM_ENVS}, got {self.num_envs}")
         for name in ("bc_lr", "bc_std"):
             v = getattr(self, name)
             _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
