@@ -235,8 +235,14 @@ class StoppingFilter(BarrierFilter):
 
     def stopping_distance(self, v: ArrayLike, mass: ArrayLike, grade: ArrayLike = 0.0,
                           dt: float = 0.1) -> np.ndarray:
-        """Worst-case distance the truck needs to stop from speed v at full braking [m]."""
+        """Worst-case distance the truck needs to stop from speed v at full braking [m]
+        (ConfigError for a mass or grade outside the filter's admissible ranges)."""
         v = np.asarray(v, dtype=float)
+        lo, hi = self.mass_range_kg
+        m, g = np.asarray(mass, dtype=float), np.asarray(grade, dtype=float)
+        if not (np.all((m >= lo) & (m <= hi)) and np.all(np.abs(g) <= GRADE_MAX)):
+            raise ConfigError(f"stopping distance: mass must be in {lo:g}-{hi:g} kg and "
+                              f"|grade| <= {GRADE_MAX:g}, got {mass}, {grade}")
         b, d, _, rows = self._rows(np.asarray(mass, dtype=float), np.asarray(grade, dtype=float),
                                    dt)
         rows = np.broadcast_to(rows, np.broadcast_shapes(rows.shape, v.shape))
