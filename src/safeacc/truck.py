@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from safeacc.constants import MASS_TOLERANCE
 from safeacc.errors import ConfigError, UnknownNameError
 
 G = 9.81  # m/s^2
@@ -72,6 +73,13 @@ class TruckParams:
     def n_gears(self) -> int:
         return len(self.gear_ratios)
 
+    @property
+    def plausible_mass_kg(self) -> tuple[float, float]:
+        """The masses this preset can mean: its mass range widened by MASS_TOLERANCE
+        (`safeacc.envs.scenarios.check_mass` refuses others)."""
+        lo, hi = self.mass_range_kg
+        return lo * (1.0 - MASS_TOLERANCE), hi * (1.0 + MASS_TOLERANCE)
+
     @classmethod
     def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
                   ) -> TruckParams:
@@ -112,11 +120,28 @@ class TruckParams:
             )
         except KeyError as exc:
             raise ConfigError(f"truck preset {name or ''}: missing key {exc}") from None
+        except (TypeError, ValueError, IndexError) as exc:  # a list for a dict, text for a number
+            raise ConfigError(f"truck preset {name or ''}: malformed ({exc})") from None
         p._validate()
         return p
 
     def _validate(self) -> None:
         n = self.n_gears
+        fields = [f for f in self.__dataclass_fields__ if f not in ("name", "provenance",
+                                                                    "sha256", "extra")]
+        bad = [f for f in fields if not np.all(np.isfinite(getattr(self, f)))]  # JSON has NaN
+        bad += [f for f in ("frontal_area_m2", "drag_coefficient", "air_density_kg_m3",
+                            "final_drive_ratio", "final_drive_efficiency", "gear_ratios",
+                            "gear_eff_table", "service_brake_max_decel_g", "metres_per_mile",
+                            "diesel_density_kg_per_l", "litres_per_us_gallon")
+                if not np.all(np.asarray(getattr(self, f)) > 0)]
+        bad += [f for f in ("rolling_resistance_coefficient", "wheel_inertia_kg_m2",
+                            "engine_inertia_kg_m2", "accessory_other_nm") if getattr(self, f) < 0]
+        bad += [f for f in ("final_drive_efficiency", "gear_eff_table")
+                if np.any(np.asarray(getattr(self, f)) > 1)]
+        if bad or n < 1:
+            raise ConfigError(f"truck preset {self.name}: not finite or out of range: "
+                              f"{', '.join(dict.fromkeys(bad)) or 'no gears'}")
         checks = [
             (self.gear_eff_table.shape == (len(self.gear_eff_speed_rpm), n),
              "gear_efficiency table must be (speeds, gears)"),
@@ -124,6 +149,7 @@ class TruckParams:
              "fuel map must be (torques, speeds)"),
             (bool(np.all(np.diff(self.gear_ratios) < 0)), "gear ratios must decrease"),
             (self.wheel_radius_m > 0 and self.mass_range_kg[0] > 0, "radius and mass must be > 0"),
+            (self.mass_range_kg[0] <= self.mass_range_kg[1], "mass range must be (low, high)"),
             (0 < self.idle_speed_rpm < self.max_speed_rpm, "need 0 < idle speed < max speed"),
         ]
         for ok, msg in checks:

@@ -10,9 +10,19 @@ import numpy as np
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
 from safeacc.cli.types import float_list
-from safeacc.constants import Z0_M
+from safeacc.constants import (
+    CYCLE_ACCEL_MAX_MPS2,
+    FILTER_DT_MAX_S,
+    FILTER_DT_MIN_S,
+    GRADE_MAX,
+    SPEED_MAX_MPS,
+    Z0_M,
+    Z0_MAX_M,
+)
+from safeacc.envs.scenarios import check_mass, check_number, check_range
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
+from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -51,24 +61,39 @@ def _worst_case(args: argparse.Namespace) -> Any:
     from safeacc.safety.certify import default_worst_case
     from safeacc.truck import TruckModel
 
-    for name in ("mass", "v_max", "lead_decel"):
+    tm = TruckModel()
+    if args.mass is not None:  # first: a mass of 1e9 kg would show up as "v_max must be > 0"
+        check_range(args.mass, "--mass", 0.0, unit=" kg")
+        check_mass(tm.p, args.mass, "--mass")
+    check_number(args.grade, "--grade", -GRADE_MAX, GRADE_MAX)
+    for name, top, unit in (("v_max", SPEED_MAX_MPS, " m/s"),
+                            ("lead_decel", CYCLE_ACCEL_MAX_MPS2, " m/s^2")):
         v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
-    for name in ("gap_step", "closing_step", "horizon", "t_inf"):
+        if v is not None:
+            check_range(v, f"--{name.replace('_', '-')}", 0.0, top, unit)
+    check_number(args.z0, "--z0", 0.0, Z0_MAX_M, " m")
+    check_number(args.dt, "--dt", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
+    for name in ("gap_max", "gap_step", "closing_step", "horizon", "t_inf"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {v}")
-    tm = TruckModel()
+            raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
+    check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
+    check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
     return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
                                   args.z0, args.dt)
 
 
 def certify_main(args: argparse.Namespace) -> int:
     """Run the certification (or the gain search), print the verdict, write JSON / plot."""
-    from safeacc.plots import plot_certificate
+    from safeacc.plots import check_plot_path, plot_certificate
     from safeacc.safety.certify import certify, default_grid, gain_search
 
+    if args.json is not None:
+        check_output_file(args.json, "--json")
+    if args.plot is not None:
+        if args.search:
+            raise ConfigError("--plot draws one certificate: it does not go with --search")
+        check_plot_path(args.plot)
     tm, wc = _worst_case(args)
     if args.gap_max <= wc.z0_m:
         raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
@@ -77,7 +102,7 @@ def certify_main(args: argparse.Namespace) -> int:
                            float_list(args.k2_grid, "--k2-grid"), wc, tm,
                            horizon_s=args.horizon, t_inf_s=args.t_inf)
         _print_search(rows, wc)
-        if args.json:
+        if args.json is not None:
             ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
             ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
                    and r["plant_certified_zero_closing"]]
@@ -90,9 +115,9 @@ def certify_main(args: argparse.Namespace) -> int:
                    **barrier_kwargs(args, args.barrier))
     d = cert.to_dict()
     _print_certificate(d)
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, d)
-    if args.plot:
+    if args.plot is not None:
         plot_certificate(cert, args.plot)
     return 0
 

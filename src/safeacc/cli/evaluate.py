@@ -15,7 +15,7 @@ from safeacc.evaluate import (
     policy_env_kwargs,
     resolve_checkpoint,
 )
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 TABLE_KEYS = ("mass_kg", "filter", "mpg", "mean_inrange_gap_m", "min_gap_m", "violations",
               "collisions", "interventions", "infeasible", "shifts", "distance_m", "fuel_kg",
@@ -54,15 +54,21 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.json is not None:
+        check_output_file(args.json, "--json")
+    if args.plot is not None:
+        from safeacc.plots import check_plot_path
+
+        check_plot_path(args.plot)
     filt = args.filter if args.filter is not None else default_filter(args.controller)
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
                    **policy_env_kwargs(checkpoint))
     row, trace = evaluate(args.controller, env, checkpoint, args.seed)
     print_table([row], f"safeacc evaluate: {row['controller']} on {row['scenario']}")
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, row, indent=2)
-    if args.plot:
+    if args.plot is not None:
         from safeacc.plots import plot_trace
 
         plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}",

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
 
 from safeacc.cli.types import positive_int
 from safeacc.errors import ConfigError
+from safeacc.io import check_output_dir
+
+MAX_JOBS = 64  # evaluation processes
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,14 +35,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     from safeacc.reproduce import Reproduction, pretrained_sources, train_sources
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a directory")
+    out = check_output_dir(args.out, "--out")
     show = not args.no_progress
     if args.pretrained:
         sources = pretrained_sources(args.seeds)
     else:
         sources = train_sources(out, args.profile, args.seeds or 3, args.steps, show)
+    if args.jobs is not None and args.jobs > MAX_JOBS:
+        raise ConfigError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     jobs = args.jobs or max(1, min(4, os.cpu_count() or 1))
     rep = Reproduction(out, sources, show_progress=show, jobs=jobs)
     rep.run()

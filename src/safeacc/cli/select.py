@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from safeacc.cli.types import positive_int
-from safeacc.io import atomic_write_json
+from safeacc.io import atomic_write_json, check_output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +28,8 @@ def main(args: argparse.Namespace) -> int:
 
     from safeacc.selection import VALIDATION_SEED, run_candidates, select
 
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     torch.set_num_threads(1)
     candidates = run_candidates(args.run, args.last)
     print(f"validation: {args.episodes} episodes per training scenario (seeds "
@@ -37,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
         f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} {r.violations:10d} "
         f"{r.collisions:10d}", flush=True))
     print(f"pick: {best.checkpoint.name}")
-    if args.json:
+    if args.json is not None:
         atomic_write_json(args.json, {"pick": best.checkpoint.name, "by": args.by,
                                       "episodes": args.episodes,
                                       "candidates": [r.to_dict() for r in results]})

@@ -4,15 +4,60 @@ certificate as JSON-able values."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, TypedDict
 
 import numpy as np
 
-from safeacc.constants import DT_SIM_S, Z0_M
+from safeacc.constants import (
+    CYCLE_ACCEL_MAX_MPS2,
+    DT_SIM_S,
+    FILTER_DT_MAX_S,
+    FILTER_DT_MIN_S,
+    GRADE_MAX,
+    SPEED_MAX_MPS,
+    Z0_M,
+    Z0_MAX_M,
+)
 from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+
+# work caps of a certification (docs/safety.md section 2): estimated before anything is
+# allocated, so a fine step or a long horizon is refused at once instead of hanging or asking
+# for TiB (the defaults use 3,476 grid points, 2.1e7 plant steps and 2.1e6 Alg. 1 samples)
+GRID_MAX_POINTS = 20_000  # initial (gap, closing speed) points
+HORIZON_MAX_S = 600.0  # plant: seconds simulated after the lead and host could have stopped
+T_INF_MAX_S = 600.0  # Algorithm 1's t_inf
+PLANT_STEP_BUDGET = 2e8  # plant trajectories x physics steps (~10x the default's, minutes)
+ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
+
+
+def grid_count(start: float, stop: float, step: float, what: str) -> int:
+    """Number of points of np.arange(start, stop + 1e-9, step), computed without allocating
+    them; a ConfigError naming `what` for non-finite or non-positive inputs."""
+    if not (np.isfinite([start, stop, step]).all() and step > 0):
+        raise ConfigError(f"{what}: need finite numbers and a step > 0, got {start:g}.."
+                          f"{stop:g} step {step:g}")
+    if stop + 1e-9 <= start:
+        raise ConfigError(f"{what}: the grid's end {stop:g} must exceed its start {start:g}")
+    n = math.floor((stop + 1e-9 - start) / step)
+    return n + 1 if start + n * step < stop + 1e-9 else n
+
+
+def check_work(count: float, budget: float, what: str, hint: str) -> None:
+    """A ConfigError if an estimated amount of work exceeds its documented cap."""
+    if not count <= budget:
+        raise ConfigError(f"{what}: {count:.3g} exceeds the cap of {budget:.3g} ({hint})")
+
+
+def check_duration(value: float, cap: float, what: str) -> float:
+    """`value` if it is a finite number in (0, cap] s, else a ConfigError naming `what`."""
+    if not (np.isfinite(value) and 0 < value <= cap):
+        raise ConfigError(f"{what} must be a finite number of seconds in (0, {cap:g}], "
+                          f"got {value}")
+    return float(value)
 
 
 class TraceStart(TypedDict):
@@ -60,10 +105,15 @@ class WorstCase:
     dt_s: float = DT_SIM_S
 
     def __post_init__(self) -> None:
-        checks = [(self.mass_kg > 0, "mass must be > 0"), (self.v_max_mps > 0, "v_max must be > 0"),
-                  (self.lead_decel_mps2 > 0, "lead deceleration must be > 0"),
-                  (self.z0_m >= 0, "z0 must be >= 0"), (0 < self.dt_s <= 1, "dt in (0, 1] s"),
-                  (abs(self.grade) < 0.5, "|grade| must be < 0.5")]
+        checks = [(self.mass_kg > 0, "mass must be > 0"),
+                  (0 < self.v_max_mps <= SPEED_MAX_MPS,
+                   f"v_max must be in (0, {SPEED_MAX_MPS:g}] m/s"),
+                  (0 < self.lead_decel_mps2 <= CYCLE_ACCEL_MAX_MPS2,
+                   f"lead deceleration must be in (0, {CYCLE_ACCEL_MAX_MPS2:g}] m/s^2"),
+                  (0 <= self.z0_m <= Z0_MAX_M, f"z0 must be in [0, {Z0_MAX_M:g}] m"),
+                  (FILTER_DT_MIN_S <= self.dt_s <= FILTER_DT_MAX_S,
+                   f"dt must be in [{FILTER_DT_MIN_S:g}, {FILTER_DT_MAX_S:g}] s"),
+                  (abs(self.grade) <= GRADE_MAX, f"|grade| must be <= {GRADE_MAX:g}")]
         vals = [self.mass_kg, self.grade, self.v_max_mps, self.lead_decel_mps2, self.z0_m,
                 self.dt_s]
         if not np.all(np.isfinite(vals)):

@@ -17,11 +17,20 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.constants import K1, K2, V_SET_HIGHWAY_MPS, V_SET_URBAN_MPS, Z0_M
+from safeacc.constants import (
+    INITIAL_GAP_MAX_M,
+    K1,
+    K2,
+    V_SET_HIGHWAY_MPS,
+    V_SET_URBAN_MPS,
+    Z0_M,
+)
 from safeacc.cycles import SHIPPED
 from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.scenarios import check_mass
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BARRIERS, FilterResult, make_filter
+from safeacc.truck import load_truck
 
 POLICIES = ("random", "throttle")
 FILTERS = ("ecbf", "stopping", "none")
@@ -64,13 +73,25 @@ class StressConfig:
             raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got '{self.policy}'")
         if self.episodes < 1:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not self.cycles or not self.masses:
             raise ConfigError("need at least one cycle and one mass")
+        truck = load_truck()  # the stress env's truck
+        for m in self.masses:
+            check_mass(truck, m)
         lo, hi = self.gap_range_m
-        if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi):
-            raise ConfigError(f"gap range must be 0 < low <= high, got {self.gap_range_m}")
+        if not (np.isfinite([lo, hi]).all() and 0 < lo <= hi <= INITIAL_GAP_MAX_M):
+            raise ConfigError(f"gap range must be 0 < low <= high <= {INITIAL_GAP_MAX_M:g} m, "
+                              f"got {self.gap_range_m}")
         if self.max_env_steps is not None and self.max_env_steps < 1:
             raise ConfigError("max_env_steps must be >= 1")
+        if self.effective_barrier is not None:  # a bad gain or option fails here, not in a worker
+            try:
+                make_filter(self.effective_barrier, None, self.z0_m, self.k1, self.k2,
+                            **self.barrier_kwargs)
+            except TypeError as exc:
+                raise ConfigError(f"barrier options {self.barrier_kwargs}: {exc}") from None
 
     @property
     def effective_barrier(self) -> str | None:
@@ -187,6 +208,7 @@ def run_stress(cfg: StressConfig, workers: int = 1,
     tasks = _tasks(cfg)
     t0 = time.perf_counter()
     results: list[EpisodeStats] = []
+    workers = min(workers, len(tasks))  # more processes than tasks would only idle
     if workers > 1 and len(tasks) > 1:
         import multiprocessing as mp
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from safeacc.agents.config import HMPOConfig
 from safeacc.envs.scenarios import get_scenario
 from safeacc.errors import ConfigError
+from safeacc.io import check_output_dir
 from safeacc.settings import parse_float_overrides, parse_override
 from safeacc.training.config import PROFILES, RUNTIME_KEYS, LoopConfig, RunSettings
 from safeacc.training.envspec import EnvSpec
@@ -47,7 +48,17 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
     """A new run from a profile and overrides, or (`resume`) the run in `out` as it was
     started, with only the number of steps, the checkpoint period and the runtime keys
     (torch_threads, log_every, keep_checkpoints) allowed to change."""
-    out = Path(out)
+    out = check_output_dir(out, "run directory")
+    if scenarios is not None:
+        scenarios = tuple(x.strip() for x in scenarios)
+        if not scenarios or not all(scenarios):
+            raise ConfigError(f"--scenario: empty scenario name in {','.join(scenarios)!r} "
+                              "(give one or more names separated by commas)")
+    for what, count, low in (("--seed", seed, 0), ("--steps", steps, 1),
+                             ("--checkpoint-every", checkpoint_every, 1)):
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int)
+                                  or count < low):
+            raise ConfigError(f"{what} must be an integer >= {low}, got {count!r}")
     saved_path = out / "config.json"
     weights = parse_float_overrides(reward_sets, "--reward-set")
     filt = parse_float_overrides(filter_sets, "--filter-set")
