@@ -1,0 +1,373 @@
+"""Deterministic dynamic programming for the fuel-optimal bound with perfect preview (SPEC 9).
+
+State per stage n (time t_n = n dt): d = x_host - x_ref(t_n), the host's position ahead of the
+reference controller's, and the host speed v. Control: the stage's constant acceleration
+a = k dv / dt, so the next speed lands exactly on the speed grid and only d is interpolated
+(linearly, on a uniform grid from d = 0 up to a bound on the reachable d).
+
+Constraints, with margins (`BoundProblem.margin_*_m`, documented in docs/bound.md):
+  z >= z0       <=>  d <= z_ref(t) - z0 - margin_z0
+  z <= z_ref(t) <=>  d >= margin_ref
+  v <= v_set (the speed grid's top), torque limits (the stage model rejects what no gear can do)
+  optional: the ECBF filter's own condition a <= a_l + k1 (z - z0) + k2 (v_l - v) at both ends
+  of the stage, so the optimum is a motion the env's safety filter lets through unchanged.
+State constraints are exact penalties (`penalty_g_per_m` grams per metre of violation at each
+stage end, the ECBF's per m/s^2 times dt^2): values stay finite and continuous in d, so linear
+interpolation does not shrink the feasible set cell by cell (with hard constraints, +inf at
+infeasible nodes, it loses up to a cell per stage at the corridor's edge, and that compounds).
+
+Batch-first numpy: each stage evaluates every (d node, speed node, control) at once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from safeacc.bound.model import stage_distance, transition_fuel
+from safeacc.errors import ConfigError
+from safeacc.truck import TruckModel
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Steps of the DP grid. The acceleration step is dv / dt (next speed on the grid);
+    controls span [a_min, a_max] in that step, minus what no gear can realise."""
+
+    dt_s: float = 1.0  # stage length (a multiple of the reference's agent period, 0.5 s)
+    dv_mps: float = 0.2  # speed step
+    dd_m: float = 0.5  # position step of d (host ahead of the reference)
+    a_min_mps2: float = -3.6  # below the truck's full braking (-3.5 m/s^2 at 9 t, 25 m/s)
+    a_max_mps2: float = 2.0  # twice the PID's comfort limit (docs/bound.md: sensitivity)
+
+    @property
+    def da_mps2(self) -> float:
+        return self.dv_mps / self.dt_s
+
+    def halved(self) -> Grid:
+        """Every grid step halved (stage length, speed and position); the same control range."""
+        return replace(self, dt_s=self.dt_s / 2, dv_mps=self.dv_mps / 2, dd_m=self.dd_m / 2)
+
+    def as_dict(self) -> dict[str, float]:
+        return {**asdict(self), "da_mps2": self.da_mps2}
+
+    def validate(self, dt_sim_s: float, period_s: float) -> None:
+        for name in ("dt_s", "dv_mps", "dd_m"):
+            x = getattr(self, name)
+            if not (math.isfinite(x) and x > 0):
+                raise ConfigError(f"grid {name} must be a finite number > 0, got {x}")
+        if not (self.a_min_mps2 < 0 < self.a_max_mps2):
+            raise ConfigError(f"grid needs a_min < 0 < a_max, got {self.a_min_mps2:g}, "
+                              f"{self.a_max_mps2:g}")
+        ratio = self.dt_s / period_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(f"grid dt_s {self.dt_s:g} s must be a multiple of the agent "
+                              f"period {period_s:g} s (where the reference is sampled)")
+        sub = self.dt_s / dt_sim_s
+        if abs(sub - round(sub)) > 1e-9:
+            raise ConfigError(f"grid dt_s {self.dt_s:g} s must be a multiple of dt_sim "
+                              f"{dt_sim_s:g} s")
+
+
+@dataclass(frozen=True)
+class BoundProblem:
+    """The corridor and the truck: everything the recursion needs, sampled at stage times.
+
+    `x_ref_m`, `gap_ref_m`, `v_lead_mps` at the N + 1 stage boundaries `time_s`;
+    `a_lead_mps2` the lead's acceleration over each of the N stages."""
+
+    truck: TruckModel
+    mass_kg: float
+    grade: float
+    v_set_mps: float
+    z0_m: float
+    dt_sim_s: float
+    time_s: np.ndarray
+    x_ref_m: np.ndarray
+    gap_ref_m: np.ndarray
+    v_lead_mps: np.ndarray
+    a_lead_mps2: np.ndarray
+    margin_z0_m: float = 1.0
+    margin_ref_m: float = 0.2
+    ecbf_gains: tuple[float, float] | None = (0.2, 5.0)
+    penalty_g_per_m: float = 20.0
+
+    @property
+    def n_stages(self) -> int:
+        return len(self.time_s) - 1
+
+    def d_limits(self) -> tuple[float, np.ndarray]:
+        """Corridor on d per stage boundary: margin_ref <= d <= z_ref - z0 - margin_z0."""
+        return self.margin_ref_m, self.gap_ref_m - self.z0_m - self.margin_z0_m
+
+
+@dataclass
+class BoundSolution:
+    """The optimum's trajectory at stage boundaries (N + 1) and its controls per stage (N)."""
+
+    grid: Grid
+    time_s: np.ndarray
+    d_m: np.ndarray
+    v_mps: np.ndarray
+    x_m: np.ndarray
+    gap_m: np.ndarray
+    accel_mps2: np.ndarray
+    gear: np.ndarray
+    fuel_g: np.ndarray
+    value_g: float  # the recursion's value at the initial state (fuel + penalties)
+    max_corridor_violation_m: float  # of the forward trajectory, at stage ends
+    max_ecbf_violation_mps2: float
+    states_x_controls: int  # (d node, speed node, control) triples evaluated
+    wall_s: float
+
+    @property
+    def fuel_total_g(self) -> float:
+        return float(self.fuel_g.sum())
+
+    @property
+    def distance_m(self) -> float:
+        return float(self.x_m[-1] - self.x_m[0])
+
+
+def _n_nodes(d_top: float, dd: float) -> int:
+    """Nodes 0, dd, 2 dd, ... up to the first one at or beyond d_top."""
+    return int(math.ceil(max(d_top, 0.0) / dd - 1e-9)) + 1
+
+
+class StageTables:
+    """Per (speed node, control) arrays shared by every stage (constant mass and grade)."""
+
+    def __init__(self, problem: BoundProblem, grid: Grid) -> None:
+        p = problem
+        self.n_sub = int(round(grid.dt_s / p.dt_sim_s))
+        self.nv = int(math.floor(p.v_set_mps / grid.dv_mps + 1e-9)) + 1
+        self.v = np.arange(self.nv) * grid.dv_mps
+        k_lo = int(math.ceil(grid.a_min_mps2 / grid.da_mps2 - 1e-9))
+        k_hi = int(math.floor(grid.a_max_mps2 / grid.da_mps2 + 1e-9))
+        self.k = np.arange(k_lo, k_hi + 1)
+        self.a = self.k * grid.da_mps2
+        i_next = np.arange(self.nv)[:, None] + self.k[None, :]
+        inside = (i_next >= 0) & (i_next < self.nv)
+        fuel, gear = transition_fuel(p.truck, self.v[:, None], self.a[None, :], p.mass_kg,
+                                     p.grade, self.n_sub, p.dt_sim_s)
+        self.fuel = np.where(inside, fuel, np.inf)
+        self.gear = np.where(inside & np.isfinite(fuel), gear, 0)
+        self.i_next = np.clip(i_next, 0, self.nv - 1)
+        self.dist = stage_distance(self.v[:, None], self.a[None, :], self.n_sub, p.dt_sim_s)
+        # drop controls no speed can use (keeps the control axis short)
+        used = np.isfinite(self.fuel).any(axis=0)
+        self.k, self.a = self.k[used], self.a[used]
+        self.fuel, self.gear = self.fuel[:, used], self.gear[:, used]
+        self.i_next, self.dist = self.i_next[:, used], self.dist[:, used]
+        if self.fuel.shape[1] == 0:
+            raise ConfigError("no acceleration in the grid's control range is feasible")
+
+
+def reachable_cap(problem: BoundProblem, tables: StageTables) -> np.ndarray:
+    """Upper bound on the reachable d = x_host - x_ref at each stage boundary: the d grid
+    stops there. From standstill at d = 0, speed is bounded by greedy full acceleration
+    (v_bar), a stage's distance by the longest one any speed <= v_bar can cover, and d by the
+    corridor's own edge z_ref - z0 (a state beyond it is never worth keeping: it has paid
+    the penalty; `solve` adds slack so that arrivals just beyond it are still on the grid)."""
+    n = problem.n_stages
+    _, d_hi = problem.d_limits()
+    ok = np.isfinite(tables.fuel)
+    longest = np.maximum.accumulate(np.where(ok, tables.dist, -np.inf).max(axis=1))
+    top_k = [int(np.flatnonzero(ok[i])[-1]) for i in range(tables.nv)]
+    dx_ref = np.diff(problem.x_ref_m)
+    cap = np.zeros(n + 1)
+    i = 0
+    for s in range(n):
+        cap[s + 1] = min(max(d_hi[s + 1], 0.0), cap[s] + longest[i] - dx_ref[s])
+        i = int(tables.i_next[i, top_k[i]])
+    return cap
+
+
+def solve(problem: BoundProblem, grid: Grid, progress: Progress | None = None) -> BoundSolution:
+    """Backward Bellman recursion over the stages, then the forward pass from standstill at
+    d = 0 that picks, at each stage, the control minimising stage cost plus the interpolated
+    next value at the actual (off-node) d.
+
+    The forward pass needs every V_{s+1}; instead of storing them all (170 MB at the default
+    grid on highway-eval, 8x that at half the steps) the backward pass keeps one every
+    ~sqrt(N) stages and the forward pass recomputes each segment from its checkpoint: twice
+    the arithmetic, negligible memory. `progress(done, total)` counts both passes' stages."""
+    t0 = time.perf_counter()
+    p = problem
+    tab = StageTables(p, grid)
+    n = p.n_stages
+    dd = grid.dd_m
+    slack = 2.0 + 4.0 * dd  # grid beyond the reach bound: arrivals just past the edge
+    top = np.maximum(reachable_cap(p, tab) + slack, 0.0)
+    sizes = [_n_nodes(x, dd) for x in top]
+    kern = _Kernel(p, grid, tab)
+    seg = max(1, int(math.ceil(math.sqrt(n))))
+    total = 2 * n
+    done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
+    value = np.zeros((tab.nv, sizes[n]), dtype=np.float32)  # (speed, d): V - offset
+    checkpoints = {n: value}
+    offset = 0.0
+    evaluated = 0
+    for s in range(n - 1, -1, -1):
+        value = kern.stage(s, sizes[s], value)
+        low = float(value.min())
+        value -= low
+        offset += low
+        evaluated += value.size * len(tab.k)
+        if s % seg == 0:
+            checkpoints[s] = value
+        tick()
+    value0 = offset + float(value[0, 0])
+    fwd = _Forward(p, grid, tab, kern)
+    for a in range(0, n, seg):
+        b = min(a + seg, n)
+        values = {b: checkpoints[b]}
+        for s in range(b - 1, a, -1):
+            v = kern.stage(s, sizes[s], values[s + 1])
+            values[s] = v - v.min()
+            tick()
+        for s in range(a, b):
+            fwd.step(s, values[s + 1])
+        tick()  # b - a ticks per segment: 2 n in all
+    sol = fwd.solution()
+    sol.value_g = value0
+    sol.states_x_controls = evaluated
+    sol.wall_s = time.perf_counter() - t0
+    return sol
+
+
+class _Kernel:
+    """One backward stage for every (control, speed node, d node) at once, float32.
+
+    d' = d_j + shift(i, k) with d_j = j dd, so every node of a (speed, control) pair reads the
+    next value function at the same fractional offset: the interpolation is one gather of
+    contiguous windows of the (edge-padded) next value row, then a lerp."""
+
+    def __init__(self, p: BoundProblem, grid: Grid, tab: StageTables) -> None:
+        self.p, self.grid, self.tab = p, grid, tab
+        f32 = np.float32
+        self.fuel = tab.fuel.T[:, :, None].astype(f32)  # (K, nv, 1), inf where infeasible
+        self.dist = tab.dist.T  # (K, nv)
+        self.i_next = tab.i_next.T  # (K, nv)
+        self.a = tab.a.astype(f32)[:, None, None]
+        self.v_next = tab.v[tab.i_next].T  # (K, nv)
+        self.lam = f32(p.penalty_g_per_m)
+        self.lam_e = f32(p.penalty_g_per_m * grid.dt_s**2)
+        self.d_lo, self.d_hi = p.d_limits()
+        self.dx_ref = np.diff(p.x_ref_m)
+
+    def stage(self, s: int, n_nodes: int, value: np.ndarray) -> np.ndarray:
+        """V_s on n_nodes d nodes (speed, d), from V_{s+1} (speed, d)."""
+        dd = self.grid.dd_m
+        f32 = np.float32
+        dn = (np.arange(n_nodes) * dd).astype(f32)
+        shift = self.dist - self.dx_ref[s]  # (K, nv)
+        q = shift / dd
+        m = np.floor(q)
+        frac = (q - m).astype(f32)[:, :, None]
+        m = m.astype(np.int64)
+        n_next = value.shape[1]
+        pad_lo = max(0, -int(m.min()))
+        pad_hi = max(0, int(m.max()) + n_nodes + 1 - n_next) + 1
+        padded = np.pad(value, ((0, 0), (pad_lo, pad_hi)), mode="edge")
+        windows = np.lib.stride_tricks.sliding_window_view(padded, n_nodes + 1, axis=1)
+        g = windows[self.i_next, m + pad_lo]  # (K, nv, n_nodes + 1)
+        lo = g[:, :, :-1]
+        cost = lo + frac * (g[:, :, 1:] - lo)
+        cost += self.fuel
+        d_next = shift.astype(f32)[:, :, None] + dn  # (K, nv, nd)
+        viol = np.maximum(d_next - f32(self.d_hi[s + 1]), f32(self.d_lo) - d_next)
+        np.maximum(viol, 0.0, out=viol)
+        viol *= self.lam
+        cost += viol
+        if self.p.ecbf_gains is not None:
+            cost += self._ecbf(s, dn, shift, d_next)
+        return cost.min(axis=0)
+
+    def _ecbf(self, s: int, dn: np.ndarray, shift: np.ndarray, d_next: np.ndarray
+              ) -> np.ndarray:
+        """Penalty on the stage's acceleration beyond the ECBF filter's bound
+        a_l + k1 (z - z0) + k2 (v_l - v), at the stage's start plus at its end."""
+        p, tab, f32 = self.p, self.tab, np.float32
+        k1, k2 = p.ecbf_gains  # type: ignore[misc]
+        a_l = p.a_lead_mps2[s]
+        base0 = a_l + k1 * (p.gap_ref_m[s] - p.z0_m) + k2 * (p.v_lead_mps[s] - tab.v)  # (nv,)
+        rhs0 = base0.astype(f32)[:, None] - f32(k1) * dn  # (nv, nd)
+        out = self.a - rhs0[None]
+        np.maximum(out, 0.0, out=out)
+        c1 = a_l + k1 * (p.gap_ref_m[s + 1] - p.z0_m) + k2 * (p.v_lead_mps[s + 1] - self.v_next)
+        e = (tab.a[:, None] - c1).astype(f32)[:, :, None]  # (K, nv, 1)
+        end = f32(k1) * d_next
+        end += e
+        np.maximum(end, 0.0, out=end)
+        out += end
+        out *= self.lam_e
+        return out
+
+
+class _Forward:
+    """The optimum's trajectory from standstill at d = 0: at each stage the control with the
+    least stage cost + penalties + V_{s+1} interpolated at the actual d (float64)."""
+
+    def __init__(self, p: BoundProblem, grid: Grid, tab: StageTables, kern: _Kernel) -> None:
+        self.p, self.grid, self.tab = p, grid, tab
+        n = p.n_stages
+        self.d = np.zeros(n + 1)
+        self.iv = np.zeros(n + 1, dtype=np.int64)
+        self.acc, self.fuel = np.zeros(n), np.zeros(n)
+        self.gear = np.zeros(n, dtype=np.int64)
+        self.dx_ref = kern.dx_ref
+        self.d_lo, self.d_hi = kern.d_lo, kern.d_hi
+        self.ecbf = 0.0
+
+    def _ecbf_rhs(self, s: int, z: np.ndarray, v_l: float, v_h: np.ndarray) -> np.ndarray:
+        k1, k2 = self.p.ecbf_gains  # type: ignore[misc]
+        return self.p.a_lead_mps2[s] + k1 * (z - self.p.z0_m) + k2 * (v_l - v_h)
+
+    def step(self, s: int, value_next: np.ndarray) -> None:
+        p, tab, dd = self.p, self.tab, self.grid.dd_m
+        i, d = int(self.iv[s]), float(self.d[s])
+        d_next = d + tab.dist[i] - self.dx_ref[s]  # (K,)
+        cols = tab.i_next[i]
+        n_next = value_next.shape[1]
+        q = np.clip(d_next, 0.0, (n_next - 1) * dd) / dd
+        j = np.minimum(q.astype(np.int64), max(n_next - 2, 0))
+        f = q - j
+        v0 = value_next[cols, j].astype(float)
+        v1 = value_next[cols, np.minimum(j + 1, n_next - 1)].astype(float)
+        viol = np.maximum(np.maximum(d_next - self.d_hi[s + 1], self.d_lo - d_next), 0.0)
+        cost = tab.fuel[i] + v0 + f * (v1 - v0) + p.penalty_g_per_m * viol
+        if p.ecbf_gains is not None:
+            e0 = tab.a - self._ecbf_rhs(s, p.gap_ref_m[s] - d, p.v_lead_mps[s], tab.v[i])
+            e1 = tab.a - self._ecbf_rhs(s, p.gap_ref_m[s + 1] - d_next, p.v_lead_mps[s + 1],
+                                        tab.v[cols])
+            e = np.maximum(e0, 0.0) + np.maximum(e1, 0.0)
+            cost = cost + p.penalty_g_per_m * self.grid.dt_s**2 * e
+        c = int(np.argmin(cost))
+        if not np.isfinite(cost[c]):
+            raise ConfigError(f"the DP found no feasible control at t = {p.time_s[s]:g} s")
+        if p.ecbf_gains is not None:
+            self.ecbf = max(self.ecbf, float(max(e0[c], e1[c])))
+        self.acc[s], self.fuel[s], self.gear[s] = tab.a[c], tab.fuel[i, c], tab.gear[i, c]
+        self.d[s + 1] = d_next[c]
+        self.iv[s + 1] = cols[c]
+
+    def solution(self) -> BoundSolution:
+        p, d = self.p, self.d
+        corr = float(np.max(np.maximum(np.maximum(d - self.d_hi, self.d_lo - d), 0.0)))
+        return BoundSolution(self.grid, p.time_s.copy(), d.copy(), self.tab.v[self.iv],
+                             p.x_ref_m + d, p.gap_ref_m - d, self.acc, self.gear, self.fuel,
+                             math.nan, corr, self.ecbf, 0, 0.0)

@@ -1,0 +1,118 @@
+"""The reference controller whose run defines the bound's corridor z0 <= z <= z_ref(t).
+
+A reference is any controller driving `TruckACCEnv` on the bound's scenario: the PID by default
+(unfiltered, as `safeacc evaluate --controller pid` runs it), `rl-ecbf` (the shipped policy
+behind the ECBF filter) or a checkpoint path (an HMPO policy, behind the ECBF filter), or any
+object with the `Controller` protocol. The reference's filter is the bound's env: the bound
+is the optimum of the env the reference drives (docs/bound.md). Its run gives x_ref(t) (host
+position) and z_ref(t) (gap) at every agent step, plus its own metrics (the MPG the bound is
+compared with).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safeacc.controllers import Controller
+from safeacc.envs.acc import Scenario, TruckACCEnv
+from safeacc.errors import ConfigError
+from safeacc.evaluate import run_episode
+
+RL_NAMES = ("rl-ecbf",)
+
+
+@dataclass(frozen=True)
+class ReferenceRun:
+    """One reference episode sampled at the agent steps (index 0 = the reset state).
+
+    `x_m` is the host's position, `gap_m` its gap to the lead, `v_mps` its speed; `summary`
+    holds the env's episode metrics (`mpg`, `fuel_kg`, ...) and `trace` the per-step trace of
+    `run_episode` (for plots)."""
+
+    name: str
+    filter: str
+    period_s: float
+    time_s: np.ndarray
+    x_m: np.ndarray
+    gap_m: np.ndarray
+    v_mps: np.ndarray
+    summary: dict[str, Any]
+    trace: dict[str, np.ndarray] = field(repr=False)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s[-1])
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_ref, z_ref) at times that are multiples of the agent period (exact lookup)."""
+        k = np.rint(np.asarray(times, dtype=float) / self.period_s).astype(np.int64)
+        if np.any(np.abs(k * self.period_s - times) > 1e-6) or k.min() < 0 \
+                or k.max() >= len(self.time_s):
+            raise ConfigError(f"reference {self.name} is sampled every {self.period_s:g} s "
+                              f"over {self.duration_s:g} s: stage times must be multiples of it")
+        return self.x_m[k], self.gap_m[k]
+
+
+def reference_controller(reference: str | Path, env: TruckACCEnv,
+                         filter_name: str | None = None) -> tuple[Any, Controller, str]:
+    """(env to drive, controller, filter name) for a reference given by name or checkpoint.
+
+    By default `pid` runs unfiltered (its standard evaluation), `rl-ecbf` and a checkpoint path
+    behind the ECBF filter, as `safeacc evaluate` runs them; `filter_name` ('ecbf' or 'none')
+    overrides that."""
+    from safeacc.evaluate import wrap_filter
+
+    name = str(reference)
+    if filter_name not in (None, "none", "ecbf"):
+        raise ConfigError(f"reference filter must be 'none' or 'ecbf', got '{filter_name}'")
+    if name == "pid":
+        from safeacc.controllers.pid import PIDController
+        filt = filter_name or "none"
+        return wrap_filter(env, filt), PIDController(env), filt
+    if name not in RL_NAMES and not Path(name).is_file():
+        raise ConfigError(f"unknown reference '{name}': pid, rl-ecbf or a checkpoint file")
+    try:
+        import torch
+
+        from safeacc.agents.hmpo import load_controller
+    except ImportError:
+        raise ConfigError(f"reference '{name}' needs torch, which is not installed") from None
+    from safeacc.pretrained import default_checkpoint
+
+    torch.set_num_threads(1)  # one observation per forward: extra threads only spin
+    path = default_checkpoint(name) if name in RL_NAMES else Path(name)
+    filt = filter_name or "ecbf"
+    return wrap_filter(env, filt), load_controller(path), filt
+
+
+def run_reference(scenario: Scenario, reference: str | Path | Controller = "pid",
+                  filter_name: str | None = None) -> ReferenceRun:
+    """Run the reference on `scenario` (deterministic: no lead noise) and sample its corridor.
+
+    `filter_name` ('none' or 'ecbf') puts the reference behind the ECBF filter or not; None
+    is the reference's usual setting (see `reference_controller`; a `Controller` object
+    runs unfiltered)."""
+    base = TruckACCEnv(scenario)
+    if isinstance(reference, (str, Path)):
+        env, ctrl, filt = reference_controller(reference, base, filter_name)
+        name = str(reference)
+    else:
+        from safeacc.evaluate import wrap_filter
+        filt = filter_name or "none"
+        env, ctrl, name = wrap_filter(base, filt), reference, type(reference).__name__
+    rows: list[tuple[float, float, float]] = []
+    summary, trace = run_episode(env, ctrl, seed=0,
+                                 on_step=lambda i: rows.append(
+                                     (i["time_s"], i["distance_m"], i["collision"])))
+    if summary["collisions"]:
+        raise ConfigError(f"reference {name} collided with the lead: it gives no corridor")
+    period = base.n_sub * base.dt
+    t = np.concatenate([[0.0], [r[0] for r in rows]])
+    x = np.concatenate([[0.0], np.cumsum([r[1] for r in rows])])
+    gap = np.concatenate([[float(scenario.initial_gap_m)], trace["gap"]])
+    v = np.concatenate([[0.0], trace["v_host"]])
+    return ReferenceRun(name, filt, period, t, x, gap, v, summary, trace)
