@@ -42,5 +42,5 @@ keys = ["mpg", "reference_mpg", "gain_vs_reference", "reference_mpg_in_dp_model"
         "ecbf_resimulated_interventions", "min_gap_m",
         "mean_inrange_gap_m", "reference_mean_inrange_gap_m", "max_corridor_violation_m",
         "max_ecbf_violation_mps2", "value_g", "fuel_kg", "states_x_controls", "dp_rate_per_s",
-        "grid", "wall_breakdown_s"]
+        "grid", "wall_s", "wall_breakdown_s"]
 print(json.dumps({k: out.get(k) for k in keys}))

@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "safeacc.safety.cli",
     "safeacc.train",
     "safeacc.reproduce",
+    "safeacc.bound.cli",
 )
 
 

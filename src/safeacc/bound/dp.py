@@ -9,6 +9,7 @@ Constraints, with margins (`BoundProblem.margin_*_m`, documented in docs/bound.m
   z >= z0       <=>  d <= z_ref(t) - z0 - margin_z0
   z <= z_ref(t) <=>  d >= margin_ref
   v <= v_set (the speed grid's top), torque limits (the stage model rejects what no gear can do)
+  v(T) >= v_ref(T): the episode ends no slower than the reference (and d(T) >= 0: no behind)
   optional: the ECBF filter's own condition a <= a_l + k1 (z - z0) + k2 (v_l - v) at both ends
   of the stage, so the optimum is a motion the env's safety filter lets through unchanged.
 State constraints are exact penalties (`penalty_g_per_m` grams per metre of violation at each
@@ -33,6 +34,7 @@ from safeacc.errors import ConfigError
 from safeacc.truck import TruckModel
 
 Progress = Callable[[int, int], None]
+TERMINAL_WEIGHT = 50.0  # terminal penalty per m/s short, in units of penalty_g_per_m
 
 
 @dataclass(frozen=True)
@@ -41,10 +43,10 @@ class Grid:
     controls span [a_min, a_max] in that step, minus what no gear can realise."""
 
     dt_s: float = 1.0  # stage length (a multiple of the reference's agent period, 0.5 s)
-    dv_mps: float = 0.2  # speed step
+    dv_mps: float = 0.1  # speed step
     dd_m: float = 0.5  # position step of d (host ahead of the reference)
     a_min_mps2: float = -3.6  # below the truck's full braking (-3.5 m/s^2 at 9 t, 25 m/s)
-    a_max_mps2: float = 2.0  # twice the PID's comfort limit (docs/bound.md: sensitivity)
+    a_max_mps2: float = 5.5  # above the truck's full traction (5.4 m/s^2 at 9 t from rest)
 
     @property
     def da_mps2(self) -> float:
@@ -93,6 +95,9 @@ class BoundProblem:
     gap_ref_m: np.ndarray
     v_lead_mps: np.ndarray
     a_lead_mps2: np.ndarray
+    v0_mps: float = 0.0  # the host's initial speed (a speed-grid node)
+    gear_every: int = 5  # sub-steps per gear decision (the env's agent period)
+    v_end_min_mps: float = 0.0  # terminal speed: no slower than the reference ends
     margin_z0_m: float = 1.0
     margin_ref_m: float = 0.2
     ecbf_gains: tuple[float, float] | None = (0.2, 5.0)
@@ -118,7 +123,7 @@ class BoundSolution:
     x_m: np.ndarray
     gap_m: np.ndarray
     accel_mps2: np.ndarray
-    gear: np.ndarray
+    gear: np.ndarray  # (N, gear periods per stage)
     fuel_g: np.ndarray
     value_g: float  # the recursion's value at the initial state (fuel + penalties)
     max_corridor_violation_m: float  # of the forward trajectory, at stage ends
@@ -155,23 +160,27 @@ class StageTables:
         i_next = np.arange(self.nv)[:, None] + self.k[None, :]
         inside = (i_next >= 0) & (i_next < self.nv)
         fuel, gear = transition_fuel(p.truck, self.v[:, None], self.a[None, :], p.mass_kg,
-                                     p.grade, self.n_sub, p.dt_sim_s)
+                                     p.grade, self.n_sub, p.dt_sim_s, p.gear_every)
         self.fuel = np.where(inside, fuel, np.inf)
-        self.gear = np.where(inside & np.isfinite(fuel), gear, 0)
+        self.gear = np.where((inside & np.isfinite(fuel))[:, :, None], gear, 0)  # (nv, K, p)
         self.i_next = np.clip(i_next, 0, self.nv - 1)
         self.dist = stage_distance(self.v[:, None], self.a[None, :], self.n_sub, p.dt_sim_s)
         # drop controls no speed can use (keeps the control axis short)
         used = np.isfinite(self.fuel).any(axis=0)
         self.k, self.a = self.k[used], self.a[used]
-        self.fuel, self.gear = self.fuel[:, used], self.gear[:, used]
+        self.fuel, self.gear = self.fuel[:, used], self.gear[:, used, :]
         self.i_next, self.dist = self.i_next[:, used], self.dist[:, used]
         if self.fuel.shape[1] == 0:
             raise ConfigError("no acceleration in the grid's control range is feasible")
+        self.i0 = int(round(p.v0_mps / grid.dv_mps))
+        if abs(self.i0 * grid.dv_mps - p.v0_mps) > 1e-6 or self.i0 >= self.nv:
+            raise ConfigError(f"initial speed {p.v0_mps:g} m/s must be a multiple of the grid's "
+                              f"dv {grid.dv_mps:g} m/s and at most v_set")
 
 
 def reachable_cap(problem: BoundProblem, tables: StageTables) -> np.ndarray:
     """Upper bound on the reachable d = x_host - x_ref at each stage boundary: the d grid
-    stops there. From standstill at d = 0, speed is bounded by greedy full acceleration
+    stops there. From the initial speed at d = 0, speed is bounded by greedy full acceleration
     (v_bar), a stage's distance by the longest one any speed <= v_bar can cover, and d by the
     corridor's own edge z_ref - z0 (a state beyond it is never worth keeping: it has paid
     the penalty; `solve` adds slack so that arrivals just beyond it are still on the grid)."""
@@ -182,7 +191,7 @@ def reachable_cap(problem: BoundProblem, tables: StageTables) -> np.ndarray:
     top_k = [int(np.flatnonzero(ok[i])[-1]) for i in range(tables.nv)]
     dx_ref = np.diff(problem.x_ref_m)
     cap = np.zeros(n + 1)
-    i = 0
+    i = tables.i0
     for s in range(n):
         cap[s + 1] = min(max(d_hi[s + 1], 0.0), cap[s] + longest[i] - dx_ref[s])
         i = int(tables.i_next[i, top_k[i]])
@@ -190,9 +199,9 @@ def reachable_cap(problem: BoundProblem, tables: StageTables) -> np.ndarray:
 
 
 def solve(problem: BoundProblem, grid: Grid, progress: Progress | None = None) -> BoundSolution:
-    """Backward Bellman recursion over the stages, then the forward pass from standstill at
-    d = 0 that picks, at each stage, the control minimising stage cost plus the interpolated
-    next value at the actual (off-node) d.
+    """Backward Bellman recursion over the stages, then the forward pass from the initial
+    state (d = 0, v0) that picks, at each stage, the control minimising stage cost plus the
+    interpolated next value at the actual (off-node) d.
 
     The forward pass needs every V_{s+1}; instead of storing them all (170 MB at the default
     grid on highway-eval, 8x that at half the steps) the backward pass keeps one every
@@ -217,7 +226,12 @@ def solve(problem: BoundProblem, grid: Grid, progress: Progress | None = None) -
         if progress is not None:
             progress(done, total)
 
-    value = np.zeros((tab.nv, sizes[n]), dtype=np.float32)  # (speed, d): V - offset
+    # terminal value: the episode ends no slower than the reference (else the optimum would
+    # cash in its kinetic energy, ~100 g of fuel at 20 m/s for a 9 t truck), as an exact
+    # penalty per m/s short; no further behind it is the corridor's d >= margin_ref
+    v_end = min(p.v_end_min_mps, float(tab.v[-1]))
+    short = np.maximum(v_end - tab.v - 1e-9, 0.0) * p.penalty_g_per_m * TERMINAL_WEIGHT
+    value = np.repeat(short.astype(np.float32)[:, None], sizes[n], axis=1)  # (speed, d)
     checkpoints = {n: value}
     offset = 0.0
     evaluated = 0
@@ -226,11 +240,11 @@ def solve(problem: BoundProblem, grid: Grid, progress: Progress | None = None) -
         low = float(value.min())
         value -= low
         offset += low
-        evaluated += value.size * len(tab.k)
+        evaluated += value.shape[1] * kern.work_per_node
         if s % seg == 0:
             checkpoints[s] = value
         tick()
-    value0 = offset + float(value[0, 0])
+    value0 = offset + float(value[tab.i0, 0])
     fwd = _Forward(p, grid, tab, kern)
     for a in range(0, n, seg):
         b = min(a + seg, n)
@@ -254,7 +268,11 @@ class _Kernel:
 
     d' = d_j + shift(i, k) with d_j = j dd, so every node of a (speed, control) pair reads the
     next value function at the same fractional offset: the interpolation is one gather of
-    contiguous windows of the (edge-padded) next value row, then a lerp."""
+    contiguous windows of the (edge-padded) next value row, then a lerp. Speeds go in blocks,
+    each with only the controls some speed of the block can realise (at 25 m/s nothing above
+    0.8 m/s^2 is), which saves about a third of the work."""
+
+    BLOCK = 24  # speed nodes per block
 
     def __init__(self, p: BoundProblem, grid: Grid, tab: StageTables) -> None:
         self.p, self.grid, self.tab = p, grid, tab
@@ -268,48 +286,89 @@ class _Kernel:
         self.lam_e = f32(p.penalty_g_per_m * grid.dt_s**2)
         self.d_lo, self.d_hi = p.d_limits()
         self.dx_ref = np.diff(p.x_ref_m)
+        ok = np.isfinite(tab.fuel)  # (nv, K)
+        self.blocks: list[tuple[slice, slice]] = []
+        for i0 in range(0, tab.nv, self.BLOCK):
+            rows = slice(i0, min(i0 + self.BLOCK, tab.nv))
+            cols = np.flatnonzero(ok[rows].any(axis=0))
+            self.blocks.append((slice(int(cols[0]), int(cols[-1]) + 1), rows))
+        self.work_per_node = sum((c.stop - c.start) * (r.stop - r.start)
+                                 for c, r in self.blocks)
 
     def stage(self, s: int, n_nodes: int, value: np.ndarray) -> np.ndarray:
-        """V_s on n_nodes d nodes (speed, d), from V_{s+1} (speed, d)."""
+        """V_s on n_nodes d nodes (speed, d), from V_{s+1} (speed, d).
+
+        The corridor penalty is folded into the padded lattice, W(p dd) = V(clip(p dd)) +
+        lam viol(p dd): viol is piecewise linear with kinks only at the corridor's edges, so
+        the lerp of W is exact except in the one cell per (control, speed) row that holds an
+        edge, which gets the exact value afterwards."""
         dd = self.grid.dd_m
         f32 = np.float32
-        dn = (np.arange(n_nodes) * dd).astype(f32)
         shift = self.dist - self.dx_ref[s]  # (K, nv)
         q = shift / dd
         m = np.floor(q)
-        frac = (q - m).astype(f32)[:, :, None]
+        frac = (q - m).astype(f32)
         m = m.astype(np.int64)
         n_next = value.shape[1]
         pad_lo = max(0, -int(m.min()))
         pad_hi = max(0, int(m.max()) + n_nodes + 1 - n_next) + 1
         padded = np.pad(value, ((0, 0), (pad_lo, pad_hi)), mode="edge")
-        windows = np.lib.stride_tricks.sliding_window_view(padded, n_nodes + 1, axis=1)
-        g = windows[self.i_next, m + pad_lo]  # (K, nv, n_nodes + 1)
-        lo = g[:, :, :-1]
-        cost = lo + frac * (g[:, :, 1:] - lo)
-        cost += self.fuel
-        d_next = shift.astype(f32)[:, :, None] + dn  # (K, nv, nd)
-        viol = np.maximum(d_next - f32(self.d_hi[s + 1]), f32(self.d_lo) - d_next)
-        np.maximum(viol, 0.0, out=viol)
-        viol *= self.lam
-        cost += viol
-        if self.p.ecbf_gains is not None:
-            cost += self._ecbf(s, dn, shift, d_next)
-        return cost.min(axis=0)
+        x = (np.arange(padded.shape[1]) - pad_lo) * dd
+        hi, lo = float(self.d_hi[s + 1]), float(self.d_lo)
+        padded += (self.lam * self._viol(x, lo, hi)).astype(f32)[None, :]
+        windows = np.lib.stride_tricks.sliding_window_view(padded, n_nodes, axis=1)
+        start = m + pad_lo
+        kinks = [lo, hi] if lo <= hi else [0.5 * (lo + hi)]
+        cells = sorted({int(np.floor(k / dd)) for k in kinks})
+        fixes = []
+        for c in cells:  # exact penalty in the cell [c dd, (c + 1) dd] that holds an edge
+            j = c - m  # (K, nv): the node whose d' lands in that cell
+            d_next = c * dd + frac * dd
+            lerp = (1 - frac) * self._viol(c * dd, lo, hi) + frac * self._viol((c + 1) * dd,
+                                                                             lo, hi)
+            delta = (self.lam * (self._viol(d_next, lo, hi) - lerp)).astype(f32)
+            fixes.append((j, delta))
+        out = np.empty((self.tab.nv, n_nodes), dtype=f32)
+        dn = (np.arange(n_nodes) * dd).astype(f32)
+        for cs, rs in self.blocks:
+            # contiguous (k, v, nd) operands throughout: numpy then runs one long inner loop
+            # (on views or (k, v, 1) broadcasts it runs nd-long ones, 2-3x slower)
+            nodes, first = self.i_next[cs, rs], start[cs, rs]
+            cost = windows[nodes, first + 1]
+            lo_val = windows[nodes, first]
+            cost -= lo_val
+            cost *= np.repeat(frac[cs, rs, None], n_nodes, axis=2)
+            cost += lo_val
+            cost += np.repeat(self.fuel[cs, rs], n_nodes, axis=2)
+            for j, delta in fixes:
+                jb = j[cs, rs]
+                kk, vv = np.nonzero((jb >= 0) & (jb < n_nodes))
+                cost[kk, vv, jb[kk, vv]] += delta[cs, rs][kk, vv]
+            if self.p.ecbf_gains is not None:
+                d_next = shift.astype(f32)[cs, rs, None] + dn  # (k, v, nd)
+                cost += self._ecbf(s, dn, cs, rs, d_next)
+            out[rs] = cost.min(axis=0)
+        return out
 
-    def _ecbf(self, s: int, dn: np.ndarray, shift: np.ndarray, d_next: np.ndarray
+    @staticmethod
+    def _viol(x: np.ndarray | float, lo: float, hi: float) -> np.ndarray:
+        """Distance outside [lo, hi] (0 inside)."""
+        return np.maximum(np.maximum(np.asarray(x, dtype=float) - hi, lo - np.asarray(x)), 0.0)
+
+    def _ecbf(self, s: int, dn: np.ndarray, cs: slice, rs: slice, d_next: np.ndarray
               ) -> np.ndarray:
         """Penalty on the stage's acceleration beyond the ECBF filter's bound
         a_l + k1 (z - z0) + k2 (v_l - v), at the stage's start plus at its end."""
         p, tab, f32 = self.p, self.tab, np.float32
         k1, k2 = p.ecbf_gains  # type: ignore[misc]
         a_l = p.a_lead_mps2[s]
-        base0 = a_l + k1 * (p.gap_ref_m[s] - p.z0_m) + k2 * (p.v_lead_mps[s] - tab.v)  # (nv,)
-        rhs0 = base0.astype(f32)[:, None] - f32(k1) * dn  # (nv, nd)
-        out = self.a - rhs0[None]
+        base0 = a_l + k1 * (p.gap_ref_m[s] - p.z0_m) + k2 * (p.v_lead_mps[s] - tab.v[rs])
+        rhs0 = base0.astype(f32)[:, None] - f32(k1) * dn  # (v, nd)
+        out = self.a[cs] - rhs0[None]
         np.maximum(out, 0.0, out=out)
-        c1 = a_l + k1 * (p.gap_ref_m[s + 1] - p.z0_m) + k2 * (p.v_lead_mps[s + 1] - self.v_next)
-        e = (tab.a[:, None] - c1).astype(f32)[:, :, None]  # (K, nv, 1)
+        c1 = a_l + k1 * (p.gap_ref_m[s + 1] - p.z0_m) \
+            + k2 * (p.v_lead_mps[s + 1] - self.v_next[cs, rs])
+        e = (tab.a[cs, None] - c1).astype(f32)[:, :, None]  # (k, v, 1)
         end = f32(k1) * d_next
         end += e
         np.maximum(end, 0.0, out=end)
@@ -319,7 +378,7 @@ class _Kernel:
 
 
 class _Forward:
-    """The optimum's trajectory from standstill at d = 0: at each stage the control with the
+    """The optimum's trajectory from (d = 0, v0): at each stage the control with the
     least stage cost + penalties + V_{s+1} interpolated at the actual d (float64)."""
 
     def __init__(self, p: BoundProblem, grid: Grid, tab: StageTables, kern: _Kernel) -> None:
@@ -327,8 +386,9 @@ class _Forward:
         n = p.n_stages
         self.d = np.zeros(n + 1)
         self.iv = np.zeros(n + 1, dtype=np.int64)
+        self.iv[0] = tab.i0
         self.acc, self.fuel = np.zeros(n), np.zeros(n)
-        self.gear = np.zeros(n, dtype=np.int64)
+        self.gear = np.zeros((n, tab.gear.shape[2]), dtype=np.int64)  # per gear period
         self.dx_ref = kern.dx_ref
         self.d_lo, self.d_hi = kern.d_lo, kern.d_hi
         self.ecbf = 0.0

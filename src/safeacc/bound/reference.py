@@ -114,5 +114,7 @@ def run_reference(scenario: Scenario, reference: str | Path | Controller = "pid"
     t = np.concatenate([[0.0], [r[0] for r in rows]])
     x = np.concatenate([[0.0], np.cumsum([r[1] for r in rows])])
     gap = np.concatenate([[float(scenario.initial_gap_m)], trace["gap"]])
-    v = np.concatenate([[0.0], trace["v_host"]])
+    probe = TruckACCEnv(scenario)  # the reset state run_episode started from (seed 0)
+    probe.reset(seed=0)
+    v = np.concatenate([[probe.v], trace["v_host"]])
     return ReferenceRun(name, filt, period, t, x, gap, v, summary, trace)

@@ -49,11 +49,13 @@ class TrajectoryTracker:
         n = len(p.accel_mps2)
         s = min(int(np.floor(t / self.stage + 1e-9)), n - 1)
         tau = t - s * self.stage
+        per = p.gear.shape[1]
+        k = min(int(np.floor(tau / (self.stage / per) + 1e-9)), per - 1)
         a = float(p.accel_mps2[s])
         v = float(p.v_mps[s]) + a * tau
         # semi-implicit Euler over tau / dt sub-steps: v0 tau + a tau (tau + dt) / 2
         x = float(p.x_m[s]) + float(p.v_mps[s]) * tau + a * tau * (tau + self.dt) / 2.0
-        return x, v, int(p.gear[s]), s
+        return x, v, int(p.gear[s, k]), s
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         env = self.env

@@ -15,22 +15,22 @@ from safeacc.bound.model import price_trajectory
 from safeacc.bound.reference import ReferenceRun, run_reference
 from safeacc.bound.resim import resimulate
 from safeacc.controllers import Controller
-from safeacc.cycles import load_cycle
+from safeacc.cycles import DriveCycle, load_cycle
 from safeacc.envs.acc import Scenario, TruckACCEnv, get_scenario
 from safeacc.errors import ConfigError
 from safeacc.truck import TruckModel
 
 
 def check_scenario(scenario: Scenario) -> None:
-    """The bound needs one deterministic episode: fixed mass and gap, no lead noise, no mass
-    changes, a constant grade, a standstill start."""
+    """The bound needs one deterministic episode: fixed mass, gap and initial speed, no lead
+    noise, no mass changes, a constant grade."""
     sc = scenario
     bad = [(isinstance(sc.mass_kg, tuple), "a fixed mass (give --mass)"),
            (isinstance(sc.initial_gap_m, tuple), "a fixed initial gap (give --initial-gap)"),
            (sc.lead_noise_std_mps > 0, "a lead without noise (use an eval scenario or --cycle)"),
            (sc.mass_change_interval_s > 0, "a constant mass within the episode"),
            (callable(sc.grade), "a constant grade (a number)"),
-           (sc.initial_speed_mps != 0.0, "a standstill start")]
+           (isinstance(sc.initial_speed_mps, tuple), "a fixed initial speed")]
     for is_bad, need in bad:
         if is_bad:
             raise ConfigError(f"the bound needs {need}; scenario cycle '{sc.cycle}' has not")
@@ -51,15 +51,17 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
         raise ConfigError(f"grid dt_s {grid.dt_s:g} s must divide the episode's "
                           f"{ref.duration_s:g} s")
     t = np.arange(int(round(n)) + 1) * grid.dt_s
+    gear_every = int(round(ref.period_s / dt_sim_s))  # one gear per agent period
     x_ref, gap_ref = ref.sample(t)
     cycle = load_cycle(scenario.cycle)
     return BoundProblem(
-        truck=truck or TruckModel(), mass_kg=float(scenario.mass_kg),
+        truck=truck or TruckModel(), mass_kg=float(scenario.mass_kg), v0_mps=float(ref.v_mps[0]),
         grade=float(scenario.grade), v_set_mps=float(scenario.v_set_mps), z0_m=z0_m,
         dt_sim_s=dt_sim_s, time_s=t, x_ref_m=x_ref, gap_ref_m=gap_ref,
         v_lead_mps=np.asarray(cycle.speed(t), dtype=float),
         a_lead_mps2=np.asarray(cycle.acceleration(t[:-1]), dtype=float),
-        margin_z0_m=margin_z0_m, margin_ref_m=margin_ref_m,
+        margin_z0_m=margin_z0_m, margin_ref_m=margin_ref_m, gear_every=gear_every,
+        v_end_min_mps=float(ref.v_mps[-1]),
         ecbf_gains=(0.2, 5.0) if ecbf else None)
 
 
@@ -77,6 +79,7 @@ class BoundResult:
     resim_trace: dict[str, np.ndarray] | None
     resim_behind_ecbf: dict[str, Any] | None = None
     wall: dict[str, float] = field(default_factory=dict)
+    cycle: DriveCycle | None = None  # the lead's trace (loaded once)
 
     def plan_metrics(self) -> dict[str, float]:
         """The DP's own figures: MPG, fuel, distance, gaps (at the 0.1 s physics steps)."""
@@ -158,7 +161,8 @@ def _dense_gap(res: BoundResult, sol: BoundSolution) -> np.ndarray:
     x = (sol.x_m[:-1, None] + sol.v_mps[:-1, None] * s * dt
          + sol.accel_mps2[:, None] * dt * dt * s * (s + 1) / 2.0).reshape(-1)
     t = (sol.time_s[:-1, None] + s * dt).reshape(-1)
-    lead = load_cycle(res.scenario.cycle).position(t) + float(res.scenario.initial_gap_m)
+    cycle = res.cycle if res.cycle is not None else load_cycle(res.scenario.cycle)
+    lead = cycle.position(t) + float(res.scenario.initial_gap_m)
     return lead - x
 
 
@@ -223,7 +227,7 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     sol = solve(problem, grid, progress)
     wall["dp"] = time.perf_counter() - t1
     model_ref = price_trajectory(problem.truck, ref.v_mps, ref.period_s, problem.mass_kg,
-                                 problem.grade, problem.dt_sim_s)
+                                 problem.grade, problem.dt_sim_s, problem.gear_every)
     model_ref["mpg"] = float(problem.truck.mpg(ref.summary["distance_m"], model_ref["fuel_g"]))
     summary = trace = behind_filter = None
     if resim:
@@ -236,4 +240,4 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
             wall["resim_ecbf"] = time.perf_counter() - t3
     wall["total"] = time.perf_counter() - t0
     return BoundResult(scenario_name or "custom", scenario, ref, problem, sol, model_ref,
-                       summary, trace, behind_filter, wall)
+                       summary, trace, behind_filter, wall, load_cycle(scenario.cycle))

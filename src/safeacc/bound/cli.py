@@ -1,0 +1,162 @@
+"""`safeacc bound`: the fuel-optimal bound with perfect preview on a scenario or cycle."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from safeacc.bound.dp import Grid
+from safeacc.bound.run import BoundResult, compute_bound
+from safeacc.envs.acc import SCENARIOS
+from safeacc.errors import ConfigError
+from safeacc.io import atomic_write_text
+
+SUMMARY_KEYS = ("mpg", "reference_mpg", "gain_vs_reference", "resimulated_mpg",
+                "resimulated_vs_dp", "resimulated_violations", "resimulated_min_gap_m",
+                "mean_inrange_gap_m", "reference_mean_inrange_gap_m", "fuel_kg", "distance_m",
+                "reference_mpg_in_dp_model", "ecbf_resimulated_mpg", "wall_s")
+
+
+def _number(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"'{text}' is not finite")
+    return x
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bound", help="fuel-optimal bound with perfect preview (DP)",
+                       description="Deterministic DP for the least fuel on a scenario, never "
+                       "further behind the lead than a reference controller (docs/bound.md).")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="named scenario")
+    p.add_argument("--cycle", action="append", metavar="NAME_OR_CSV",
+                   help="lead drive cycle (repeat to concatenate); conditions of highway-eval "
+                   "unless overridden")
+    p.add_argument("--v-set", type=_number, metavar="M_S", help="driver set speed")
+    p.add_argument("--mass", type=_number, metavar="KG", help="truck mass")
+    p.add_argument("--initial-gap", type=_number, metavar="M", help="initial gap")
+    p.add_argument("--grade", type=_number, metavar="G", help="road grade (rise/run)")
+    p.add_argument("--reference", default="pid", metavar="pid|rl-ecbf|CHECKPOINT",
+                   help="controller whose gap bounds the optimum's (default pid)")
+    p.add_argument("--filter", choices=("none", "ecbf"), default=None,
+                   help="env of the reference and the bound (default: the reference's usual "
+                   "one, none for pid, ecbf for RL); with ecbf the DP honours the filter")
+    g = Grid()
+    p.add_argument("--dt", type=_number, default=g.dt_s, metavar="S", help="stage length")
+    p.add_argument("--dv", type=_number, default=g.dv_mps, metavar="M_S", help="speed step")
+    p.add_argument("--dd", type=_number, default=g.dd_m, metavar="M", help="position step")
+    p.add_argument("--a-min", type=_number, default=g.a_min_mps2, metavar="M_S2",
+                   help="lowest acceleration control")
+    p.add_argument("--a-max", type=_number, default=g.a_max_mps2, metavar="M_S2",
+                   help="highest acceleration control")
+    p.add_argument("--margin-z0", type=_number, default=1.0, metavar="M",
+                   help="the DP keeps z >= z0 + this (room for the tracker)")
+    p.add_argument("--margin-ref", type=_number, default=0.0, metavar="M",
+                   help="the DP keeps z <= z_ref - this")
+    p.add_argument("--no-resim", action="store_true",
+                   help="skip the re-simulation through the env")
+    p.add_argument("--json", metavar="OUT.json", help="write the result as one JSON object")
+    p.add_argument("--plot", metavar="OUT.png",
+                   help="plot speed, gap and gear of the optimum beside the reference's")
+    p.add_argument("--quiet", action="store_true", help="no progress bar nor table")
+    p.set_defaults(func=main)
+
+
+def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
+    """The scenario the options name (a name, or cycles with highway-eval's conditions)."""
+    from safeacc.evaluate import make_env
+
+    env = make_env(args)  # validates mass, cycles and the overrides like `evaluate` does
+    return env.scenario, env.scenario_name
+
+
+def main(args: argparse.Namespace) -> int:
+    scenario, name = scenario_from_args(args)
+    grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
+    kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,
+              margin_ref_m=args.margin_ref, resim=not args.no_resim, scenario_name=name)
+    if args.quiet:
+        result = compute_bound(scenario, args.reference, grid, **kw)
+    else:
+        result = _with_progress(scenario, args.reference, grid, kw)
+    out = result.as_json()
+    if not args.quiet:
+        _print_summary(out)
+    if args.json:
+        atomic_write_text(args.json, json.dumps(out, indent=2, allow_nan=False) + "\n")
+    if args.plot:
+        plot_result(result, args.plot)
+    return 0
+
+
+def _with_progress(scenario: Any, reference: str, grid: Grid, kw: dict[str, Any]
+                   ) -> BoundResult:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(TextColumn("[bold]DP stages[/] (backward, then forward)"), BarColumn(),
+                  MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                  transient=False) as bar:
+        task = bar.add_task("dp", total=None)
+
+        def progress(done: int, total: int) -> None:
+            if done == 1 or done == total or done % 20 == 0:
+                bar.update(task, completed=done, total=total)
+
+        return compute_bound(scenario, reference, grid, progress=progress, **kw)
+
+
+def _print_summary(out: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"safeacc bound: {out['scenario']} ({out['mass_kg']:g} kg), "
+                  f"reference {out['reference']} ({out['filter']})")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key in SUMMARY_KEYS:
+        v = out.get(key)
+        table.add_row(key, "" if v is None else f"{v:.5g}" if isinstance(v, float) else str(v))
+    Console().print(table)
+
+
+def plan_trace(result: BoundResult) -> dict[str, np.ndarray]:
+    """The DP's own trajectory as a `run_episode`-style trace (stage ends)."""
+    sol, sc = result.solution, result.scenario
+    from safeacc.cycles import load_cycle
+
+    t = sol.time_s[1:]
+    cycle = result.cycle if result.cycle is not None else load_cycle(sc.cycle)
+    return {"time_s": t, "gap": sol.gap_m[1:], "v_host": sol.v_mps[1:],
+            "v_lead": np.asarray(cycle.speed(t)),
+            "v_set": np.full(len(t), sc.v_set_mps), "gear": sol.gear[:, -1].astype(float)}
+
+
+def plot_result(result: BoundResult, path: str) -> None:
+    """Gap, speed and gear of the optimum (re-simulated when available) and the reference."""
+    from safeacc.evaluate import plot_trace
+
+    if result.resim_trace is not None:
+        trace, label = result.resim_trace, "dp-bound (re-simulated)"
+    else:
+        trace, label = plan_trace(result), "dp-bound (plan)"
+    ref = result.reference
+    mpg = result.plan_metrics()["mpg"]
+    title = (f"bound on {result.scenario_name}: {mpg:.3f} MPG vs {ref.name} "
+             f"{ref.summary['mpg']:.3f}")
+    if not ref.trace:
+        raise ConfigError("the reference run has no trace to plot")
+    plot_trace(trace, path, title, others={f"reference ({ref.name})": ref.trace}, label=label)

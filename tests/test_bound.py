@@ -1,0 +1,213 @@
+"""The fuel-optimal bound (safeacc.bound): stage model, DP, re-simulation, CLI.
+
+Fast versions of docs/bound.md's checks: short cycles and coarse grids (the full-size numbers
+and the commands that measured them are in the docs)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safeacc.bound import (
+    Grid,
+    build_problem,
+    compute_bound,
+    make_scenario,
+    price_trajectory,
+    run_reference,
+    solve,
+    transition_fuel,
+)
+from safeacc.cli import main as cli_main
+from safeacc.cycles import load_cycle
+from safeacc.envs.acc import get_scenario
+from safeacc.errors import ConfigError
+from safeacc.truck import TruckModel
+
+COARSE = Grid(dt_s=1.0, dv_mps=0.2, dd_m=1.0)
+
+
+def _write_cycle(path: Path, t: np.ndarray, v: np.ndarray) -> str:
+    path.write_text("time_s,speed_mps\n" + "".join(f"{a:g},{b:.4f}\n" for a, b in zip(t, v,
+                                                                                        strict=True)))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def urban_snippet(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The first 200 s of ArtUrban (two stop-and-go waves) as a CSV."""
+    c = load_cycle("artemis_urban")
+    keep = c.time_s <= 200
+    return _write_cycle(tmp_path_factory.mktemp("cyc") / "urban200.csv", c.time_s[keep],
+                        c.speed_mps[keep])
+
+
+@pytest.fixture(scope="module")
+def snippet_scenario(urban_snippet: str):
+    sc, _ = make_scenario(cycle=urban_snippet, v_set_mps=15.0, mass_kg=9000.0,
+                          initial_gap_m=40.0)
+    return sc
+
+
+@pytest.fixture(scope="module")
+def snippet_result(snippet_scenario):
+    return compute_bound(snippet_scenario, grid=COARSE, scenario_name="urban200")
+
+
+# ------------------------------------------------------------------ stage model
+def test_transition_fuel_is_the_plants_steady_cruise() -> None:
+    tm = TruckModel()
+    fuel, gear = transition_fuel(tm, 25.0, 0.0, 9000.0, 0.0, n_sub=10, dt_sim=0.1,
+                                 gear_every=5)
+    torque = tm.r_w * tm.resistance(25.0, 9000.0)
+    rate = tm.operating_point(25.0, 10, 9000.0, torque).fuel_rate_g_s
+    assert gear.tolist() == [10, 10]  # one gear per 0.5 s agent period
+    assert float(fuel) == pytest.approx(float(rate), rel=1e-12)  # 1 s at the steady rate
+    assert float(rate) == pytest.approx(5.93, abs=0.01)  # docs/physics.md
+
+
+def test_transition_fuel_marks_what_no_gear_can_do() -> None:
+    fuel, gear = transition_fuel(TruckModel(), np.array([25.0, 0.0]), np.array([3.0, -1.0]),
+                                 9000.0, 0.0, n_sub=10, dt_sim=0.1)
+    assert np.all(np.isinf(fuel)) and np.all(gear == 0)
+
+
+def test_stage_model_equals_the_env_integrator() -> None:
+    """Fuel and distance of a constant-acceleration stage equal TruckModel.step's, sub-step
+    by sub-step, when the torque realises that acceleration in the chosen gear."""
+    tm = TruckModel()
+    v0, a, m = 12.0, 0.4, 9000.0
+    fuel, gears = transition_fuel(tm, v0, a, m, 0.0, n_sub=10, dt_sim=0.1, gear_every=5)
+    from safeacc.bound.model import stage_distance
+    v, x, f = v0, 0.0, 0.0
+    for k in range(10):
+        gear = int(gears[k // 5])
+        torque = tm.r_w * (tm.equivalent_mass(v, gear, m) * a + tm.resistance(v, m))
+        v, dx, op = tm.step(v, gear, m, 0.0, torque, 0.1)
+        x += float(dx)
+        f += float(op.fuel_rate_g_s) * 0.1
+    assert v == pytest.approx(v0 + a * 1.0, abs=1e-12)
+    assert x == pytest.approx(float(stage_distance(v0, a, 10, 0.1)), abs=1e-9)
+    assert f == pytest.approx(float(fuel), rel=1e-12)
+
+
+def test_price_trajectory_of_a_steady_cruise() -> None:
+    tm = TruckModel()
+    out = price_trajectory(tm, np.full(41, 20.0), 0.5, 9000.0, 0.0)
+    rate = tm.operating_point(20.0, 10, 9000.0, tm.r_w * tm.resistance(20.0, 9000.0))
+    assert out["fuel_g"] == pytest.approx(float(rate.fuel_rate_g_s) * 20.0, rel=1e-9)
+    assert out["unrealisable"] == 0
+
+
+# ------------------------------------------------------------------ the bound, verified
+def test_resimulation_matches_the_dp_without_violation(snippet_result) -> None:
+    out = snippet_result.as_json()
+    assert out["resimulated_violations"] == 0
+    assert out["resimulated_collisions"] == 0
+    assert abs(out["resimulated_vs_dp"]) < 0.01
+    assert out["resimulated_min_gap_m"] >= 5.0
+
+
+def test_bound_beats_the_reference_and_keeps_the_corridor(snippet_result) -> None:
+    out = snippet_result.as_json()
+    assert out["mpg"] >= out["reference_mpg"] * (1 - 0.005)
+    assert out["gain_vs_reference"] > 0.02  # in town the PID leaves a lot
+    assert out["max_corridor_violation_m"] < 1e-6
+    sol, p = snippet_result.solution, snippet_result.problem
+    assert np.all(sol.gap_m >= p.z0_m + p.margin_z0_m - 1e-6)
+    assert np.all(sol.gap_m <= p.gap_ref_m + 1e-6)
+    assert np.all(sol.v_mps <= p.v_set_mps + 1e-9)
+
+
+def test_halving_the_grid_moves_the_bound_little(snippet_scenario) -> None:
+    ref = run_reference(snippet_scenario)
+    mpg = []
+    for grid in (Grid(), Grid().halved()):
+        p = build_problem(snippet_scenario, ref, grid, ecbf=False)
+        sol = solve(p, grid)
+        mpg.append(float(p.truck.mpg(sol.distance_m, sol.fuel_total_g)))
+    assert abs(mpg[1] / mpg[0] - 1) < 0.005
+
+
+def test_lead_at_constant_speed_gives_steady_cruise(tmp_path: Path) -> None:
+    v, n = 20.0, 240
+    csv = _write_cycle(tmp_path / "constant.csv", np.arange(n + 1.0), np.full(n + 1, v))
+    sc, _ = make_scenario(cycle=csv, v_set_mps=25.0, mass_kg=9000.0,
+                          initial_gap_m=10.0 + 3.7 * v, initial_speed_mps=v)
+    res = compute_bound(sc, grid=Grid(dd_m=1.0), resim=False)
+    tm = TruckModel()
+    lo, hi = tm.valid_gear_range(v)
+    gears = np.arange(int(lo), int(hi) + 1)
+    rate = tm.operating_point(v, gears, 9000.0, tm.r_w * tm.resistance(v, 9000.0)).fuel_rate_g_s
+    steady = float(tm.mpg(v * n, float(rate.min()) * n))
+    assert res.as_json()["mpg"] == pytest.approx(steady, rel=0.005)
+
+
+def test_solve_is_deterministic(snippet_scenario) -> None:
+    ref = run_reference(snippet_scenario)
+    p = build_problem(snippet_scenario, ref, COARSE)
+    a, b = solve(p, COARSE), solve(p, COARSE)
+    assert a.fuel_total_g == b.fuel_total_g and a.value_g == b.value_g
+    assert np.array_equal(a.d_m, b.d_m) and np.array_equal(a.gear, b.gear)
+
+
+def test_ecbf_bound_passes_the_filter(snippet_scenario) -> None:
+    """With the reference behind the ECBF, the DP honours the filter's condition: the
+    re-simulation behind the filter stays within 1 % of it."""
+    res = compute_bound(snippet_scenario, grid=COARSE, filter_name="ecbf")
+    out = res.as_json()
+    assert out["filter"] == "ecbf" and out["ecbf_constraint"]
+    assert out["resimulated_violations"] == 0
+    assert abs(out["resimulated_vs_dp"]) < 0.01
+    assert out["mpg"] >= out["reference_mpg"] * (1 - 0.005)
+
+
+# ------------------------------------------------------------------ bad input, CLI
+@pytest.mark.parametrize("grid, msg", [
+    (Grid(dt_s=0.3), "multiple of the agent period"),
+    (Grid(dv_mps=-0.1), "dv_mps"),
+    (Grid(a_min_mps2=0.5), "a_min < 0 < a_max"),
+])
+def test_bad_grid_is_a_config_error(snippet_scenario, grid: Grid, msg: str) -> None:
+    ref = run_reference(snippet_scenario)
+    with pytest.raises(ConfigError, match=msg):
+        build_problem(snippet_scenario, ref, grid)
+
+
+def test_random_scenarios_are_refused() -> None:
+    with pytest.raises(ConfigError, match="fixed mass"):
+        compute_bound("urban-train")
+    with pytest.raises(ConfigError, match="lead without noise"):
+        compute_bound(replace(get_scenario("urban-train"), mass_kg=9000.0,
+                              initial_gap_m=100.0))
+
+
+def test_unknown_reference_is_a_config_error(snippet_scenario) -> None:
+    with pytest.raises(ConfigError, match="unknown reference"):
+        compute_bound(snippet_scenario, reference="no-such-controller")
+
+
+def test_cli_writes_strict_json_and_a_plot(urban_snippet: str, tmp_path: Path) -> None:
+    js, png = tmp_path / "b.json", tmp_path / "b.png"
+    rc = cli_main(["bound", "--cycle", urban_snippet, "--v-set", "15", "--mass", "9000",
+                   "--initial-gap", "40", "--dv", "0.2", "--dd", "1", "--quiet",
+                   "--json", str(js), "--plot", str(png)])
+    assert rc == 0
+    out = json.loads(js.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+    for key in ("mpg", "fuel_kg", "distance_m", "mean_inrange_gap_m", "reference_mpg",
+                "gain_vs_reference", "resimulated_mpg", "resimulated_violations", "grid",
+                "wall_s"):
+        assert key in out, key
+    assert out["grid"]["dv_mps"] == 0.2 and out["grid"]["dd_m"] == 1.0
+    assert png.stat().st_size > 10_000
+
+
+def test_cli_bad_input_exits_2(urban_snippet: str, capsys: pytest.CaptureFixture) -> None:
+    rc = cli_main(["bound", "--cycle", urban_snippet, "--dt", "0.3", "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dt_s" in err[0]
