@@ -159,8 +159,11 @@ class StageTables:
         self.a = self.k * grid.da_mps2
         i_next = np.arange(self.nv)[:, None] + self.k[None, :]
         inside = (i_next >= 0) & (i_next < self.nv)
-        fuel, gear = transition_fuel(p.truck, self.v[:, None], self.a[None, :], p.mass_kg,
-                                     p.grade, self.n_sub, p.dt_sim_s, p.gear_every)
+        parts = [transition_fuel(p.truck, self.v[i:i + 16, None], self.a[None, :], p.mass_kg,
+                                 p.grade, self.n_sub, p.dt_sim_s, p.gear_every)
+                 for i in range(0, self.nv, 16)]  # in chunks: bounded temporaries
+        fuel = np.concatenate([f for f, _ in parts])
+        gear = np.concatenate([g for _, g in parts])
         self.fuel = np.where(inside, fuel, np.inf)
         self.gear = np.where((inside & np.isfinite(fuel))[:, :, None], gear, 0)  # (nv, K, p)
         self.i_next = np.clip(i_next, 0, self.nv - 1)

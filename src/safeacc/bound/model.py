@@ -62,6 +62,10 @@ def transition_fuel(truck: TruckModel, v0: np.ndarray, a: np.ndarray, mass: floa
     g3 = gears[None, None, :]
     torque = truck.r_w * (truck.equivalent_mass(v3, g3, mass) * a[:, None, None]
                           + truck.resistance(v3, mass, grade))
+    # standing still (v = 0, a <= 0): the plant's v >= 0 clamp holds the truck for any torque
+    # up to the rolling resistance's, so it waits at T = 0 (idle fuel), not pushing against it
+    held = (v3 <= 0.0) & (a[:, None, None] <= 0.0)
+    torque = np.where(held, np.minimum(torque, 0.0), torque)
     t_min, t_max = truck.traction_limits(v3, g3, mass)
     tol = 1e-6 * (1.0 + np.abs(torque))
     fits = (torque >= t_min - tol) & (torque <= t_max + tol)

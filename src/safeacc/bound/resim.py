@@ -10,7 +10,9 @@ where a_plan is the plan's mean acceleration over the coming agent period, and t
 torque is r_w (m_eq a_cmd + F_r) at the period's mid speed (the truck model's own m_eq, F_r).
 The gains put both closed-loop poles at -omega (critically damped, omega = 0.5 rad/s by
 default): k_x = omega^2, k_v = 2 omega. The gear moves one step per agent step towards the
-plan's gear for the stage (the env's action interface allows no more). The tracker reads the
+plan's gear for the period (the env's action interface allows no more). Where the plan stands
+still at the period's end the torque is capped at 0: the brakes hold the truck (the plan's
+stage model waits at idle fuel too) instead of pushing a creeping truck. The tracker reads the
 env's exact state (time, position, speed, gear): it verifies the bound, it is not an ACC.
 """
 
@@ -71,6 +73,8 @@ class TrajectoryTracker:
         v_mid = max(v + 0.5 * a_cmd * self.period, 0.0)
         torque = float(tm.r_w * (tm.equivalent_mass(v_mid, new_gear, env.mass) * a_cmd
                                  + tm.resistance(v_mid, env.mass, self.grade)))
+        if v_e <= 0.0:  # the plan stands still by the period's end: brake and hold, never
+            torque = min(torque, 0.0)  # push against the rolling resistance of a creeping truck
         return np.array([float(env.torque_to_action(torque)), float(new_gear - gear)],
                         dtype=np.float32)
 
