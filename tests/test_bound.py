@@ -120,7 +120,8 @@ def test_bound_beats_the_reference_and_keeps_the_corridor(snippet_result) -> Non
     sol, p = snippet_result.solution, snippet_result.problem
     assert np.all(sol.gap_m >= p.z0_m + p.margin_z0_m - 1e-6)
     assert np.all(sol.gap_m <= p.gap_ref_m + 1e-6)
-    assert np.all(sol.v_mps <= p.v_set_mps + 1e-9)
+    cap = np.ceil(p.speed_cap() / COARSE.dv_mps - 1e-9) * COARSE.dv_mps  # max(v_set, v_ref)
+    assert np.all(sol.v_mps <= cap + 1e-9)
 
 
 def test_halving_the_grid_moves_the_bound_little(snippet_scenario) -> None:

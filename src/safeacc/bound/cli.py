@@ -18,7 +18,9 @@ from safeacc.io import atomic_write_text
 SUMMARY_KEYS = ("mpg", "reference_mpg", "gain_vs_reference", "resimulated_mpg",
                 "resimulated_vs_dp", "resimulated_violations", "resimulated_min_gap_m",
                 "mean_inrange_gap_m", "reference_mean_inrange_gap_m", "fuel_kg", "distance_m",
-                "reference_mpg_in_dp_model", "ecbf_resimulated_mpg", "wall_s")
+                "reference_mpg_in_dp_model", "max_corridor_violation_m", "ecbf_resimulated_mpg",
+                "wall_s")
+CORRIDOR_WARN_M = 0.05
 
 
 def _number(text: str) -> float:
@@ -89,6 +91,11 @@ def main(args: argparse.Namespace) -> int:
     out = result.as_json()
     if not args.quiet:
         _print_summary(out)
+    if (out["max_corridor_violation_m"] or 0.0) > CORRIDOR_WARN_M:
+        import sys
+        print(f"safeacc bound: warning: the optimum leaves the reference's corridor by up to "
+              f"{out['max_corridor_violation_m']:.2f} m (the reference drives where this grid's "
+              "model cannot follow it; docs/bound.md)", file=sys.stderr)
     if args.json:
         atomic_write_text(args.json, json.dumps(out, indent=2, allow_nan=False) + "\n")
     if args.plot:

@@ -8,7 +8,7 @@ a = k dv / dt, so the next speed lands exactly on the speed grid and only d is i
 Constraints, with margins (`BoundProblem.margin_*_m`, documented in docs/bound.md):
   z >= z0       <=>  d <= z_ref(t) - z0 - margin_z0
   z <= z_ref(t) <=>  d >= margin_ref
-  v <= v_set (the speed grid's top), torque limits (the stage model rejects what no gear can do)
+  v <= max(v_set, v_ref(t)), torque limits (the stage model rejects what no gear can do)
   v(T) >= v_ref(T): the episode ends no slower than the reference (and d(T) >= 0: no behind)
   optional: the ECBF filter's own condition a <= a_l + k1 (z - z0) + k2 (v_l - v) at both ends
   of the stage, so the optimum is a motion the env's safety filter lets through unchanged.
@@ -98,6 +98,8 @@ class BoundProblem:
     v0_mps: float = 0.0  # the host's initial speed (a speed-grid node)
     gear_every: int = 5  # sub-steps per gear decision (the env's agent period)
     v_end_min_mps: float = 0.0  # terminal speed: no slower than the reference ends
+    v_ref_mps: np.ndarray | None = None  # reference speed at stage times: the speed cap is
+    # max(v_set, v_ref(t)), never faster than both the set speed and the reference
     margin_z0_m: float = 1.0
     margin_ref_m: float = 0.2
     ecbf_gains: tuple[float, float] | None = (0.2, 5.0)
@@ -106,6 +108,13 @@ class BoundProblem:
     @property
     def n_stages(self) -> int:
         return len(self.time_s) - 1
+
+    def speed_cap(self) -> np.ndarray:
+        """Largest allowed speed at each stage boundary: v_set, or the reference's speed where
+        it is faster (an RL policy cruising 0.25 m/s over v_set for minutes would otherwise
+        leave the bound no way to stay level with it)."""
+        cap = np.full(len(self.time_s), float(self.v_set_mps))
+        return cap if self.v_ref_mps is None else np.maximum(cap, self.v_ref_mps)
 
     def d_limits(self) -> tuple[float, np.ndarray]:
         """Corridor on d per stage boundary: margin_ref <= d <= z_ref - z0 - margin_z0."""
@@ -151,7 +160,10 @@ class StageTables:
     def __init__(self, problem: BoundProblem, grid: Grid) -> None:
         p = problem
         self.n_sub = int(round(grid.dt_s / p.dt_sim_s))
-        self.nv = int(math.floor(p.v_set_mps / grid.dv_mps + 1e-9)) + 1
+        # speed nodes up to the cap's maximum, rounded up to the grid (a reference at 15.25
+        # m/s gets the node 15.3: the cap then allows up to the node at or above it)
+        self.cap_nodes = np.ceil(p.speed_cap() / grid.dv_mps - 1e-9).astype(np.int64)
+        self.nv = int(self.cap_nodes.max()) + 1
         self.v = np.arange(self.nv) * grid.dv_mps
         k_lo = int(math.ceil(grid.a_min_mps2 / grid.da_mps2 - 1e-9))
         k_hi = int(math.floor(grid.a_max_mps2 / grid.da_mps2 + 1e-9))
@@ -183,21 +195,29 @@ class StageTables:
 
 def reachable_cap(problem: BoundProblem, tables: StageTables) -> np.ndarray:
     """Upper bound on the reachable d = x_host - x_ref at each stage boundary: the d grid
-    stops there. From the initial speed at d = 0, speed is bounded by greedy full acceleration
-    (v_bar), a stage's distance by the longest one any speed <= v_bar can cover, and d by the
-    corridor's own edge z_ref - z0 (a state beyond it is never worth keeping: it has paid
+    stops there. From the initial speed at d = 0, speed is bounded by v_bar (the fastest any
+    speed <= v_bar can reach in a stage, within the next stage's speed cap), a stage's
+    distance by the longest one any speed <= v_bar can cover ending within that cap, and d by
+    the corridor's own edge z_ref - z0 (a state beyond it is never worth keeping: it has paid
     the penalty; `solve` adds slack so that arrivals just beyond it are still on the grid)."""
     n = problem.n_stages
     _, d_hi = problem.d_limits()
     ok = np.isfinite(tables.fuel)
-    longest = np.maximum.accumulate(np.where(ok, tables.dist, -np.inf).max(axis=1))
-    top_k = [int(np.flatnonzero(ok[i])[-1]) for i in range(tables.nv)]
+    caps = tables.cap_nodes
+    longest: dict[int, np.ndarray] = {}  # per cap node: cummax over speeds of the longest
+    fastest: dict[int, np.ndarray] = {}  # ... and of the fastest next speed node
+    for c in np.unique(caps[1:]).tolist():
+        allowed = ok & (tables.i_next <= c)
+        allowed |= ok & ~allowed.any(axis=1, keepdims=True)  # none within the cap: any
+        longest[c] = np.maximum.accumulate(np.where(allowed, tables.dist, -np.inf).max(axis=1))
+        fastest[c] = np.maximum.accumulate(np.where(allowed, tables.i_next, -1).max(axis=1))
     dx_ref = np.diff(problem.x_ref_m)
     cap = np.zeros(n + 1)
     i = tables.i0
     for s in range(n):
-        cap[s + 1] = min(max(d_hi[s + 1], 0.0), cap[s] + longest[i] - dx_ref[s])
-        i = int(tables.i_next[i, top_k[i]])
+        c = int(caps[s + 1])
+        cap[s + 1] = min(max(d_hi[s + 1], 0.0), cap[s] + longest[c][i] - dx_ref[s])
+        i = int(fastest[c][i])
     return cap
 
 
@@ -234,6 +254,7 @@ def solve(problem: BoundProblem, grid: Grid, progress: Progress | None = None) -
     # penalty per m/s short; no further behind it is the corridor's d >= margin_ref
     v_end = min(p.v_end_min_mps, float(tab.v[-1]))
     short = np.maximum(v_end - tab.v - 1e-9, 0.0) * p.penalty_g_per_m * TERMINAL_WEIGHT
+    short += kern.speed_penalty(n)
     value = np.repeat(short.astype(np.float32)[:, None], sizes[n], axis=1)  # (speed, d)
     checkpoints = {n: value}
     offset = 0.0
@@ -351,7 +372,13 @@ class _Kernel:
                 d_next = shift.astype(f32)[cs, rs, None] + dn  # (k, v, nd)
                 cost += self._ecbf(s, dn, cs, rs, d_next)
             out[rs] = cost.min(axis=0)
+        out += self.speed_penalty(s)[:, None]
         return out
+
+    def speed_penalty(self, s: int) -> np.ndarray:
+        """Exact penalty (per m/s) on the speed nodes above stage s's speed cap, (nv,)."""
+        over = np.maximum(np.arange(self.tab.nv) - self.tab.cap_nodes[s], 0) * self.grid.dv_mps
+        return (over * self.lam * TERMINAL_WEIGHT).astype(np.float32)
 
     @staticmethod
     def _viol(x: np.ndarray | float, lo: float, hi: float) -> np.ndarray:

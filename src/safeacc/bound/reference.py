@@ -47,14 +47,22 @@ class ReferenceRun:
     def duration_s(self) -> float:
         return float(self.time_s[-1])
 
-    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x_ref, z_ref) at times that are multiples of the agent period (exact lookup)."""
+    def _index(self, times: np.ndarray) -> np.ndarray:
         k = np.rint(np.asarray(times, dtype=float) / self.period_s).astype(np.int64)
         if np.any(np.abs(k * self.period_s - times) > 1e-6) or k.min() < 0 \
                 or k.max() >= len(self.time_s):
             raise ConfigError(f"reference {self.name} is sampled every {self.period_s:g} s "
                               f"over {self.duration_s:g} s: stage times must be multiples of it")
+        return k
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_ref, z_ref) at times that are multiples of the agent period (exact lookup)."""
+        k = self._index(times)
         return self.x_m[k], self.gap_m[k]
+
+    def sample_speed(self, times: np.ndarray) -> np.ndarray:
+        """The reference's speed at times that are multiples of the agent period."""
+        return self.v_mps[self._index(times)]
 
 
 def reference_controller(reference: str | Path, env: TruckACCEnv,

@@ -38,9 +38,14 @@ def check_scenario(scenario: Scenario) -> None:
 
 def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
                   margin_z0_m: float = 1.0, margin_ref_m: float = 0.0,
-                  ecbf: bool = True, z0_m: float = 5.0, dt_sim_s: float = 0.1,
+                  ecbf: bool | None = None, z0_m: float = 5.0, dt_sim_s: float = 0.1,
                   truck: TruckModel | None = None) -> BoundProblem:
-    """Sample the reference's corridor and the lead at the grid's stage times."""
+    """Sample the reference's corridor and the lead at the grid's stage times.
+
+    `ecbf` adds the ECBF filter's condition to the DP; None follows the reference's env
+    (on when the reference ran behind the filter)."""
+    if ecbf is None:
+        ecbf = ref.filter == "ecbf"
     check_scenario(scenario)
     grid.validate(dt_sim_s, ref.period_s)
     for name, m in (("margin_z0_m", margin_z0_m), ("margin_ref_m", margin_ref_m)):
@@ -62,6 +67,7 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
         a_lead_mps2=np.asarray(cycle.acceleration(t[:-1]), dtype=float),
         margin_z0_m=margin_z0_m, margin_ref_m=margin_ref_m, gear_every=gear_every,
         v_end_min_mps=float(ref.v_mps[-1]),
+        v_ref_mps=ref.sample_speed(t),
         ecbf_gains=(0.2, 5.0) if ecbf else None)
 
 
@@ -222,7 +228,7 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     wall["reference"] = time.perf_counter() - t0
     ecbf = ref.filter == "ecbf"
     problem = build_problem(scenario, ref, grid, margin_z0_m=margin_z0_m,
-                            margin_ref_m=margin_ref_m, ecbf=ecbf)
+                            margin_ref_m=margin_ref_m)
     t1 = time.perf_counter()
     sol = solve(problem, grid, progress)
     wall["dp"] = time.perf_counter() - t1
