@@ -10,7 +10,7 @@ from safeacc.envs.acc import get_scenario
 sc = get_scenario(sys.argv[1] if len(sys.argv) > 1 else "highway-eval")
 ref = run_reference(sc)
 g = Grid()
-p = build_problem(sc, ref, g)
+p = build_problem(sc, ref, g, ecbf=False)
 tab = StageTables(p, g)
 cap = reachable_cap(p, tab)
 lo, hi = p.d_limits()

@@ -5,8 +5,9 @@
 `safeacc bound` is its command line (docs/bound.md).
 """
 
-from safeacc.bound.dp import BoundProblem, BoundSolution, Grid, solve
+from safeacc.bound.dp import solve
 from safeacc.bound.model import price_trajectory, transition_fuel
+from safeacc.bound.problem import BoundProblem, BoundSolution, Grid
 from safeacc.bound.reference import ReferenceRun, run_reference
 from safeacc.bound.resim import TrajectoryTracker, resimulate
 from safeacc.bound.run import BoundResult, build_problem, compute_bound, make_scenario

@@ -34,6 +34,7 @@ def _number(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `bound` sub-command to the `safeacc` parser (see `safeacc.cli`)."""
     p = sub.add_parser("bound", help="fuel-optimal bound with perfect preview (DP)",
                        description="Deterministic DP for the least fuel on a scenario, never "
                        "further behind the lead than a reference controller (docs/bound.md).")
@@ -80,6 +81,7 @@ def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Run `safeacc bound`: compute, print the summary, write the JSON and the plot."""
     scenario, name = scenario_from_args(args)
     grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
     kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,

@@ -45,6 +45,7 @@ class ReferenceRun:
 
     @property
     def duration_s(self) -> float:
+        """Length of the reference's episode [s]."""
         return float(self.time_s[-1])
 
     def _index(self, times: np.ndarray) -> np.ndarray:

@@ -43,7 +43,7 @@ class TrajectoryTracker:
         self.grade = float(env.core.grade_at(np.zeros(1))[0])  # the bound's grade is constant
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
-        pass
+        """Nothing to reset: the tracker is a function of time and the env's state."""
 
     def planned(self, t: float) -> tuple[float, float, int, int]:
         """(x, v) of the plan at time t, its gear and its stage index (env integrator)."""
@@ -60,6 +60,7 @@ class TrajectoryTracker:
         return x, v, int(p.gear[s, k]), s
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """The Box(2) action that follows the plan over the coming agent period."""
         env = self.env
         tm = env.truck
         t, x, v, gear = env.t, env.x_host, env.v, env.gear
