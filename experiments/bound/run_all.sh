@@ -3,7 +3,7 @@
 #   sh experiments/bound/run_all.sh   (from the worktree root; ~20 min on this machine)
 set -e
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
-R=experiments/bound/runs
+R=experiments/bound/results
 B=.venv/bin/safeacc
 T="/usr/bin/time -f %e"
 mkdir -p $R

@@ -3,7 +3,7 @@
 # leads, benchmark. From the worktree root; ~6 min on this machine.
 set -e
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
-R=experiments/bound/runs
+R=experiments/bound/results
 P=.venv/bin/python
 git log --oneline -1
 .venv/bin/safeacc bound --scenario urban-eval --reference rl-ecbf --quiet --json $R/urban-eval-rl-ecbf.json

@@ -3,7 +3,7 @@ import json
 import sys
 from pathlib import Path
 
-R = Path(sys.argv[1] if len(sys.argv) > 1 else "experiments/bound/runs")
+R = Path(sys.argv[1] if len(sys.argv) > 1 else "experiments/bound/results")
 names = sys.argv[2:] or sorted(p.stem for p in R.glob("*.json"))
 print("| run | bound MPG | reference MPG | gain | re-sim MPG | re-sim vs DP | violations | "
       "min gap m | in-range gap m (ref) | ref in DP model | behind ECBF | wall s |")
