@@ -14,7 +14,7 @@ import sys
 
 from safeacc.errors import SafeACCError
 
-COMMANDS = ("evaluate", "certify", "stress", "train", "select", "reproduce")
+COMMANDS = ("evaluate", "certify", "stress", "bound", "train", "select", "reproduce")
 
 
 class _Parser(argparse.ArgumentParser):

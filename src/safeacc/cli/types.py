@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Any
 
 from safeacc.envs.scenarios import SCENARIOS
 from safeacc.errors import ConfigError
@@ -65,7 +66,7 @@ def add_env_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (>= 0)")
 
 
-def env_overrides(args: argparse.Namespace) -> dict[str, float | None]:
+def env_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """Scenario fields set by `add_env_arguments`' options (None where not given)."""
     return {"v_set_mps": args.v_set, "mass_kg": args.mass, "initial_gap_m": args.initial_gap,
             "grade": args.grade}
