@@ -25,6 +25,7 @@ FLOORS: list[tuple[str, tuple[str, ...]]] = [
                             "safeacc.safety.stress", "safeacc.plots",
                             "safeacc.evaluate", "safeacc.pretrained", "safeacc.bound")),
     ("training and pipelines", ("safeacc.training", "safeacc.selection", "safeacc.report",
+                                "safeacc.boundtable",
                                 "safeacc.reproduce", "safeacc.sweep")),
     ("command line", ("safeacc.cli", "safeacc.__main__")),
 ]

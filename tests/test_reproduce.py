@@ -17,6 +17,7 @@ from safeacc.errors import CheckpointError, ConfigError
 from safeacc.evaluate import policy_env_kwargs
 from safeacc.pretrained import (
     RL_CONTROLLERS,
+    RL_REWARDS,
     checkpoint_dir,
     read_manifest,
     sha256_of,
@@ -47,7 +48,8 @@ def short_lead(write_cycle) -> dict:
 
 def test_shipped_policies_have_provenance_and_load_weights_only() -> None:
     entries = read_manifest()
-    assert {e.controller for e in entries} == set(RL_CONTROLLERS)
+    assert {"rl-ecbf", "rl-reward-shaping"} <= {e.controller for e in entries} <= set(
+        RL_CONTROLLERS)
     for e in entries:
         e.verify()  # file present, sha256 as recorded
         data = load_checkpoint(e.path)  # torch.load(weights_only=True) inside
@@ -112,8 +114,9 @@ def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short
     assert all(ROW_KEYS <= set(r) for r in rows)
     t2 = [r for r in rows if r["table"] == "2"]
     t3 = [r for r in rows if r["table"] == "3"]
+    shipped = {s.controller for s in sources}
     assert {(r["controller"], r["scenario"]) for r in t2} == {
-        (c, s) for c in ("pid", *RL_CONTROLLERS) for s in ("highway-eval", "urban-eval")}
+        (c, s) for c in ("pid", *shipped) for s in ("highway-eval", "urban-eval")}
     assert {r["mass_kg"] for r in t2} == {9000.0}
     assert {r["mass_kg"] for r in t3} == set(MASSES_KG)
     assert all(r["violations"] == 0 and r["collisions"] == 0
@@ -181,10 +184,13 @@ def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path
     (out / "runs" / "rl-ecbf_seed0" / "config.json").write_text("{}")
     sources = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
     assert [(s.controller, s.seed) for s in sources] == [("rl-ecbf", 0),
-                                                         ("rl-reward-shaping", 0)]
+                                                         ("rl-reward-shaping", 0),
+                                                         ("rl-ecbf-eco", 0)]
     for s in sources:
         assert s.checkpoint.is_file() and (s.checkpoint.parent / "done.json").is_file()
-        assert load_checkpoint(s.checkpoint)["run"]["safety"] == RL_CONTROLLERS[s.controller]
+        data = load_checkpoint(s.checkpoint)
+        assert data["run"]["safety"] == RL_CONTROLLERS[s.controller]
+        assert data["env"]["reward"]["name"] == RL_REWARDS[s.controller]
     stamp = {s.controller: sha256_of(s.checkpoint) for s in sources}
     again = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
     assert {s.controller: sha256_of(s.checkpoint) for s in again} == stamp  # not retrained

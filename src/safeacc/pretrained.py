@@ -17,8 +17,11 @@ from typing import Any
 from safeacc.errors import CheckpointError, ConfigError
 
 MANIFEST_FORMAT = "safeacc-shipped-policies"
-# the RL controllers of the paper's Table 2 -> the training safety mode that makes them
-RL_CONTROLLERS = {"rl-ecbf": "ecbf", "rl-reward-shaping": "reward-shaping"}
+# the RL controllers of Table 2 -> the training safety mode that makes them (the paper's two,
+# and the ECBF agent trained on the eco reward)
+RL_CONTROLLERS = {"rl-ecbf": "ecbf", "rl-reward-shaping": "reward-shaping", "rl-ecbf-eco": "ecbf"}
+# ... and the reward variant it is trained on
+RL_REWARDS = {"rl-ecbf": "paper", "rl-reward-shaping": "shaping", "rl-ecbf-eco": "eco"}
 
 
 def checkpoint_dir() -> Path:

@@ -16,10 +16,11 @@ from safeacc.constants import EVAL_INITIAL_GAP_M, EVAL_MASS_KG, EVAL_MASSES_KG, 
 from safeacc.pretrained import RL_CONTROLLERS as TRAINING_SAFETY
 
 RL_CONTROLLERS = tuple(TRAINING_SAFETY)
-CONTROLLERS = ("pid", *RL_CONTROLLERS)
+BOUND = "dp-bound"  # the fuel-optimal bound with perfect preview (safeacc.bound)
+CONTROLLERS = ("pid", *RL_CONTROLLERS, BOUND)
 # evaluation safety layer per controller, as in the paper's Table 2 ("Safety layer" row): the
 # filter it was trained with
-EVAL_FILTER: dict[str, str | None] = {"pid": None, **{
+EVAL_FILTER: dict[str, str | None] = {"pid": None, BOUND: None, **{
     c: "ecbf" if mode == "ecbf" else None for c, mode in TRAINING_SAFETY.items()}}
 SCENARIOS = ("highway-eval", "urban-eval")
 TABLE2_MASS_KG = EVAL_MASS_KG
@@ -46,7 +47,7 @@ PAPER_TABLE3 = {
 }
 
 
-def _stats(values: Iterable[float]) -> tuple[float, float, int]:
+def _stats(values: Iterable[float | None]) -> tuple[float, float, int]:
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     if v.size == 0:
         return float("nan"), float("nan"), 0
@@ -82,6 +83,24 @@ def gains(rows: Sequence[dict[str, Any]], table: str = "2") -> dict[tuple[str, s
     return out
 
 
+def headroom(rows: Sequence[dict[str, Any]], table: str = "2"
+             ) -> dict[tuple[str, str, float], float]:
+    """Share of the bound's headroom each controller captures, (MPG - PID) / (bound - PID),
+    by (controller, scenario, mass): 0 is the PID's MPG, 1 the bound's."""
+    out = {}
+    for r in rows:
+        if r["table"] != table or r["controller"] in ("pid", BOUND):
+            continue
+        key = (r["controller"], r["scenario"], r["mass_kg"])
+        pid = _pick(rows, table, "pid", r["scenario"], r["mass_kg"])
+        bound = _pick(rows, table, BOUND, r["scenario"], r["mass_kg"])
+        if key in out or not (pid and bound) or bound[0]["mpg"] <= pid[0]["mpg"]:
+            continue
+        mpg = _stats(x["mpg"] for x in _pick(rows, table, *key))[0]
+        out[key] = (mpg - pid[0]["mpg"]) / (bound[0]["mpg"] - pid[0]["mpg"])
+    return out
+
+
 def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
            seeds: Mapping[str, Sequence[int]], origin: Sequence[str],
            overrides: Mapping[str, Any]) -> str:
@@ -104,43 +123,55 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
     if overrides:
         lines.append(f"\n**Custom evaluation overrides** {overrides}: not the paper's "
                      "scenarios, so the paper columns do not apply.")
+    h2 = headroom(rows, "2")
+    present = [c for c in CONTROLLERS if _pick(rows, "2", c, SCENARIOS[0], TABLE2_MASS_KG)]
     lines += ["", "## Table 2: 9 t truck", "",
-              "| controller | safety layer | highway MPG | gain vs PID | highway Z_ir [m] | "
-              "urban MPG | gain vs PID | urban Z_ir [m] | violations | collisions |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-    for c in CONTROLLERS:
-        cells = [c, EVAL_FILTER[c] or "-"]
+              f"`{BOUND}` is the fuel-optimal bound with perfect preview, never further behind "
+              "the lead than the PID (docs/bound.md); headroom = (MPG - PID) / (bound - PID), "
+              "the share of what any controller could win that a controller captures.", "",
+              "| controller | safety layer | highway MPG | gain vs PID | headroom | "
+              "highway Z_ir [m] | urban MPG | gain vs PID | headroom | urban Z_ir [m] | "
+              "return highway / urban | violations | collisions |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in present:
+        cells = [c, EVAL_FILTER.get(c) or "-"]
         viol = coll = 0
+        returns = []
         for sc in SCENARIOS:
             sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
-            viol += sum(r["violations"] for r in sel)
-            coll += sum(r["collisions"] for r in sel)
-            p_mpg, p_z = PAPER_TABLE2[(sc, c)]
-            cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))} ({p_mpg:g})")
+            viol += sum(int(r["violations"] or 0) for r in sel)
+            coll += sum(int(r["collisions"] or 0) for r in sel)
+            p_mpg, p_z = PAPER_TABLE2.get((sc, c), (None, None))
+            cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))}"
+                         + (f" ({p_mpg:g})" if p_mpg else ""))
             if c == "pid":
                 cells.append("-")
             else:
-                p_gain = PAPER_GAIN2[(sc, c)]
-                cells.append(f"{g2.get((c, sc, TABLE2_MASS_KG), float('nan')):+.1f} % "
-                             f"({p_gain:+.1f} %)")
-            cells.append(f"{_fmt(*_stats(r['mean_inrange_gap_m'] for r in sel), 0)} "
-                         f"({p_z:g})")
-        cells += [str(viol), str(coll)]
+                p_gain = PAPER_GAIN2.get((sc, c))
+                cells.append(f"{g2.get((c, sc, TABLE2_MASS_KG), float('nan')):+.1f} %"
+                             + (f" ({p_gain:+.1f} %)" if p_gain else ""))
+            share = h2.get((c, sc, TABLE2_MASS_KG))
+            cells.append("0 %" if c == "pid" else "100 %" if c == BOUND else
+                         "n/a" if share is None else f"{100 * share:.0f} %")
+            cells.append(f"{_fmt(*_stats(r['mean_inrange_gap_m'] for r in sel), 0)}"
+                         + (f" ({p_z:g})" if p_z else ""))
+            returns.append(_fmt(*_stats(r.get("episode_return") for r in sel), 0))
+        cells += [" / ".join(returns), str(viol), str(coll)]
         lines.append("| " + " | ".join(cells) + " |")
 
     lines += ["", "## Where the fuel goes: Table 2 split by sensor range", "",
               f"Out of range (gap > {SENSOR_RANGE_M:g} m) every controller should cruise at "
               "v_set; in range it "
-              "follows. Reward per agent step is the paper's (the shaping penalties included "
-              "for reward shaping). Wheel energy (whole episode): what the powertrain put in "
+              "follows. Reward per agent step is the paper's for every controller. Wheel "
+              "energy (whole episode): what the powertrain put in "
               "and what the brakes (engine and service) took out again.", "",
               "| controller | scenario | time out of range | MPG out of range | MPG in range | "
               "reward/step out of range | reward/step in range | wheel energy in / braked MJ |",
               "|---|---|---|---|---|---|---|---|"]
-    for c in CONTROLLERS:
+    for c in present:
         for sc in SCENARIOS:
             sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
-            if not sel:
+            if not sel or c == BOUND:
                 continue
             frac = _stats(100 * r["out_of_range_agent_steps"] / max(r["agent_steps"], 1)
                           for r in sel)
@@ -155,13 +186,14 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
     lines += ["", "## Table 3: highway-eval, mass sweep", "",
               "| controller | | " + " | ".join(f"{m / 1000:g} t" for m in MASSES_KG) + " |",
               "|---|---|" + "---|" * len(MASSES_KG)]
-    for c in CONTROLLERS:
+    for c in present:
         paper = PAPER_TABLE3.get(c, {})
         mpg_cells, z_cells = [], []
         for m in MASSES_KG:
             sel = _pick(rows, "3", c, SWEEP_SCENARIO, m)
             p = paper.get(m)
-            gain = "" if c == "pid" else f", {g3.get((c, SWEEP_SCENARIO, m), float('nan')):+.1f} %"
+            g = g3.get((c, SWEEP_SCENARIO, m))
+            gain = "" if c == "pid" or g is None else f", {g:+.1f} %"
             p_gain3 = f", {PAPER_GAIN3[m]:+g} %" if c == "rl-ecbf" else ""
             mpg_cells.append(f"{_fmt(*_stats(r['mpg'] for r in sel))}{gain}"
                              + (f" ({p[0]:g}{p_gain3})" if p else ""))
@@ -192,8 +224,10 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
 def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
                g2: Mapping[tuple[str, str, float], float],
                g3: Mapping[tuple[str, str, float], float]) -> list[str]:
-    """Measured statements on how the results differ from the paper's (from the rows only)."""
+    """Measured statements on how the results differ from the paper's and from the bound
+    (computed from the rows only)."""
     out = []
+    h2 = headroom(rows, "2")
     for sc in SCENARIOS:
         pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
         p_mpg = PAPER_TABLE2[(sc, "pid")][0]
@@ -202,56 +236,66 @@ def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]
                        f"({100 * (pid[0]['mpg'] / p_mpg - 1):+.1f} %), Z_ir "
                        f"{pid[0]['mean_inrange_gap_m']:.0f} m vs "
                        f"{PAPER_TABLE2[(sc, 'pid')][1]:g} m.")
+        bound = _pick(rows, "2", BOUND, sc, TABLE2_MASS_KG)
+        if pid and bound:
+            out.append(f"- The bound with perfect preview on {sc}: {bound[0]['mpg']:.2f} MPG, "
+                       f"{g2.get((BOUND, sc, TABLE2_MASS_KG), float('nan')):+.1f} % over the "
+                       "PID: what any controller could win there.")
         for c in RL_CONTROLLERS:
             g = g2.get((c, sc, TABLE2_MASS_KG))
             if g is None:
                 continue
-            p_gain = PAPER_GAIN2[(sc, c)]
+            p_gain = PAPER_GAIN2.get((sc, c))
             verdict = "beats" if g > 0 else "falls short of"
-            out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %"
-                       f", a shortfall of {p_gain - g:.1f} points)." if g < p_gain else
-                       f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG (paper {p_gain:+.1f} %).")
+            paper = "" if p_gain is None else (
+                f" (paper {p_gain:+.1f} %, a shortfall of {p_gain - g:.1f} points)"
+                if g < p_gain else f" (paper {p_gain:+.1f} %)")
+            share = h2.get((c, sc, TABLE2_MASS_KG))
+            cap = "" if share is None else f", {100 * share:.0f} % of the bound's headroom"
+            out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG{paper}{cap}.")
     ranges, energies, objective = [], [], []
-    for sc in SCENARIOS:  # RL+ECBF against the PID, per scenario
-        pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
-        rl = _pick(rows, "2", "rl-ecbf", sc, TABLE2_MASS_KG)
-        if not (pid and rl):
-            continue
-        p = pid[0]
-        # its own objective: does the policy earn more of the reward it was trained on?
-        ret = _stats(r["episode_return"] for r in rl)[0]
-        z_rl = _stats(r["mean_inrange_gap_m"] for r in rl)[0]
-        objective.append(
-            f"- On {sc}, RL+ECBF's episode return (the paper reward) is {ret:.0f} against the "
-            f"PID's {p['episode_return']:.0f} ({'more' if ret > p['episode_return'] else 'less'})"
-            f", following at a mean in-range gap of {z_rl:.0f} m where the PID keeps "
-            f"{p['mean_inrange_gap_m']:.0f} m.")
-        # out of range the reward and MPG agree: cruise at v_set, cheaply
-        r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
-        m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
-        r_pid, m_pid = p["reward_per_step_out_of_range"], p["mpg_out_of_range"]
-        ranges.append(f"- Out of range on {sc}, RL+ECBF earns {r_rl:.3f} reward per step at "
-                      f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
-                      + (": there the policy is short of the reward's own optimum, not "
-                         "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid else "."))
-        # energy cycled: speed put in and braked away again
-        e_in, e_out = (_stats(r[k] for r in rl)[0]
-                       for k in ("traction_energy_mj", "braking_energy_mj"))
-        energies.append(f"- Wheel energy on {sc}: RL+ECBF puts {e_in:.1f} MJ in and brakes "
-                        f"{e_out:.1f} MJ away, the PID {p['traction_energy_mj']:.1f} / "
-                        f"{p['braking_energy_mj']:.1f} MJ"
-                        + ("; every MJ braked away had to be bought with fuel first."
-                           if e_out > p["braking_energy_mj"] else "."))
+    for c in RL_CONTROLLERS:
+        for sc in SCENARIOS:
+            pid = _pick(rows, "2", "pid", sc, TABLE2_MASS_KG)
+            rl = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
+            if not (pid and rl):
+                continue
+            p = pid[0]
+            ret = _stats(r["episode_return"] for r in rl)[0]
+            z_rl = _stats(r["mean_inrange_gap_m"] for r in rl)[0]
+            objective.append(
+                f"- On {sc}, {c}'s episode return is {ret:.0f} against the PID's "
+                f"{p['episode_return']:.0f} ({'more' if ret > p['episode_return'] else 'less'}; "
+                f"every return here is the paper reward's), "
+                f"following at a mean in-range gap of {z_rl:.0f} m where the PID keeps "
+                f"{p['mean_inrange_gap_m']:.0f} m.")
+            r_rl = _stats(r["reward_per_step_out_of_range"] for r in rl)[0]
+            m_rl = _stats(r["mpg_out_of_range"] for r in rl)[0]
+            r_pid, m_pid = p["reward_per_step_out_of_range"], p["mpg_out_of_range"]
+            ranges.append(f"- Out of range on {sc}, {c} earns {r_rl:.3f} reward per step at "
+                          f"{m_rl:.2f} MPG, the PID {r_pid:.3f} at {m_pid:.2f}"
+                          + (": there the policy is short of the reward's own optimum, not "
+                             "trading fuel for reward." if r_rl < r_pid and m_rl < m_pid
+                             else "."))
+            e_in, e_out = (_stats(r[k] for r in rl)[0]
+                           for k in ("traction_energy_mj", "braking_energy_mj"))
+            energies.append(f"- Wheel energy on {sc}: {c} puts {e_in:.1f} MJ in and brakes "
+                            f"{e_out:.1f} MJ away, the PID {p['traction_energy_mj']:.1f} / "
+                            f"{p['braking_energy_mj']:.1f} MJ"
+                            + ("; every MJ braked away had to be bought with fuel first."
+                               if e_out > p["braking_energy_mj"] else "."))
     out += objective + ranges + energies
-    sweep = [v for (c, _, _), v in g3.items() if c == "rl-ecbf"]
-    if sweep:
-        out.append(f"- Table 3: RL+ECBF vs PID over 5-10 t: {min(sweep):+.1f} % to "
-                   f"{max(sweep):+.1f} % MPG (paper +7.6 % to +11.6 %); RL >= PID at "
-                   f"{sum(v >= 0 for v in sweep)} of {len(sweep)} masses.")
+    for c in RL_CONTROLLERS:
+        sweep = [v for (k, _, _), v in g3.items() if k == c]
+        if sweep:
+            paper = " (paper +7.6 % to +11.6 %)" if c == "rl-ecbf" else ""
+            out.append(f"- Table 3: {c} vs PID over 5-10 t: {min(sweep):+.1f} % to "
+                       f"{max(sweep):+.1f} % MPG{paper}; >= PID at "
+                       f"{sum(v >= 0 for v in sweep)} of {len(sweep)} masses.")
     budgets = {c: [t.get("env_steps") for t in training if t["controller"] == c]
                for c in RL_CONTROLLERS}
     if any(budgets.values()):
         out.append("- Training budgets (env steps per seed): " + "; ".join(
             f"{c} {', '.join(f'{b:,}' for b in v if b is not None) or 'n/a'}"
-            for c, v in budgets.items()) + ".")
+            for c, v in budgets.items() if v) + ".")
     return out

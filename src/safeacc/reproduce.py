@@ -25,7 +25,7 @@ from safeacc import __version__
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_savez, atomic_write_json, atomic_write_text
 from safeacc.plots import plot_trace, plot_training
-from safeacc.pretrained import RL_CONTROLLERS, sha256_of, shipped_policies
+from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, sha256_of, shipped_policies
 from safeacc.report import EVAL_FILTER, MASSES_KG, SCENARIOS, SWEEP_SCENARIO, TABLE2_MASS_KG, report
 from safeacc.rollout import TRACE_KEYS, run_batch
 from safeacc.training.progress import read_progress
@@ -81,6 +81,8 @@ class Reproduction:
     eval_overrides: dict[str, Any] = field(default_factory=dict)
     show_progress: bool = True
     jobs: int = 1
+    with_bound: bool = True  # the dp-bound rows (shipped results, or computed: minutes)
+    recompute_bound: bool = False
     stats: dict[str, int] = field(default_factory=lambda: {"evaluated": 0, "reused": 0})
 
     # ------------------------------------------------------------------ evaluation
@@ -153,6 +155,8 @@ class Reproduction:
                 self.stats["evaluated"] += 1
                 bar.update(task, advance=1, description=u.key)
         rows = [r for u in units for r in result_rows(u, done[u.key][0])]
+        if self.with_bound and not self.eval_overrides:
+            rows += bound_result_rows(self.out, self.recompute_bound, self.show_progress)
         traces = {u.key: done[u.key][1] for u in units}
         training = [training_summary(s) for s in self.sources]
         self.out.mkdir(parents=True, exist_ok=True)
@@ -275,14 +279,38 @@ def training_summary(source: PolicySource) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- sources
+def bound_result_rows(out: Path, recompute: bool = False, show_progress: bool = False
+                      ) -> list[dict[str, Any]]:
+    """The dp-bound rows of Tables 2 and 3 (`safeacc.boundtable`: shipped when current)."""
+    from safeacc.boundtable import bound_rows
+
+    def say(case: str) -> None:
+        if show_progress:
+            print(f"computing the bound with perfect preview: {case}", flush=True)
+
+    found, _ = bound_rows(out / "cache" / "dp_bound.json", recompute, say)
+    rows = []
+    for b in found:
+        base = {"scenario": b["scenario"], "controller": "dp-bound", "mass_kg": b["mass_kg"],
+                "seed": None, "filter": "none",
+                **{k: b[k] for k in ("mpg", "mean_inrange_gap_m", "violations", "collisions",
+                                     "min_gap_m", "fuel_kg", "distance_m", "resimulated_mpg")},
+                "checkpoint": None}
+        if b["scenario"] == SWEEP_SCENARIO:
+            rows.append({"table": "3", **base})
+        if b["mass_kg"] == TABLE2_MASS_KG:
+            rows.append({"table": "2", **base})
+    return rows
+
+
 def pretrained_sources(seeds: int | None) -> list[PolicySource]:
-    """The shipped policies (the first `seeds` per controller, or all)."""
+    """The shipped policies (the first `seeds` per controller, or all); a controller with none
+    shipped is left out of the tables."""
     out = []
     for controller in RL_CONTROLLERS:
         found = shipped_policies(controller)
         if not found:
-            raise ConfigError(f"--pretrained: no shipped policy for {controller} in this "
-                              "install")
+            continue
         if seeds is not None and len(found) < seeds:
             raise ConfigError(f"--pretrained --seeds {seeds}: only {len(found)} shipped "
                               f"{controller} polic{'y' if len(found) == 1 else 'ies'}")
@@ -316,7 +344,7 @@ def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
                 if run.exists() and not resume:  # started, killed before its first checkpoint
                     shutil.rmtree(run)
                 plan = plan_run(run, resume=resume, safety=safety, profile=profile, seed=seed,
-                                steps=target)
+                                steps=target, reward=RL_REWARDS[controller])
                 if show_progress:
                     print(f"training {controller} seed {seed} ({profile}, "
                           f"{plan.settings.steps} env steps) -> {run}")

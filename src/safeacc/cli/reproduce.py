@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="evaluation processes (default: the CPU count, at most 4)")
+    p.add_argument("--recompute-bound", action="store_true",
+                   help="compute the dp-bound rows again instead of using the shipped results "
+                   "(minutes)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=main)
 
@@ -44,7 +47,8 @@ def main(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs > MAX_JOBS:
         raise ConfigError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     jobs = args.jobs or max(1, min(4, os.cpu_count() or 1))
-    rep = Reproduction(out, sources, show_progress=show, jobs=jobs)
+    rep = Reproduction(out, sources, show_progress=show, jobs=jobs,
+                       recompute_bound=args.recompute_bound)
     rep.run()
     text = (out / "README.md").read_text()
     print(text[text.index("## Table 2"):text.index("## Safety while training")].rstrip())
