@@ -43,13 +43,13 @@ class EnvSpec:
         "reward-shaping" adds the shaping penalties to the reward and has no filter; "none"
         neither. `reward` defaults to the paper's ("shaping" for reward shaping)."""
         weights = dict(reward_weights or {})
+        if filter_settings and safety != "ecbf":
+            raise ConfigError(f"filter settings given, but safety mode '{safety}' has no filter")
         if safety == "reward-shaping":
             if reward in (None, "paper"):
                 reward = "shaping"
             elif reward != "shaping":
                 weights = {**SHAPING_PENALTY, **weights}
-        elif filter_settings and safety != "ecbf":
-            raise ConfigError(f"filter settings given, but safety mode '{safety}' has no filter")
         filt = {"barrier": "ecbf", **(filter_settings or {})} if safety == "ecbf" else None
         return cls(MappingProxyType({n: get_scenario(n) for n in scenarios}), reward or "paper",
                    MappingProxyType(weights), filt)
