@@ -478,3 +478,23 @@ def test_replay_stores_the_proposed_sample_with_its_exact_log_probability(tmp_pa
     np.testing.assert_allclose(d["logmu"].reshape(-1), expect.numpy(), rtol=1e-5, atol=1e-5)
     assert np.abs(d["torque"]).max() > 0.0 and not np.all(mask.numpy())
     assert trainer.collector.cores[0].barrier is not None
+
+
+def test_uncorrected_targets_ignore_the_behaviour_density() -> None:
+    """retrace_correction="none": the critic's targets do not depend on log mu (c = lambda),
+    while Retrace's do; both learners start from the same weights and batch."""
+    targets = {}
+    for corr in ("retrace", "none"):
+        cfg = _tiny_config(retrace_correction=corr, critic_lr=1e-2)
+        for shift in (0.0, -5.0):
+            learner = HMPOLearner(8, cfg, seed=7)
+            batch = _filled_replay(learner, cfg).sample(cfg.batch_size)
+            batch["logmu"] = batch["logmu"] + shift  # behaviour less likely: pi/mu and c grow
+            learner.update(batch)
+            targets[corr, shift] = [p.detach().clone() for p in learner.critic.parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(targets["none", 0.0], targets["none", -5.0],
+                                                 strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(targets["retrace", 0.0],
+                                                     targets["retrace", -5.0], strict=True))
+    with pytest.raises(ConfigError, match="retrace_correction"):
+        _tiny_config(retrace_correction="nstep")

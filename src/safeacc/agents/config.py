@@ -68,6 +68,10 @@ class HMPOConfig(Settings):
     # --- Retrace critic
     retrace_steps: int = 15
     retrace_lambda: float = 1.0
+    # off-policy correction of the critic's multi-step targets: "retrace" (c = lambda min(1,
+    # pi/mu), the paper's) or "none" (c = lambda: uncorrected n-step returns within the window,
+    # biased towards the behaviour policy but with backups that are not cut; a probe, LOG.md)
+    retrace_correction: str = "retrace"
     batch_size: int = 16  # sequences per update: 16 x 15 = 240 transitions, 16 x 16 states
     reward_scale: float = 1.0
 
@@ -101,5 +105,7 @@ class HMPOConfig(Settings):
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
         _need(self.critic in ("per_gear", "onehot"),
               f"critic must be 'per_gear' or 'onehot', got '{self.critic}'")
+        _need(self.retrace_correction in ("retrace", "none"),
+              f"retrace_correction must be 'retrace' or 'none', got '{self.retrace_correction}'")
         _need(self.gear_prior in ("policy", "uniform"),
               f"gear_prior must be 'policy' or 'uniform', got '{self.gear_prior}'")

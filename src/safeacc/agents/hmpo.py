@@ -148,8 +148,11 @@ class HMPOLearner:
                                      t_std.reshape(B, T1)[:, :T])
             lp_g = t_logp_gear.reshape(B, T1, NUM_GEARS)[:, :T].gather(
                 -1, gear.unsqueeze(-1)).squeeze(-1)
-            targets = L.retrace_targets(reward, discount, q_taken_target, v[:, 1:],
-                                        lp_u + lp_g - logmu, valid, c.retrace_lambda)
+            log_rhos = lp_u + lp_g - logmu
+            targets = L.retrace_targets(
+                reward, discount, q_taken_target, v[:, 1:],
+                log_rhos if c.retrace_correction == "retrace" else torch.zeros_like(log_rhos),
+                valid, c.retrace_lambda)
 
         # ---- critic: regress Q(s_t, a_t) on the Retrace targets
         q = self.critic(step_states, torque, gear)
@@ -213,7 +216,7 @@ class HMPOLearner:
                 "policy/gear_entropy": L.masked_mean(
                     -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1), mask),
                 "retrace/c_mean": L.masked_mean(torch.exp(torch.clamp(
-                    lp_u + lp_g - logmu, max=0.0)), valid),
+                    log_rhos, max=0.0)), valid),
             }
 
     def sync_targets(self) -> None:
