@@ -5,7 +5,8 @@ Prints one table, every rate measured in this run on this machine:
   layout before 2026-12-15 (critic Q(s, T, onehot(g)) evaluated per gear, N = 20 torque
   samples) and today's defaults (one critic output per gear change, N = 10), and the ratio;
 - collection: filtered env steps/s of the vectorised collector (act + batched env step with the
-  ECBF filter + replay-ready arrays) at 16, 64 and 128 envs, and unfiltered at 64;
+  ECBF filter + replay-ready arrays) at 16, 64, 128 and the paper profile's envs, and
+  unfiltered at 64;
 - the wall time per 1 M env steps of the paper profile these rates imply (one torch thread).
 
     .venv/bin/python benchmarks/bench_train.py [--seconds S] [--threads N]
@@ -89,13 +90,14 @@ def main() -> None:
     table.add_row("learner update", "before: onehot critic, N = 20", f"{before:.1f} ms")
     table.add_row("learner update", "now: per-gear critic, N = 10", f"{now:.1f} ms")
     table.add_row("learner update", "speed-up at equal batch", f"{before / now:.2f}x")
+    prof = PROFILES["paper"]
+    _, loop = prof.configs()
     rates = {}
-    for n, safety in ((16, "ecbf"), (64, "ecbf"), (128, "ecbf"), (64, "none")):
+    settings = sorted({16, 64, 128, loop.num_envs})
+    for n, safety in [(n, "ecbf") for n in settings] + [(64, "none")]:
         rates[(n, safety)] = env_steps_per_s(n, safety, args.seconds)
         label = "ECBF filter" if safety == "ecbf" else "no filter"
         table.add_row("collection", f"{n} envs, {label}", f"{rates[(n, safety)]:,.0f} env steps/s")
-    prof = PROFILES["paper"]
-    _, loop = prof.configs()
     updates = 1_000_000 / (loop.num_envs * loop.steps_per_iteration) * loop.updates_per_iteration
     wall = 1_000_000 / rates[(loop.num_envs, "ecbf")] + updates * now / 1000.0
     table.add_row("paper profile", f"{loop.num_envs} envs, {updates:,.0f} updates per 1 M steps",

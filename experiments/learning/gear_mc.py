@@ -1,0 +1,74 @@
+"""Does the critic's gear preference agree with the returns in its own replay? (issue 16)
+
+    python experiments/learning/gear_mc.py CHECKPOINT [CHECKPOINT ...] [--horizon 400]
+
+For the replayed rows where both "down" and "hold" were allowed: the Monte-Carlo return
+(gamma and reward_scale of the run, rows at least `horizon` steps before a cut) of the rows
+whose stored gear change was "down" minus that of the "hold" rows, compared within bins of
+(v_set, 3 m/s of speed, gear, in range) and averaged with the bins' smaller count as weight;
+and the critic's mean Q(s, u, down) - Q(s, u, hold) at the same rows' stored torque. A
+critic that rates "down" above "hold" where the data says the opposite is fitting something
+other than the returns. Training scenarios only (the replay holds nothing else).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+
+import numpy as np
+import torch
+
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.agents.config import HMPOConfig
+from safeacc.agents.hmpo import HMPOLearner
+from safeacc.agents.replay import SequenceReplay
+from safeacc.envs.core import V_SCALE
+
+
+def analyse(path: str, horizon: int) -> str:
+    d = load_checkpoint(path)
+    cfg = HMPOConfig.from_dict(d["agent"])
+    rs = d["replay"]
+    replay = SequenceReplay(int(rs["num_envs"]), int(rs["num_envs"]) * int(rs["per_env"]),
+                            int(rs["obs_dim"]), int(rs["seq_len"]))
+    replay.load_state_dict(rs)
+    ret, ok = replay.discounted_returns(cfg.gamma, horizon)
+    ret = ret * cfg.reward_scale
+    rows = replay.rows()
+    learner = HMPOLearner(int(rs["obs_dim"]), cfg)
+    learner.load_state_dict(d["learner"])
+    obs, gear, mask = rows["obs"], rows["gear"], rows["gear_mask"]
+    sel = ok & mask[..., 0] & mask[..., 1] & (gear <= 1)
+    o, g, r, u = obs[sel], gear[sel], ret[sel], rows["torque"][sel]
+    with torch.no_grad():
+        q = learner.critic.all_gears(torch.as_tensor(o), torch.as_tensor(u)).numpy()
+    keys = zip(np.round(o[:, 6] * V_SCALE), np.floor(o[:, 0] * V_SCALE / 3.0),
+               np.round(o[:, 3], 3), o[:, 2] < 1.0, strict=True)
+    bins: dict[tuple, list[list[float]]] = defaultdict(lambda: [[], []])
+    for k, gi, ri in zip(keys, g, r, strict=True):
+        bins[k][int(gi)].append(float(ri))
+    num = den = 0.0
+    for down, hold in bins.values():
+        if down and hold:
+            w = min(len(down), len(hold))
+            num += w * (np.mean(down) - np.mean(hold))
+            den += w
+    mc = num / den if den else float("nan")
+    dq = float(np.mean(q[:, 0] - q[:, 1]))
+    return (f"{path}: {sel.sum()} rows, {int(den)} matched; MC down-hold {mc:+.3f}, "
+            f"critic Q(down)-Q(hold) {dq:+.3f}, mean Q {float(q[:, :2].mean()):.2f}, "
+            f"mean MC return {float(r.mean()):.2f}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("checkpoints", nargs="+")
+    p.add_argument("--horizon", type=int, default=400)
+    a = p.parse_args()
+    for path in a.checkpoints:
+        print(analyse(path, a.horizon))
+
+
+if __name__ == "__main__":
+    main()
