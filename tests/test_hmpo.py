@@ -498,3 +498,18 @@ def test_uncorrected_targets_ignore_the_behaviour_density() -> None:
                                                      targets["retrace", -5.0], strict=True))
     with pytest.raises(ConfigError, match="retrace_correction"):
         _tiny_config(retrace_correction="nstep")
+
+
+def test_critic_value_init_shifts_every_output_by_the_mean_reward_value() -> None:
+    """init_critic_value(r) adds r * reward_scale / (1 - gamma) to Q at every input, in the
+    critic and its target alike (the learning starts at the returns' scale)."""
+    cfg = _tiny_config(gamma=0.9, reward_scale=2.0)
+    learner = HMPOLearner(8, cfg, seed=1)
+    obs, u = torch.randn(6, 8), torch.randn(6)
+    before = learner.critic.all_gears(obs, u).detach()
+    learner.init_critic_value(0.25)
+    after = learner.critic.all_gears(obs, u).detach()
+    assert torch.allclose(after - before, torch.full_like(before, 0.25 * 2.0 / 0.1), atol=1e-5)
+    assert torch.equal(learner.target_critic.all_gears(obs, u), after)
+    with pytest.raises(ConfigError, match="critic_init"):
+        _tiny_config(critic_init="mc")

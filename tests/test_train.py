@@ -332,3 +332,17 @@ def test_reward_variant_is_recorded_and_resume_refuses_other_envs(
                      "--reward-set", "w_q=1"]) == 2
     assert cli.main([*base, "--steps", "30", "--out", str(tmp_path / "y"),
                      "--safety", "none", "--filter-set", "k1=0.3"]) == 2
+
+
+def test_critic_value_init_happens_once_and_resume_keeps_it(tmp_path: Path) -> None:
+    """critic_init=mean_reward shifts the critic at the first update only: a run resumed past
+    it ends bit-identical to one run straight through, and both differ from a zero init."""
+    full = _train(tmp_path / "full", steps=300, critic_init="mean_reward")
+    _train(tmp_path / "b", steps=200, critic_init="mean_reward")
+    resumed = _train(tmp_path / "b", steps=300, resume=True, critic_init="mean_reward")
+    zero = _train(tmp_path / "zero", steps=300)
+    for p, q, _z in zip(resumed.learner.critic.parameters(), full.learner.critic.parameters(),
+                       zero.learner.critic.parameters(), strict=True):
+        assert torch.equal(p, q)
+    shifted, plain = (float(t.learner.critic.out.bias.detach().mean()) for t in (full, zero))
+    assert shifted > plain + 1.0

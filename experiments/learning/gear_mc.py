@@ -1,6 +1,6 @@
 """Does the critic's gear preference agree with the returns in its own replay? (issue 16)
 
-    python experiments/learning/gear_mc.py CHECKPOINT [CHECKPOINT ...] [--horizon 400]
+    python experiments/learning/gear_mc.py CHECKPOINT [...] [--horizon 400] [--truncate 0 20]
 
 For the replayed rows where both "down" and "hold" were allowed: the Monte-Carlo return
 (gamma and reward_scale of the run, rows at least `horizon` steps before a cut) of the rows
@@ -26,16 +26,40 @@ from safeacc.agents.replay import SequenceReplay
 from safeacc.envs.core import V_SCALE
 
 
-def analyse(path: str, horizon: int) -> str:
+def truncated_returns(rows: dict[str, np.ndarray], gamma: float, k_max: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """sum_{k < k_max} gamma^k r_{t+k} within the episode, and which rows have k_max steps
+    (or their episode's termination) ahead: the value a critic that sees k_max steps has."""
+    r, end, term = rows["reward"].astype(np.float64), rows["end"], rows["terminated"]
+    E, n = r.shape
+    out = np.zeros((E, n))
+    alive = np.ones((E, n), bool)  # no episode end strictly before t + k
+    ok = np.zeros((E, n), bool)
+    for k in range(k_max):
+        idx = np.arange(n) + k
+        inside = idx < n
+        idx = np.minimum(idx, n - 1)
+        rk = np.where(inside & alive, r[:, idx], 0.0)
+        out += gamma**k * rk
+        ended = inside & alive & end[:, idx]
+        ok |= ended & term[:, idx]
+        alive &= inside & ~end[:, idx]
+    return out, ok | alive
+
+
+def analyse(path: str, horizon: int, truncate: int = 0) -> str:
     d = load_checkpoint(path)
     cfg = HMPOConfig.from_dict(d["agent"])
     rs = d["replay"]
     replay = SequenceReplay(int(rs["num_envs"]), int(rs["num_envs"]) * int(rs["per_env"]),
                             int(rs["obs_dim"]), int(rs["seq_len"]))
     replay.load_state_dict(rs)
-    ret, ok = replay.discounted_returns(cfg.gamma, horizon)
-    ret = ret * cfg.reward_scale
     rows = replay.rows()
+    if truncate:
+        ret, ok = truncated_returns(rows, cfg.gamma, truncate)
+    else:
+        ret, ok = replay.discounted_returns(cfg.gamma, horizon)
+    ret = ret * cfg.reward_scale
     learner = HMPOLearner(int(rs["obs_dim"]), cfg)
     learner.load_state_dict(d["learner"])
     obs, gear, mask = rows["obs"], rows["gear"], rows["gear_mask"]
@@ -65,9 +89,12 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--horizon", type=int, default=400)
+    p.add_argument("--truncate", type=int, nargs="*", default=[0], metavar="K",
+                   help="also K-step truncated returns (0 = the full discounted return)")
     a = p.parse_args()
     for path in a.checkpoints:
-        print(analyse(path, a.horizon))
+        for k in a.truncate:
+            print(f"[K={k or 'full'}] " + analyse(path, a.horizon, k))
 
 
 if __name__ == "__main__":

@@ -46,6 +46,11 @@ class HMPOConfig(Settings):
     # mask the gear changes the gearbox would refuse (info["gear_mask"]) in the behaviour,
     # target and online policies and the E-step; policies trained before masks had none
     gear_mask: bool = True
+    # initial value of the critic's outputs: "zero" (PyTorch's init, the paper's) or
+    # "mean_reward": the output biases set to mean(r) / (1 - gamma) over the replay at the first
+    # update, so the critic starts at the scale of the returns instead of ramping up to it
+    # through hundreds of target copies (a probe, experiments/LOG.md session 8)
+    critic_init: str = "zero"
     # --- MPO (Table 1)
     gamma: float = 0.99
     # torque samples per state in the E-step (x 3 enumerated gears = 30 candidates); 10 rather
@@ -105,6 +110,8 @@ class HMPOConfig(Settings):
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
         _need(self.critic in ("per_gear", "onehot"),
               f"critic must be 'per_gear' or 'onehot', got '{self.critic}'")
+        _need(self.critic_init in ("zero", "mean_reward"),
+              f"critic_init must be 'zero' or 'mean_reward', got '{self.critic_init}'")
         _need(self.retrace_correction in ("retrace", "none"),
               f"retrace_correction must be 'retrace' or 'none', got '{self.retrace_correction}'")
         _need(self.gear_prior in ("policy", "uniform"),

@@ -219,6 +219,14 @@ class HMPOLearner:
                     log_rhos, max=0.0)), valid),
             }
 
+    @torch.no_grad()
+    def init_critic_value(self, mean_reward: float) -> None:
+        """Shift the critic (and its target) by mean_reward * reward_scale / (1 - gamma): the
+        value of earning the mean reward forever, so the first targets are at the right scale."""
+        c = self.config
+        self.critic.out.bias.add_(mean_reward * c.reward_scale / (1.0 - c.gamma))
+        self.target_critic.load_state_dict(self.critic.state_dict())
+
     def sync_targets(self) -> None:
         """Hard copy of the online networks into the targets (periodic, and after a warm
         start)."""

@@ -211,6 +211,9 @@ class Trainer:
         c = self.loop
         if len(self.replay) < max(c.min_replay, 1):
             return
+        if (self.learner.steps == 0 and self.agent.critic_init == "mean_reward"
+                and not c.critic_pretrain_updates):  # a pretrained critic has its scale
+            self.learner.init_critic_value(float(self.replay.rows()["reward"].mean()))
         for _ in range(c.updates_per_iteration):
             stats = self.learner.update(self.replay.sample(self.agent.batch_size))
             for k, v in stats.items():
