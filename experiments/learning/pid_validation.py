@@ -1,0 +1,52 @@
+"""The PID baseline on the validation episodes `safeacc select` scores a run with (issue 16):
+the same env block (reward, filter, scenarios with their random draws) and seeds.
+
+    python experiments/learning/pid_validation.py RUN_OR_CHECKPOINT [--episodes 3]
+
+Prints mean MPG and return over the episodes, as `safeacc select` does for a checkpoint, so a
+run's validation can be read against the baseline's without touching the eval scenarios.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.controllers.pid import PIDController
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.vector import TruckACCVecEnv
+from safeacc.rollout import run_episode
+from safeacc.selection import VALIDATION_SEED, run_env_spec
+from safeacc.training.trainer import list_checkpoints
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("run", type=Path)
+    p.add_argument("--episodes", type=int, default=3)
+    a = p.parse_args()
+    path = list_checkpoints(a.run)[-1] if a.run.is_dir() else a.run
+    spec, scenarios = run_env_spec(load_checkpoint(path))
+    mpg, ret = [], []
+    for sc in scenarios:
+        vec = TruckACCVecEnv(a.episodes, spec.scenario(sc), **spec.env_kwargs())
+        vec.reset(seed=VALIDATION_SEED)
+        for i in range(a.episodes):
+            env = TruckACCEnv(spec.scenario(sc), **spec.env_kwargs())
+            env.reset(seed=VALIDATION_SEED + i)
+            for key in ("v", "mass", "lead_offset"):  # the same draws as select's row i
+                assert np.allclose(getattr(env.core, key)[0], getattr(vec.core, key)[i]), key
+            s, _ = run_episode(env, PIDController(env), seed=VALIDATION_SEED + i)
+            mpg.append(s["mpg"])
+            ret.append(s["episode_return"])
+            print(f"{sc} seed {VALIDATION_SEED + i}: MPG {s['mpg']:.2f}, return "
+                  f"{s['episode_return']:.1f}, violations {s['violations']}")
+    print(f"PID validation ({path.parent.name} env block): MPG {np.mean(mpg):.2f}, "
+          f"return {np.mean(ret):.1f}")
+
+
+if __name__ == "__main__":
+    main()
