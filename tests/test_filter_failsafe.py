@@ -43,11 +43,14 @@ BRAKE_HEAVY = strongest_braking(HEAVY)
 
 def fail_safe_limit(v: float, gear: float, mass: float) -> float:
     """What the fail-safe torque must be at or below: T_min at the row's own speed, gear and
-    mass where those are plausible, the strongest over what they may be otherwise."""
+    mass where those are plausible (and the gear one the box holds at that speed), the
+    strongest over what they may be otherwise."""
     lo_m, hi_m = TM.p.plausible_mass_kg
     m = mass if lo_m <= mass <= hi_m else HEAVY
     if 0.0 <= v <= FILTER_SPEED_MAX_MPS and 1 <= gear <= TM.p.n_gears and gear == int(gear):
-        return float(TM.traction_limits(v, int(gear), m)[0])
+        lo, hi = TM.valid_gear_range(v)
+        if lo <= gear <= hi:  # a gear the box holds at v (else its T_min is extrapolation)
+            return float(TM.traction_limits(v, int(gear), m)[0])
     return strongest_braking(m)
 
 
@@ -207,3 +210,14 @@ def test_gain_arrays_and_proposal_batches_broadcast() -> None:
                             np.array([0.0, 1e300, np.nan]))
     assert g.applied_nm.shape == (3,) and np.all(g.applied_nm == g.t_min_nm)
     assert np.all(np.isfinite(g.applied_nm)) and not g.feasible.any()
+
+
+@pytest.mark.parametrize("name", sorted(FILTERS))
+def test_fail_safe_in_a_gear_the_box_cannot_hold_is_not_absurd(name: str) -> None:
+    """Hypothesis's case: gap NaN at 76 m/s in gear 1 (an engine at ~74 000 rpm) gave
+    -1.02e6 N m, T_min extrapolated far outside the engine's speed range."""
+    s = FollowState(gap_m=math.nan, v_host_mps=76.0, v_lead_mps=0.0, lead_accel_mps2=0.0,
+                    mass_kg=5000.0, grade=0.0, gear=1, dt_s=0.1)
+    r = FILTERS[name](s, 0.0)
+    check_result(FILTERS[name], s, 0.0, r)
+    assert float(r.applied_nm) >= strongest_braking(HEAVY) - 1e-6

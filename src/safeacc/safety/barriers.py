@@ -172,8 +172,9 @@ class BarrierFilter:
         """(state with every bad field replaced by a harmless admissible value, the
         admissible mask, the strongest braking torque per row): admissible rows keep their
         values exactly. The braking torque is T_min at the row's own speed, gear and mass
-        where those are admissible, else the strongest over what they may be (the heaviest
-        plausible mass, the strongest engine braking over every speed and valid gear)."""
+        where those are admissible and the gear is one the box holds at that speed, else the
+        strongest over what they may be (the heaviest plausible mass, the strongest engine
+        braking over every speed and valid gear)."""
         ok, f = field_checks(state, self.mass_range_kg, self.truck.p.n_gears)
         heavy = self.mass_range_kg[1]
         v_h = np.where(f["v_host"], f["v_host_val"], 0.0)
@@ -186,7 +187,12 @@ class BarrierFilter:
                            state.dt_s if f["dt"] else DT_SIM_S)
         t_min, _ = self.truck.traction_limits(v_h, gear, mass)
         service = self.truck.p.service_brake_max_decel_g * mass * G * self.truck.r_w
-        strongest = np.where(f["v_host"] & f["gear"], t_min, self._engine_brake_floor - service)
+        # a gear the box cannot hold at this speed (gear 1 at 76 m/s: ~74 000 rpm) has no
+        # meaningful T_min (the accessory and driveline models extrapolate to -1e6 N m there)
+        lo, hi = self.truck.valid_gear_range(v_h)
+        held = (gear >= lo) & (gear <= hi)
+        strongest = np.where(f["v_host"] & f["gear"] & held, t_min,
+                             self._engine_brake_floor - service)
         return safe, ok, strongest
 
     def torque_bound(self, state: FollowState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
