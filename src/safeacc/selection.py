@@ -9,7 +9,7 @@ The pick: the fewest validation collisions, then the highest mean validation MPG
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,13 +55,16 @@ def run_env_spec(data: dict[str, Any]) -> tuple[EnvSpec, tuple[str, ...]]:
     return EnvSpec.for_run(str(run["safety"]), scenarios), scenarios
 
 
-def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED) -> Validation:
-    """`episodes` validation episodes per training scenario of the checkpoint's run."""
+def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
+             overrides: Mapping[str, Any] | None = None) -> Validation:
+    """`episodes` validation episodes per training scenario of the checkpoint's run
+    (`overrides`, e.g. a short `cycle`, replace scenario fields: for smoke tests)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
     policy = load_controller(path, OBSERVATION_SPACE.shape[0])
     mpg, ret, viol, coll = [], [], 0, 0
     for sc in scenarios:
-        vec = TruckACCVecEnv(episodes, spec.scenario(sc), **spec.env_kwargs())
+        vec = TruckACCVecEnv(episodes, spec.scenario(sc), **spec.env_kwargs(),
+                             **dict(overrides or {}))
         summaries, _ = run_batch(vec, policy.act_batch, seed=seed)
         mpg += [s["mpg"] for s in summaries]
         ret += [s["episode_return"] for s in summaries]
@@ -71,8 +74,8 @@ def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED) -> Vali
 
 
 def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",
-           on_result: Callable[[Validation], None] | None = None
-           ) -> tuple[Validation, list[Validation]]:
+           on_result: Callable[[Validation], None] | None = None,
+           overrides: Mapping[str, Any] | None = None) -> tuple[Validation, list[Validation]]:
     """Validate every candidate; (the pick, all results): fewest collisions, then best `by`."""
     if by not in CRITERIA:
         raise ConfigError(f"selection criterion must be one of {', '.join(CRITERIA)}, got '{by}'")
@@ -80,7 +83,7 @@ def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",
         raise ConfigError("no checkpoints to select from")
     results = []
     for path in candidates:
-        r = validate(path, episodes)
+        r = validate(path, episodes, overrides=overrides)
         results.append(r)
         if on_result is not None:
             on_result(r)

@@ -14,7 +14,8 @@ import sys
 
 from safeacc.errors import SafeACCError
 
-COMMANDS = ("evaluate", "certify", "stress", "bound", "train", "select", "reproduce")
+COMMANDS = ("evaluate", "certify", "stress", "bound", "train", "select", "reproduce",
+            "sweep")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,183 @@
+"""One trial of a sweep, run in the calling process: an ordinary `safeacc train` run directory
+(started, or resumed from its newest checkpoint), then done.json, then its evaluation
+(eval.json). Finished work is skipped, so running a trial again is always safe.
+
+A lock file next to the run directory (`.<name>.lock`, flock) keeps two processes from
+training the same run at once, e.g. an orphaned worker of a killed driver and the re-run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import signal
+from collections.abc import Iterator, Mapping
+from dataclasses import replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from safeacc.errors import ConfigError, SafeACCError
+from safeacc.io import atomic_write_json
+from safeacc.sweep.grid import TrialSpec
+from safeacc.training.config import PROFILES
+from safeacc.training.runs import RunPlan, plan_run
+from safeacc.training.trainer import Trainer, list_checkpoints
+
+DONE_FILE = "done.json"
+EVAL_FILE = "eval.json"
+# test hook: "kill:<dir>" or "raise:<dir>" makes each trial SIGKILL its own process (or raise)
+# once, on the first episode logged after its first checkpoint; <dir>/<trial>.fault marks it
+FAULT_ENV = "SAFEACC_SWEEP_FAULT"
+
+
+def target_steps(spec: TrialSpec) -> int:
+    """The env steps a trial trains for (its --steps or its profile's)."""
+    return spec.steps or PROFILES[spec.profile].steps
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    """A JSON object file, or None if it is missing or unreadable (a half-finished trial)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def finished(run: Path, spec: TrialSpec) -> dict[str, Any] | None:
+    """The trial's done.json if it trained to its target steps, else None."""
+    done = read_json(run / DONE_FILE)
+    try:
+        return done if done is not None and int(done["env_steps"]) >= target_steps(spec) else None
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _with_mass(plan: RunPlan, mass_kg: float) -> RunPlan:
+    """The plan with every training scenario at a fixed truck mass (no mass changes)."""
+    scenarios = {n: replace(sc, mass_kg=float(mass_kg), mass_change_interval_s=0.0)
+                 for n, sc in plan.env.scenarios.items()}
+    plan.env = replace(plan.env, scenarios=MappingProxyType(scenarios))
+    plan.env.block()  # an implausible mass fails here, naming the field
+    return plan
+
+
+def trial_plan(spec: TrialSpec, run: Path, threads: int | None = None) -> RunPlan:
+    """The RunPlan of a trial: a new run, or (checkpoints in `run`) its resumption, which
+    refuses any setting that differs from the run's own (safeacc.training.runs.plan_run)."""
+    resume = run.is_dir() and bool(list_checkpoints(run))
+    sets = [*spec.sets, *([f"torch_threads={threads}"] if threads else [])]
+    plan = plan_run(run, resume=resume, safety=spec.safety, profile=spec.profile,
+                    seed=spec.seed, scenarios=spec.scenarios, steps=target_steps(spec),
+                    checkpoint_every=spec.checkpoint_every, sets=sets, reward=spec.reward,
+                    reward_sets=spec.reward_sets, filter_sets=spec.filter_sets)
+    if spec.mass_kg is None:
+        return plan
+    if not resume:
+        return _with_mass(plan, spec.mass_kg)
+    for name, sc in plan.env.scenarios.items():
+        if sc.mass_kg != spec.mass_kg:
+            raise ConfigError(f"--resume: {run} trains {name} at mass {sc.mass_kg}, not the "
+                              f"sweep's {spec.mass_kg:g} kg")
+    return plan
+
+
+def check_trial(spec: TrialSpec, run: Path) -> None:
+    """Raise the ConfigError a trial would raise, before anything starts (driver side)."""
+    if finished(run, spec) is not None:
+        return
+    if run.is_dir() and list_checkpoints(run):
+        trial_plan(spec, run)
+    else:  # a path that does not exist: plan_run checks settings and envs, writes nothing
+        probe = run.with_name(f".{run.name}.check")
+        trial_plan(spec, probe)
+
+
+class _SweepTrainer(Trainer):
+    """A Trainer with the FAULT_ENV test hook (one injected death or error per trial)."""
+
+    fault: tuple[str, Path] | None = None
+    _checkpointed = False
+
+    def checkpoint(self) -> Path:
+        path = super().checkpoint()
+        self._checkpointed = True
+        return path
+
+    def log_episode(self, f: Any) -> None:
+        super().log_episode(f)
+        if self.fault is None or not self._checkpointed:
+            return
+        kind, marks = self.fault
+        mark = marks / f"{self.out.name}.fault"
+        if mark.exists():
+            return
+        marks.mkdir(parents=True, exist_ok=True)
+        mark.write_text(f"{kind} at step {self.env_steps}\n")
+        if kind == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        raise RuntimeError(f"injected fault ({FAULT_ENV}) at step {self.env_steps}")
+
+
+def parse_fault(text: str | None) -> tuple[str, Path] | None:
+    """FAULT_ENV's value as (kind, marker dir), or None."""
+    if not text:
+        return None
+    kind, _, where = text.partition(":")
+    if kind not in ("kill", "raise") or not where:
+        raise ConfigError(f"{FAULT_ENV} must be kill:<dir> or raise:<dir>, got {text!r}")
+    return kind, Path(where)
+
+
+@contextlib.contextmanager
+def trial_lock(run: Path) -> Iterator[None]:
+    """Hold an exclusive flock on `.<run>.lock` beside the run (waits for another holder)."""
+    run.parent.mkdir(parents=True, exist_ok=True)
+    with open(run.with_name(f".{run.name}.lock"), "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        fh.write(f"{os.getpid()}\n")  # one line per attempt (the progress table counts them)
+        fh.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def run_trial(spec: TrialSpec, run: Path, threads: int = 1, evaluate: bool = True,
+              eval_overrides: Mapping[str, Any] | None = None, episodes: int = 3,
+              fault: str | None = None, show_progress: bool = False) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) and evaluate one trial; returns its record
+    ({"name", "done", "eval"}), or {"name", "error"} for bad input (not worth a retry)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        with trial_lock(run):
+            done = finished(run, spec)
+            if done is None:
+                if run.exists() and not list_checkpoints(run):  # killed before a checkpoint
+                    shutil.rmtree(run)
+                plan = trial_plan(spec, run, threads)
+                trainer = _SweepTrainer(plan.out, plan.settings, plan.agent, plan.loop,
+                                        plan.env, resume=plan.resume,
+                                        show_progress=show_progress)
+                trainer.fault = parse_fault(fault)
+                result = trainer.run()
+                done = {**result, "trial": spec.to_dict(), "finished": True}
+                atomic_write_json(run / DONE_FILE, done)
+            ev = read_json(run / EVAL_FILE) if evaluate else None
+            stamp = {"env_steps": done["env_steps"], "episodes": episodes,
+                     "overrides": {k: str(v) for k, v in (eval_overrides or {}).items()}}
+            if evaluate and (ev is None or any(ev.get(k) != v for k, v in stamp.items())):
+                from safeacc.sweep.evaluation import evaluate_trial
+
+                ev = {**evaluate_trial(run, spec.mass_kg, episodes, overrides=eval_overrides),
+                      **stamp}
+                atomic_write_json(run / EVAL_FILE, ev)
+    except SafeACCError as exc:
+        return {"name": spec.name, "error": f"trial {spec.name}: {exc}"}
+    return {"name": spec.name, "done": done, "eval": ev}
