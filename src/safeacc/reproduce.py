@@ -13,7 +13,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -322,35 +321,31 @@ def pretrained_sources(seeds: int | None) -> list[PolicySource]:
 
 def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
                   show_progress: bool) -> list[PolicySource]:
-    """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>."""
+    """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>, as the trials
+    of a sweep (`safeacc.sweep`: Ray tasks when Ray is installed, else one after another)."""
+    from safeacc.sweep.grid import TrialSpec, effective_reward
+    from safeacc.sweep.runner import run_trials
     from safeacc.training.config import PROFILES
-    from safeacc.training.runs import plan_run
-    from safeacc.training.trainer import Trainer, list_checkpoints
 
     target = steps or PROFILES[profile].steps
-    sources = []
+    trials, sources = [], []
     for controller, safety in RL_CONTROLLERS.items():
         for seed in range(seeds):
             run = out / "runs" / f"{controller}_seed{seed}"
-            done = run / "done.json"
-            finished = 0
-            if done.is_file():
-                try:
-                    finished = int(json.loads(done.read_text())["env_steps"])
-                except (ValueError, KeyError, TypeError):
-                    finished = 0
-            if finished < target:
-                resume = bool(list_checkpoints(run)) if run.exists() else False
-                if run.exists() and not resume:  # started, killed before its first checkpoint
-                    shutil.rmtree(run)
-                plan = plan_run(run, resume=resume, safety=safety, profile=profile, seed=seed,
-                                steps=target, reward=RL_REWARDS[controller])
-                if show_progress:
-                    print(f"training {controller} seed {seed} ({profile}, "
-                          f"{plan.settings.steps} env steps) -> {run}")
-                result = Trainer(run, plan.settings, plan.agent, plan.loop, plan.env,
-                                 resume=resume, show_progress=show_progress).run()
-                atomic_write_json(done, result, indent=None)
+            spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
+                             seed, profile, target, dirname=run.name)
+            trials.append((spec, run))
             sources.append(PolicySource(controller, seed, run / "policy.pt",
                                         run / "progress.csv", "trained"))
+    try:
+        import ray  # noqa: F401
+        use_ray = True
+    except ImportError:
+        use_ray = False
+        if show_progress:
+            print("Ray is not installed (pip install -e '.[sweep]'): training the runs one "
+                  "after another in this process")
+    for rec in run_trials(trials, evaluate=False, show_progress=show_progress, use_ray=use_ray):
+        if rec.get("error"):
+            raise ConfigError(rec["error"])
     return sources

@@ -52,7 +52,7 @@ def trial_status(spec: TrialSpec, run: Path, failed: str | None = None) -> dict[
         state = "training"
     else:
         state = "pending"
-    steps = done.get("env_steps") if done else (row["step"] if row else 0)
+    steps: Any = done.get("env_steps") if done else (row["step"] if row else 0)
     val = ev["final"]["mpg"] if ev and "final" in ev else None
     return {"trial": spec.name, "state": state, "attempts": attempts(run),
             "env steps": f"{int(steps):,}/{target_steps(spec):,}",
