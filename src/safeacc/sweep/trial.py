@@ -166,8 +166,10 @@ def run_trial(spec: TrialSpec, run: Path, threads: int = 1, evaluate: bool = Tru
                                         plan.env, resume=plan.resume,
                                         show_progress=show_progress)
                 trainer.fault = parse_fault(fault)
+                resumed_from = trainer.env_steps  # 0: started from scratch
                 result = trainer.run()
-                done = {**result, "trial": spec.to_dict(), "finished": True}
+                done = {**result, "trial": spec.to_dict(), "finished": True,
+                        "resumed_from": resumed_from}
                 atomic_write_json(run / DONE_FILE, done)
             ev = read_json(run / EVAL_FILE) if evaluate else None
             stamp = {"env_steps": done["env_steps"], "episodes": episodes,

@@ -1,0 +1,182 @@
+"""`safeacc sweep` without running trials: grid expansion, TOML parsing, trial names, the
+summary's groups, and bad input (one line, exit 2, nothing written), Ray missing included."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from safeacc.cli import main
+from safeacc.errors import ConfigError
+from safeacc.sweep.grid import grid_from_toml, make_grid
+from safeacc.sweep.summary import build_summary, markdown
+from safeacc.sweep.trial import check_trial
+
+GRID_TOML = """
+seeds = [0, 1, 2]
+safety = ["ecbf", "reward-shaping"]
+reward = ["paper", "eco"]
+mass_kg = [7000, 9000.5]
+profile = "quick"
+steps = 640
+checkpoint_every = 320
+set = ["min_replay=64"]
+"""
+
+
+def test_grid_expands_every_combination_with_names_and_groups(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(GRID_TOML)
+    grid = grid_from_toml(tmp_path / "s.toml")
+    trials = grid.trials()
+    assert len(trials) == 3 * 2 * 2 * 2
+    names = [t.name for t in trials]
+    assert len(set(names)) == len(names)
+    assert "ecbf_paper_m7000_seed0" in names and "ecbf_eco_m9000.5_seed2" in names
+    # reward shaping turns the paper reward into "shaping", as `safeacc train` does
+    assert "reward-shaping_shaping_m7000_seed1" in names
+    assert "reward-shaping_eco_m7000_seed1" in names
+    t = trials[0]
+    assert (t.profile, t.steps, t.checkpoint_every, t.sets) == ("quick", 640, 320,
+                                                                ("min_replay=64",))
+    assert {x.group for x in trials if x.seed == 0} == {x.group for x in trials}
+    # the options override the file's keys
+    over = grid_from_toml(tmp_path / "s.toml", {"seeds": [5], "mass_kg": [8000]}).trials()
+    assert len(over) == 4 and {x.seed for x in over} == {5} and {x.mass_kg for x in over} == {
+        8000.0}
+
+
+def test_defaults_and_shaping_duplicates() -> None:
+    (t,) = make_grid({}).trials()
+    assert (t.name, t.safety, t.reward, t.seed, t.mass_kg) == ("ecbf_paper_seed0", "ecbf",
+                                                               "paper", 0, None)
+    with pytest.raises(ConfigError, match="names two trials alike"):
+        make_grid({"safety": ["reward-shaping"], "reward": ["paper", "shaping"]}).trials()
+
+
+@pytest.mark.parametrize(("raw", "match"), [
+    ({"seed": [0]}, "unknown key"),
+    ({"seeds": [-1]}, "seeds must be an integer >= 0"),
+    ({"seeds": ["a"]}, "seeds must be an integer"),
+    ({"seeds": []}, "empty list"),
+    ({"seeds": [1, 1]}, "repeated"),
+    ({"safety": ["ecbff"]}, "unknown safety mode 'ecbff'"),
+    ({"reward": ["nosuch"]}, "unknown reward 'nosuch'"),
+    ({"mass_kg": ["heavy"]}, "mass_kg must be a number"),
+    ({"profile": "slow"}, "unknown profile"),
+    ({"steps": 0}, "steps must be an integer >= 1"),
+    ({"steps": True}, "steps must be an integer"),
+    ({"set": [3]}, "set must be a string"),
+])
+def test_bad_grid_values(raw: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        make_grid(raw, "g").trials()
+
+
+def test_invalid_combinations_are_refused_before_training(tmp_path: Path) -> None:
+    def check(raw: dict) -> None:
+        for t in make_grid(raw).trials():
+            check_trial(t, tmp_path / "trials" / t.name)
+
+    with pytest.raises(ConfigError, match="has no filter"):
+        check({"safety": ["reward-shaping"], "filter_set": ["k1=0.3"]})
+    with pytest.raises(ConfigError, match="mass_kg"):
+        check({"mass_kg": [50_000]})
+    with pytest.raises(ConfigError, match="--set"):
+        check({"set": ["nope=1"]})
+    assert not (tmp_path / "trials").exists() or not any((tmp_path / "trials").iterdir())
+
+
+def test_summary_groups_mean_and_std_over_seeds(tmp_path: Path) -> None:
+    trials = [(t, tmp_path / t.name) for t in make_grid({"seeds": [0, 1]}).trials()]
+
+    def record(mpg: float) -> dict:
+        ev = {sc: {"mpg": mpg, "mean_inrange_gap_m": 40.0, "violations": 0, "collisions": 0,
+                   "min_gap_m": 9.0, "episode_return": 1.0}
+              for sc in ("highway-eval", "urban-eval")}
+        block = {"checkpoint": "checkpoint_000000320.pt", "mpg": mpg, "collisions": 0,
+                 "violations": 0, "episode_return": 1.0, "eval": ev}
+        return {"done": {"env_steps": 320, "violations": 0, "collisions": 0},
+                "eval": {"final": block, "selected": block}}
+
+    summary = build_summary(trials, [record(6.0), record(8.0)])
+    (g,) = summary["groups"]
+    assert g["group"] == "ecbf_paper" and g["seeds"] == [0, 1]
+    assert g["selected_hwy_mpg"]["mean"] == pytest.approx(7.0)
+    assert g["selected_hwy_mpg"]["std"] == pytest.approx(2 ** 0.5)
+    assert "7.00 ± 1.41" in markdown(summary)
+
+
+def _run_cli(argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code  # type: ignore[assignment]
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err + out
+    return code, err
+
+
+def test_missing_ray_says_how_to_install_it(tmp_path: Path, monkeypatch,
+                                            capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    code, err = _run_cli(["sweep", "--seeds", "0", "--out", str(tmp_path / "s")], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "pip install -e '.[sweep]'" in lines[0]
+    assert not (tmp_path / "s").exists()
+
+
+def bad_cases(d: Path) -> list[tuple[str, list[str]]]:
+    sw = ["sweep", "--no-progress", "--out", str(d / "out")]
+    (d / "unknown.toml").write_text('seeds = [0]\nsafty = ["ecbf"]\n')
+    (d / "broken.toml").write_text('seeds = [0\n')
+    (d / "types.toml").write_text('seeds = "zero"\n')
+    (d / "file").write_text("x")
+    return [
+        ("seeds-text", [*sw, "--seeds", "0,a"]),
+        ("seeds-empty-part", [*sw, "--seeds", "0,,1"]),
+        ("seeds-negative", [*sw, "--seeds", "-1"]),
+        ("safety-unknown", [*sw, "--safety", "ecbf,magic"]),
+        ("reward-unknown", [*sw, "--reward", "nosuch"]),
+        ("mass-text", [*sw, "--mass", "heavy"]),
+        ("mass-implausible", [*sw, "--mass", "90000"]),
+        ("profile-unknown", [*sw, "--profile", "slow"]),
+        ("steps-0", [*sw, "--steps", "0"]),
+        ("cpus-0", [*sw, "--cpus-per-trial", "0"]),
+        ("retries-negative", [*sw, "--max-retries", "-1"]),
+        ("filter-with-shaping", [*sw, "--safety", "reward-shaping", "--filter-set", "k1=0.3"]),
+        ("set-unknown", [*sw, "--set", "nope=1"]),
+        ("toml-missing", [*sw, "--grid", str(d / "nope.toml")]),
+        ("toml-unknown-key", [*sw, "--grid", str(d / "unknown.toml")]),
+        ("toml-broken", [*sw, "--grid", str(d / "broken.toml")]),
+        ("toml-bad-type", [*sw, "--grid", str(d / "types.toml")]),
+        ("toml-is-dir", [*sw, "--grid", str(d)]),
+        ("eval-cycle-unknown", [*sw, "--eval-cycle", "moon"]),
+        ("out-is-file", ["sweep", "--no-progress", "--out", str(d / "file")]),
+        ("out-unwritable", ["sweep", "--no-progress", "--out", "/sys/safeacc_sweep"]),
+    ]
+
+
+CASES = [
+    "seeds-text", "seeds-empty-part", "seeds-negative", "safety-unknown", "reward-unknown",
+    "mass-text", "mass-implausible", "profile-unknown", "steps-0", "cpus-0",
+    "retries-negative", "filter-with-shaping", "set-unknown", "toml-missing",
+    "toml-unknown-key", "toml-broken", "toml-bad-type", "toml-is-dir", "eval-cycle-unknown",
+    "out-is-file", "out-unwritable"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_sweep_bad_input_is_one_line_exit_2(case: str, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("ray")  # without Ray every case is the install hint (tested above)
+    argv = dict(bad_cases(tmp_path))[case]
+    code, err = _run_cli(argv, capsys)
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert code == 2, (case, err)
+    assert len(lines) == 1 and lines[0].startswith(("safeacc: error:", "usage:")), (case, err)
+    assert not (tmp_path / "out").exists(), case
+
+
+def test_every_bad_case_is_parametrized(tmp_path: Path) -> None:
+    assert [c[0] for c in bad_cases(tmp_path)] == CASES
