@@ -22,8 +22,18 @@ from safeacc.cli import main
 from safeacc.sweep.trial import FAULT_ENV
 from safeacc.training.progress import CSV_COLUMNS
 
-pytest.importorskip("ray")
+ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    """One local Ray for the in-process sweeps of this module (the sweep joins a running one
+    and leaves it running): saves its start-up per test."""
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             logging_level="warning")
+    yield
+    ray.shutdown()
 
 # tiny trials: 480 env steps (4 envs x 8 steps per iteration), a checkpoint every 160, episodes
 # of 15 agent steps (so episodes end between checkpoints), learning from step 64
@@ -102,8 +112,12 @@ def test_two_trial_sweep_with_killed_workers_resumes_from_checkpoints(
     assert main(["sweep", "--seeds", "0,1", "--safety", "ecbf", *TINY, "--eval-cycle",
                  short_cycle, "--out", str(out)]) == 0
     assert {n: (out / "trials" / n / "eval.json").stat().st_mtime_ns for n in names} == stamp
-    for name in names:  # the re-run looked at each trial once (under its lock) and left it
-        assert len((out / "trials" / f".{name}.lock").read_text().splitlines()) == 3
+    for name in names:  # no worker started
+        assert len((out / "trials" / f".{name}.lock").read_text().splitlines()) == 2
+    # a trial is an ordinary run directory: `safeacc train --resume` continues it
+    run = out / "trials" / names[0]
+    assert main(["train", "--out", str(run), "--resume", "--steps", "512", "--no-progress"]) == 0
+    check_progress(run, 512)
 
 
 def test_a_trial_that_raises_is_retried_from_its_checkpoint(

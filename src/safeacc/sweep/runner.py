@@ -19,7 +19,7 @@ from typing import Any
 from safeacc.errors import ConfigError
 from safeacc.sweep.grid import TrialSpec
 from safeacc.sweep.status import render_rich, render_text, trial_status
-from safeacc.sweep.trial import FAULT_ENV, check_trial, parse_fault, run_trial
+from safeacc.sweep.trial import FAULT_ENV, check_trial, completed, parse_fault, run_trial
 
 RAY_MISSING = "safeacc sweep needs Ray, an optional extra: pip install -e '.[sweep]'"
 POLL_S = 2.0
@@ -113,17 +113,27 @@ def run_trials(trials: Sequence[tuple[TrialSpec, Path]], *, address: str | None 
         check_trial(spec, run)
     kw: dict[str, Any] = {"evaluate": evaluate, "episodes": episodes, "fault": fault,
                           "eval_overrides": dict(eval_overrides or {})}
+    results: dict[int, dict[str, Any]] = {}
+    for i, (spec, run) in enumerate(trials):  # finished trials need no worker (nor Ray)
+        rec = completed(spec, run, evaluate, episodes, eval_overrides)
+        if rec is not None:
+            results[i] = rec
+    todo = [i for i in range(len(trials)) if i not in results]
+    if not todo:
+        return [results[i] for i in range(len(trials))]
     if not use_ray:
-        return [run_trial(s, r, threads=cpus_per_trial, show_progress=show_progress, **kw)
-                for s, r in trials]
+        for i in todo:
+            s, r = trials[i]
+            results[i] = run_trial(s, r, threads=cpus_per_trial, show_progress=show_progress,
+                                   **kw)
+        return [results[i] for i in range(len(trials))]
     ray = import_ray()
     started = _init_ray(ray, address)
     display = _Display(trials, show_progress)
     try:
         task = ray.remote(num_cpus=cpus_per_trial, max_retries=max_retries,
                           retry_exceptions=True)(run_trial)
-        refs = {task.remote(s, r, cpus_per_trial, **kw): i for i, (s, r) in enumerate(trials)}
-        results: dict[int, dict[str, Any]] = {}
+        refs = {task.remote(*trials[i], cpus_per_trial, **kw): i for i in todo}
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)

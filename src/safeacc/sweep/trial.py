@@ -147,6 +147,32 @@ def trial_lock(run: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _stamp(done: Mapping[str, Any], episodes: int,
+           overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """What an eval.json was computed for: the trained steps and the validation settings."""
+    return {"env_steps": done["env_steps"], "episodes": episodes,
+            "overrides": {k: str(v) for k, v in (overrides or {}).items()}}
+
+
+def _current(ev: Mapping[str, Any] | None, done: Mapping[str, Any], episodes: int,
+             overrides: Mapping[str, Any] | None) -> bool:
+    return ev is not None and all(ev.get(k) == v
+                                  for k, v in _stamp(done, episodes, overrides).items())
+
+
+def completed(spec: TrialSpec, run: Path, evaluate: bool = True, episodes: int = 3,
+              eval_overrides: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """The record of a trial with nothing left to do (trained and, if asked, evaluated with
+    these settings), read from its files; None if it still has work."""
+    done = finished(run, spec)
+    if done is None:
+        return None
+    ev = read_json(run / EVAL_FILE) if evaluate else None
+    if evaluate and not _current(ev, done, episodes, eval_overrides):
+        return None
+    return {"name": spec.name, "done": done, "eval": ev}
+
+
 def run_trial(spec: TrialSpec, run: Path, threads: int = 1, evaluate: bool = True,
               eval_overrides: Mapping[str, Any] | None = None, episodes: int = 3,
               fault: str | None = None, show_progress: bool = False) -> dict[str, Any]:
@@ -172,13 +198,11 @@ def run_trial(spec: TrialSpec, run: Path, threads: int = 1, evaluate: bool = Tru
                         "resumed_from": resumed_from}
                 atomic_write_json(run / DONE_FILE, done)
             ev = read_json(run / EVAL_FILE) if evaluate else None
-            stamp = {"env_steps": done["env_steps"], "episodes": episodes,
-                     "overrides": {k: str(v) for k, v in (eval_overrides or {}).items()}}
-            if evaluate and (ev is None or any(ev.get(k) != v for k, v in stamp.items())):
+            if evaluate and not _current(ev, done, episodes, eval_overrides):
                 from safeacc.sweep.evaluation import evaluate_trial
 
                 ev = {**evaluate_trial(run, spec.mass_kg, episodes, overrides=eval_overrides),
-                      **stamp}
+                      **_stamp(done, episodes, eval_overrides)}
                 atomic_write_json(run / EVAL_FILE, ev)
     except SafeACCError as exc:
         return {"name": spec.name, "error": f"trial {spec.name}: {exc}"}
