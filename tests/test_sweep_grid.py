@@ -144,6 +144,7 @@ def bad_cases(d: Path) -> list[tuple[str, list[str]]]:
         ("profile-unknown", [*sw, "--profile", "slow"]),
         ("steps-0", [*sw, "--steps", "0"]),
         ("cpus-0", [*sw, "--cpus-per-trial", "0"]),
+        ("cpus-more-than-cores", [*sw, "--cpus-per-trial", "200"]),
         ("retries-negative", [*sw, "--max-retries", "-1"]),
         ("filter-with-shaping", [*sw, "--safety", "reward-shaping", "--filter-set", "k1=0.3"]),
         ("set-unknown", [*sw, "--set", "nope=1"]),
@@ -160,7 +161,7 @@ def bad_cases(d: Path) -> list[tuple[str, list[str]]]:
 
 CASES = [
     "seeds-text", "seeds-empty-part", "seeds-negative", "safety-unknown", "reward-unknown",
-    "mass-text", "mass-implausible", "profile-unknown", "steps-0", "cpus-0",
+    "mass-text", "mass-implausible", "profile-unknown", "steps-0", "cpus-0", "cpus-more-than-cores",
     "retries-negative", "filter-with-shaping", "set-unknown", "toml-missing",
     "toml-unknown-key", "toml-broken", "toml-bad-type", "toml-is-dir", "eval-cycle-unknown",
     "out-is-file", "out-unwritable"]

@@ -90,6 +90,11 @@ def main(args: argparse.Namespace) -> int:
     if args.cpus_per_trial > MAX_CPUS_PER_TRIAL:
         raise ConfigError(f"--cpus-per-trial must be <= {MAX_CPUS_PER_TRIAL}, "
                           f"got {args.cpus_per_trial}")
+    from safeacc.sweep.runner import local_cpus
+
+    if args.address is None and args.cpus_per_trial > local_cpus():
+        raise ConfigError(f"--cpus-per-trial {args.cpus_per_trial}: this machine has "
+                          f"{local_cpus()} (a local Ray could never start a trial)")
     raw = _options(args)
     grid = grid_from_toml(args.grid, raw) if args.grid else make_grid(raw, "options")
     overrides = {}
