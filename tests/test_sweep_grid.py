@@ -181,3 +181,25 @@ def test_sweep_bad_input_is_one_line_exit_2(case: str, tmp_path: Path,
 
 def test_every_bad_case_is_parametrized(tmp_path: Path) -> None:
     assert [c[0] for c in bad_cases(tmp_path)] == CASES
+
+
+def test_mass_axis_trains_at_a_fixed_mass_in_process(tmp_path: Path) -> None:
+    """The in-process path (reproduce without Ray): a mass trial's envs, its resume check."""
+    from safeacc.sweep.runner import run_trials
+    from safeacc.sweep.trial import completed
+
+    (spec,) = make_grid({"mass_kg": [7000], "steps": 64, "checkpoint_every": 32,
+                         "set": ["max_episode_steps=10", "min_replay=32"]}).trials()
+    run = tmp_path / "trials" / spec.name
+    (rec,) = run_trials([(spec, run)], evaluate=False, show_progress=False, use_ray=False)
+    assert rec["done"]["env_steps"] == 64 and rec["done"]["resumed_from"] == 0
+    config = __import__("json").loads((run / "config.json").read_text())
+    for sc in config["env"]["scenarios"].values():
+        assert sc["mass_kg"] == 7000.0 and sc["mass_change_interval_s"] == 0.0
+    assert completed(spec, run, evaluate=False) is not None
+    longer = make_grid({"mass_kg": [7000], "steps": 96, "checkpoint_every": 32,
+                        "set": ["max_episode_steps=10", "min_replay=32"]}).trials()[0]
+    check_trial(longer, run)  # resumable with more steps
+    other = type(longer)(**{**longer.__dict__, "mass_kg": 8000.0, "dirname": run.name})
+    with pytest.raises(ConfigError, match="mass"):
+        check_trial(other, run)
