@@ -154,6 +154,8 @@ def bad_cases(d: Path) -> list[tuple[str, list[str]]]:
         ("toml-bad-type", [*sw, "--grid", str(d / "types.toml")]),
         ("toml-is-dir", [*sw, "--grid", str(d)]),
         ("eval-cycle-unknown", [*sw, "--eval-cycle", "moon"]),
+        ("address-nobody-there", [*sw, "--address", "127.0.0.1:1"]),
+        ("address-bad-port", [*sw, "--address", "127.0.0.1:http"]),
         ("out-is-file", ["sweep", "--no-progress", "--out", str(d / "file")]),
         ("out-unwritable", ["sweep", "--no-progress", "--out", "/sys/safeacc_sweep"]),
     ]
@@ -164,7 +166,7 @@ CASES = [
     "mass-text", "mass-implausible", "profile-unknown", "steps-0", "cpus-0", "cpus-more-than-cores",
     "retries-negative", "filter-with-shaping", "set-unknown", "toml-missing",
     "toml-unknown-key", "toml-broken", "toml-bad-type", "toml-is-dir", "eval-cycle-unknown",
-    "out-is-file", "out-unwritable"]
+    "address-nobody-there", "address-bad-port", "out-is-file", "out-unwritable"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -46,6 +46,24 @@ def local_cpus() -> int:
         return os.cpu_count() or 1
 
 
+def _probe_address(address: str) -> None:
+    """A HOST:PORT that accepts no TCP connection is one line now, not minutes of Ray retries
+    ("auto" and ray:// addresses are left to Ray)."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if address == "auto" or "://" in address or not sep:
+        return
+    if not port.isdigit():
+        raise ConfigError(f"--address {address}: expected auto or HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise ConfigError(f"--address {address}: no Ray head node answers there "
+                          f"({exc.strerror or type(exc).__name__}; start one with "
+                          "`ray start --head`)") from None
+
+
 def _init_ray(ray: Any, address: str | None) -> bool:
     """Start a local Ray (address None) or join a cluster; True if this call started it."""
     if ray.is_initialized():
@@ -55,6 +73,7 @@ def _init_ray(ray: Any, address: str | None) -> bool:
     if address is None:
         ray.init(address="local", num_cpus=local_cpus(), include_dashboard=False, **kw)
     else:
+        _probe_address(address)
         try:
             ray.init(address=address, **kw)
         except (ConnectionError, ValueError, RuntimeError) as exc:
