@@ -205,3 +205,6 @@ def test_mass_axis_trains_at_a_fixed_mass_in_process(tmp_path: Path) -> None:
     other = type(longer)(**{**longer.__dict__, "mass_kg": 8000.0, "dirname": run.name})
     with pytest.raises(ConfigError, match="mass"):
         check_trial(other, run)
+    same_steps = type(spec)(**{**spec.__dict__, "mass_kg": 8000.0, "dirname": run.name})
+    with pytest.raises(ConfigError, match="mass"):  # finished: still checked, not reused
+        check_trial(same_steps, run)

@@ -87,9 +87,9 @@ def trial_plan(spec: TrialSpec, run: Path, threads: int | None = None) -> RunPla
 
 
 def check_trial(spec: TrialSpec, run: Path) -> None:
-    """Raise the ConfigError a trial would raise, before anything starts (driver side)."""
-    if finished(run, spec) is not None:
-        return
+    """Raise the ConfigError a trial would raise, before anything starts (driver side); a
+    finished trial too is checked against its run (a re-run with another profile, seed or
+    mass is refused, not silently served the old results)."""
     if run.is_dir() and list_checkpoints(run):
         trial_plan(spec, run)
     else:  # a path that does not exist: plan_run checks settings and envs, writes nothing
