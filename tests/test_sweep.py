@@ -171,3 +171,23 @@ def test_killed_driver_rerun_completes_every_trial(tmp_path: Path, short_cycle: 
     resumed = [json.loads((out / "trials" / n / "done.json").read_text())["resumed_from"]
                for n in unfinished]
     assert any(r > 0 for r in resumed), resumed  # picked up from a checkpoint
+
+
+def test_a_trial_failing_after_its_retries_is_reported_and_summarised(
+        tmp_path: Path, short_cycle: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setenv(FAULT_ENV, f"raise:{tmp_path / 'marks'}")
+    out = tmp_path / "sweep"
+    code = main(["sweep", "--seeds", "0", *TINY, "--max-retries", "0", "--eval-cycle",
+                 short_cycle, "--out", str(out)])
+    assert code == 1
+    assert "injected fault" in capsys.readouterr().out
+    (trial,) = json.loads((out / "summary.json").read_text())["trials"]
+    assert "injected fault" in trial["error"] and not (out / "trials" / trial["name"] /
+                                                        "done.json").exists()
+    monkeypatch.delenv(FAULT_ENV)  # the same command again finishes it from its checkpoint
+    assert main(["sweep", "--seeds", "0", *TINY, "--eval-cycle", short_cycle, "--out",
+                 str(out)]) == 0
+    done = json.loads((out / "trials" / trial["name"] / "done.json").read_text())
+    assert done["resumed_from"] in (160, 320)
+    check_progress(out / "trials" / trial["name"], 480)
