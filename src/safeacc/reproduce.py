@@ -324,7 +324,7 @@ def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
     """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>, as the trials
     of a sweep (`safeacc.sweep`: Ray tasks when Ray is installed, else one after another)."""
     from safeacc.sweep.grid import TrialSpec, effective_reward
-    from safeacc.sweep.runner import run_trials
+    from safeacc.sweep.runner import ray_installed, run_trials
     from safeacc.training.config import PROFILES
 
     target = steps or PROFILES[profile].steps
@@ -337,14 +337,10 @@ def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
             trials.append((spec, run))
             sources.append(PolicySource(controller, seed, run / "policy.pt",
                                         run / "progress.csv", "trained"))
-    try:
-        import ray  # noqa: F401
-        use_ray = True
-    except ImportError:
-        use_ray = False
-        if show_progress:
-            print("Ray is not installed (pip install -e '.[sweep]'): training the runs one "
-                  "after another in this process")
+    use_ray = ray_installed()
+    if not use_ray and show_progress:
+        print("Ray is not installed (pip install -e '.[sweep]'): training the runs one "
+              "after another in this process")
     for rec in run_trials(trials, evaluate=False, show_progress=show_progress, use_ray=use_ray):
         if rec.get("error"):
             raise ConfigError(rec["error"])

@@ -77,21 +77,18 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from safeacc.sweep.runner import import_ray
-
-    import_ray()  # missing: one line saying how to install it, exit 2
     from safeacc.io import atomic_write_json
     from safeacc.sweep.grid import grid_from_toml, make_grid
-    from safeacc.sweep.runner import run_trials
+    from safeacc.sweep.runner import import_ray, local_cpus, run_trials
     from safeacc.sweep.summary import write_summary
+
+    import_ray()  # missing: one line saying how to install it, exit 2
 
     if not 0 <= args.max_retries <= 100:
         raise ConfigError(f"--max-retries must be in 0..100, got {args.max_retries}")
     if args.cpus_per_trial > MAX_CPUS_PER_TRIAL:
         raise ConfigError(f"--cpus-per-trial must be <= {MAX_CPUS_PER_TRIAL}, "
                           f"got {args.cpus_per_trial}")
-    from safeacc.sweep.runner import local_cpus
-
     if args.address is None and args.cpus_per_trial > local_cpus():
         raise ConfigError(f"--cpus-per-trial {args.cpus_per_trial}: this machine has "
                           f"{local_cpus()} (a local Ray could never start a trial)")

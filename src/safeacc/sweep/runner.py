@@ -38,6 +38,15 @@ def import_ray() -> Any:
     return ray
 
 
+def ray_installed() -> bool:
+    """Whether the `sweep` extra (Ray) can be imported."""
+    try:
+        import_ray()
+    except RayMissingError:
+        return False
+    return True
+
+
 def local_cpus() -> int:
     """The cores this process may use (its affinity mask, else the CPU count)."""
     try:
