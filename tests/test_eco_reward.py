@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from safeacc.constants import PAPER_REWARD_WEIGHTS
 from safeacc.controllers.pid import PIDController, PIDGains
 from safeacc.envs.reward import StepQuantities, make_reward
 from safeacc.evaluate import make_env
@@ -80,3 +81,57 @@ def test_the_paper_reward_does_not_rank_by_mpg(sweeps) -> None:
     """What makes the test above able to fail: on the same controllers the paper reward
     disagrees with MPG (it pays for the short gap)."""
     assert sum(_discordant(e, "paper") for e in sweeps.values()) > 0
+
+
+class _Stand:
+    """Full braking in the start gear: a truck that never leaves standstill."""
+
+    def reset(self, obs, info) -> None:
+        pass
+
+    def act(self, obs, info) -> np.ndarray:
+        return np.array([-1.0, 0.0], dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def from_standstill() -> dict[float, StepQuantities]:
+    """highway-train at 9 t, seed 0: a PID aimed at a fraction of v_set (0: standing still),
+    its steps as eco reads them at the real v_set."""
+    v_set = make_env("highway-train", mass_kg=9000.0).scenario.v_set_mps
+    out = {}
+    for fraction in (0.0, 0.25, 1.0):
+        env = make_env("highway-train", mass_kg=9000.0, reward="eco",
+                       v_set_mps=max(fraction, 0.01) * v_set)
+        ctrl = _Stand() if fraction == 0.0 else PIDController(env)
+        steps: list[dict] = []
+        run_episode(env, ctrl, seed=0, on_step=steps.append)
+        a = {k: np.array([s[k] for s in steps]) for k in (
+            "gap", "in_range", "v_host", "fuel_rate_g_s", "engine_torque_nm", "gear",
+            "violations", "collision")}
+        te = a["engine_torque_nm"]
+        out[fraction] = StepQuantities(
+            a["gap"], a["in_range"].astype(bool), a["v_host"], v_set, a["fuel_rate_g_s"],
+            np.abs(np.diff(te, prepend=te[0])), np.abs(np.diff(a["gear"], prepend=1)),
+            a["violations"] > 0, a["collision"].astype(bool), env.z_sr,
+            env.truck.fuel_max_g_s, env.truck.peak_engine_torque_nm, env.z0)
+    return out
+
+
+def _discounted(q: StepQuantities, weights: dict | None = None) -> float:
+    """The eco return discounted at the agent's gamma 0.99, from the episode's start."""
+    r = make_reward("eco", weights)(q)
+    return float(np.sum(r * 0.99 ** np.arange(r.size)))
+
+
+@pytest.mark.slow
+def test_moving_pays_more_than_standing_still(from_standstill) -> None:
+    """The standstill trap an RL run fell into (experiments/LOG.md, session 9): with the
+    paper's speed weights a crawl at v_set / 4 beat standing by 0.15 % of discounted
+    return and a v_set cruise by 3 %; eco's weights must make both clear."""
+    stand, crawl, cruise = (_discounted(from_standstill[f]) for f in (0.0, 0.25, 1.0))
+    assert crawl > 1.02 * stand
+    assert cruise > 1.2 * stand
+    # the check can fail: with the paper's speed weights it does
+    paper = {k: PAPER_REWARD_WEIGHTS[k] for k in ("w_v", "w_os")}
+    assert _discounted(from_standstill[0.25], paper) < 1.02 * _discounted(
+        from_standstill[0.0], paper)

@@ -60,7 +60,8 @@ def eco_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
     same in and out of range, has a normaliser fuel_norm_g_s far above the map's maximum, so
     that it is nearly linear in the fuel rate (every gram counts alike: the return ranks
     controllers by the fuel they burn) and a weight w_f that makes fuel the term that decides
-    inside the band, where only fuel, smoothness, gears and overspeed differ."""
+    inside the band, where only fuel, smoothness, gears and overspeed differ. Its weights
+    (ECO_WEIGHTS) also pay more for speed than the paper's, so that moving pays."""
     v_set = q.v_set_mps
     common = (w["w_f"] * 0.1 ** (q.fuel_rate_g_s / w["fuel_norm_g_s"])
               + w["w_T"] * 0.1 ** (q.d_engine_torque_nm / q.engine_torque_max_nm)
@@ -76,10 +77,21 @@ def eco_reward(q: StepQuantities, w: Mapping[str, float]) -> np.ndarray:
 # eco's settings: the band is the PID baseline's reference gap (docs/pid.md: z0 + 5 m + 3.7 s
 # x v_h), beyond it the gap term decays as in (18); fuel is priced nearly linearly (normaliser
 # 5 x the map's maximum: 0.1^(m_f/100) is within 10 % of a straight line up to 8 g/s) at
-# 0.058 per g/s and step, about 1 m/s of speed error out of range; experiments/eco_calibration.py
+# 0.058 per g/s and step (experiments/eco_calibration.py). The speed term out of range pays
+# ECO_SPEED_SCALE x the paper's w_v, and the overspeed term in range the rest (w_os = w_v - w_z),
+# so that in and out of range still pay the same at best. With the paper's w_v a truck that
+# never moves earned 2.68 per step against 3.00 for a v_set cruise on highway-train (discounted
+# return 268 against 276), a local optimum one RL run fell into; x 3 makes it 2.82 against 4.34
+# (282 against 376) and a crawl at v_set / 4 beats standing by 3.8 % (0.15 % before), while the
+# calibration's rank agreement is kept (Kendall tau +0.09 / +0.16 on highway / urban-eval, was
+# +0.09 / +0.12; scaling w_z as well dropped it to -0.20 / -0.11): experiments/eco_standstill.py.
+ECO_SPEED_SCALE = 3.0
+_ECO_W_V = ECO_SPEED_SCALE * PAPER_REWARD_WEIGHTS["w_v"]
 ECO_WEIGHTS: Mapping[str, float] = MappingProxyType({
-    **PAPER_REWARD_WEIGHTS, "w_f": 2.5, "fuel_norm_g_s": 100.0, "t_h": 3.7,
-    "band_margin_m": 5.0, "z_excess_m": 350.0})
+    **PAPER_REWARD_WEIGHTS, "w_v": round(_ECO_W_V, 9),
+    "w_os": round(_ECO_W_V - PAPER_REWARD_WEIGHTS["w_z"], 9),
+    "w_f": 2.5, "fuel_norm_g_s": 100.0, "t_h": 3.7, "band_margin_m": 5.0,
+    "z_excess_m": 350.0})
 
 PENALTY_KEYS = ("r_violation", "r_collision")
 NO_PENALTY = MappingProxyType({"r_violation": 0.0, "r_collision": 0.0})
