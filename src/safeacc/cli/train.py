@@ -19,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="ecbf: filter + paper reward (default); reward-shaping: no filter, "
                    "-1 below z0 and -10 on collision; none: no filter, paper reward")
     p.add_argument("--reward", default=None, metavar="NAME",
-                   help="reward variant (paper, shaping; default paper, shaping for "
+                   help="reward variant (paper, shaping, eco; default paper, shaping for "
                    "--safety reward-shaping)")
     p.add_argument("--reward-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a reward weight (repeatable), e.g. --reward-set w_z=0.1")
