@@ -5,11 +5,21 @@
 For the replayed rows where both "down" and "hold" were allowed: the Monte-Carlo return
 (gamma and reward_scale of the run, rows at least `horizon` steps before a cut) of the rows
 whose stored gear change was "down" minus that of the "hold" rows, compared within bins of
-(v_set, 3 m/s of speed, gear, in range) and averaged with the bins' smaller count as weight;
-and the critic's mean Q(s, u, down) - Q(s, u, hold) at the same rows' stored torque. A
-critic that rates "down" above "hold" where the data says the opposite is fitting something
-other than the returns. Training scenarios only (the replay holds nothing else).
-"""
+(v_set, 3 m/s of speed, gear, in range, replay age) and averaged with the bins' smaller count
+as weight; and the critic's Q(s, u, down) - Q(s, u, hold) at the stored torque of the same
+matched rows, with the same weights. Training scenarios only (the replay holds nothing else).
+
+Why the age strata (`AGE_STRATA` eighths of the replay, oldest first): row age confounds the
+comparison. Most "down" rows were logged early by the near-uniform gear policy, which shifts at
+random, and most "hold" rows later by a better policy, so without the strata "down" looks worse
+by the difference between the two behaviours (pR1 at 50 k: MC down-hold -0.90 without the
+strata, -0.21 with them). Rows of one stratum come from nearly one behaviour.
+
+What this still is not: a comparison at the same states. Past the early strata the behaviour
+chose "down" for a reason, so the down and hold rows of a bin are different states; and MC
+measures Q of the behaviour mixture, not Q^pi of the current target policy that the critic
+estimates. Use it as a coarse look at the replay. The sound check of the critic's gear
+difference is gear_branch.py (both gears branched from the same state under pi_target)."""
 
 from __future__ import annotations
 
@@ -24,6 +34,8 @@ from safeacc.agents.config import HMPOConfig
 from safeacc.agents.hmpo import HMPOLearner
 from safeacc.agents.replay import SequenceReplay
 from safeacc.envs.core import V_SCALE
+
+AGE_STRATA = 8  # replay age strata (0 = no stratification)
 
 
 def truncated_returns(rows: dict[str, np.ndarray], gamma: float, k_max: int
@@ -63,23 +75,28 @@ def analyse(path: str, horizon: int, truncate: int = 0) -> str:
     learner = HMPOLearner(int(rs["obs_dim"]), cfg)
     learner.load_state_dict(d["learner"])
     obs, gear, mask = rows["obs"], rows["gear"], rows["gear_mask"]
+    n_env, n = gear.shape
+    # row age in eighths of the replay: rows of one stratum come from (nearly) one behaviour
+    age = np.broadcast_to(np.arange(n) * AGE_STRATA // n, (n_env, n))
     sel = ok & mask[..., 0] & mask[..., 1] & (gear <= 1)
-    o, g, r, u = obs[sel], gear[sel], ret[sel], rows["torque"][sel]
+    o, g, r, u, a = obs[sel], gear[sel], ret[sel], rows["torque"][sel], age[sel]
     with torch.no_grad():
         q = learner.critic.all_gears(torch.as_tensor(o), torch.as_tensor(u)).numpy()
     keys = zip(np.round(o[:, 6] * V_SCALE), np.floor(o[:, 0] * V_SCALE / 3.0),
-               np.round(o[:, 3], 3), o[:, 2] < 1.0, strict=True)
-    bins: dict[tuple, list[list[float]]] = defaultdict(lambda: [[], []])
-    for k, gi, ri in zip(keys, g, r, strict=True):
-        bins[k][int(gi)].append(float(ri))
-    num = den = 0.0
+               np.round(o[:, 3], 3), o[:, 2] < 1.0, a, strict=True)
+    bins: dict[tuple, list[list[int]]] = defaultdict(lambda: [[], []])
+    for i, k in enumerate(keys):
+        bins[k][int(g[i])].append(i)
+    dqs = q[:, 0] - q[:, 1]
+    num = den = dqn = 0.0
     for down, hold in bins.values():
         if down and hold:
             w = min(len(down), len(hold))
-            num += w * (np.mean(down) - np.mean(hold))
+            num += w * (r[down].mean() - r[hold].mean())
+            dqn += w * dqs[down + hold].mean()  # the critic on the same matched rows
             den += w
     mc = num / den if den else float("nan")
-    dq = float(np.mean(q[:, 0] - q[:, 1]))
+    dq = dqn / den if den else float("nan")
     return (f"{path}: {sel.sum()} rows, {int(den)} matched; MC down-hold {mc:+.3f}, "
             f"critic Q(down)-Q(hold) {dq:+.3f}, mean Q {float(q[:, :2].mean()):.2f}, "
             f"mean MC return {float(r.mean()):.2f}")
