@@ -9,11 +9,11 @@ whose stored gear change was "down" minus that of the "hold" rows, compared with
 as weight; and the critic's Q(s, u, down) - Q(s, u, hold) at the stored torque of the same
 matched rows, with the same weights. Training scenarios only (the replay holds nothing else).
 
-Why the age strata (`AGE_STRATA` eighths of the replay, oldest first): row age confounds the
-comparison. Most "down" rows were logged early by the near-uniform gear policy, which shifts at
-random, and most "hold" rows later by a better policy, so without the strata "down" looks worse
-by the difference between the two behaviours (pR1 at 50 k: MC down-hold -0.90 without the
-strata, -0.21 with them). Rows of one stratum come from nearly one behaviour.
+Why the age strata (`AGE_STRATA` = 8 equal slices of the replay, oldest first): row age
+confounds the comparison. Most "down" rows were logged early by the near-uniform gear policy,
+which shifts at random, and most "hold" rows later by a better policy, so without the strata
+"down" looks worse by the difference between the two behaviours (pR1 at 50 k: MC down-hold
+-0.90 without the strata, -0.21 with them). Rows of one stratum come from nearly one behaviour.
 
 What this still is not: a comparison at the same states. Past the early strata the behaviour
 chose "down" for a reason, so the down and hold rows of a bin are different states; and MC
