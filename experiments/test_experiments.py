@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import csv
+import re
+from dataclasses import fields
+
 import numpy as np
 import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
+from learning import gear_branch  # experiments/learning/gear_branch.py
 
+from safeacc import cli
 from safeacc.controllers.pid import PIDController
 from safeacc.envs import SCENARIOS, TruckACCEnv
 from safeacc.training import EnvSpec
@@ -54,3 +60,38 @@ def test_cruise_gear_probabilities_of_the_shipped_policy() -> None:
     assert set(probs) == {7, 8, 9, 10}
     for p in probs.values():
         assert p.shape == (3,) and np.isclose(p.sum(), 1.0, atol=1e-5)
+
+
+def test_gear_branch_pairs_are_finite_and_the_branches_differ(tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    sets = ["hidden_sizes=16", "num_samples=2", "batch_size=2", "retrace_steps=3",
+            "num_envs=2", "replay_capacity=500", "min_replay=20", "max_episode_steps=40",
+            "steps_per_iteration=10", "torch_threads=1"]
+    assert cli.main(["train", "--safety", "ecbf", "--steps", "40", "--checkpoint-every", "40",
+                     "--scenario", "urban-train,highway-train", "--out", str(run),
+                     "--no-progress", *[f"--set={s}" for s in sets]]) == 0
+    capsys.readouterr()
+    args = [str(run / "checkpoint_000000040.pt"), "--rows-per-scenario", "4", "--samples", "2",
+            "--horizon", "10", "--snapshots", "20", "40"]
+
+    def pairs(*extra: str) -> tuple[str, list[dict[str, str]]]:
+        path = tmp_path / f"pairs{len(list(tmp_path.glob('pairs*')))}.csv"
+        assert gear_branch.main([*args, *extra, "--save", str(path)]) == 0
+        with open(path, newline="") as fh:
+            return capsys.readouterr().out, list(csv.DictReader(fh))
+
+    out, rows = pairs()
+    allowed = sum(int(n) for n in re.findall(r"down allowed in (\d+)", out))
+    assert allowed > 0 and len(rows) == 2 * allowed  # --samples pairs per state
+    assert list(rows[0]) == [f.name for f in fields(gear_branch.Pair)]
+    assert {r["scenario"] for r in rows} <= {"urban-train", "highway-train"}
+    assert all(int(r["gear"]) >= 2 and r["snapshot"] in ("20", "40") for r in rows)
+    num = {k: np.array([float(r[k]) for r in rows])
+           for k in ("v", "u", "d_ret", "d_boot", "d_r0", "q_online", "q_target")}
+    assert all(np.isfinite(x).all() for x in num.values())
+    assert num["d_r0"].max() < 0.0  # down pays the shift penalty on its first step, hold not
+    assert re.search(rf"^  all +n= *{len(rows)} .*true dQ.*critic online", out, re.M)
+    # fixed noise: a rerun is exact; the initial networks' online and target critics are one
+    assert pairs()[1] == rows
+    _, init = pairs("--init-seed", "0")
+    assert len(init) > 0 and all(r["q_online"] == r["q_target"] for r in init)
