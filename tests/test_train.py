@@ -146,8 +146,29 @@ def test_tensorboard_scalars_are_written(tmp_path: Path) -> None:
     tags = set(acc.Tags()["scalars"])
     for tag in ("loss/critic", "loss/policy", "dual/eta", "dual/alpha_mean", "dual/alpha_std",
                 "dual/alpha_gear", "kl/mean", "kl/std", "kl/gear", "kl/q_pi", "q/replayed",
-                "episode/mpg", "episode/violations"):
+                "episode/mpg", "episode/violations", "gear/highway_25mps_g10/p_down",
+                "gear/highway_25mps_g10/visits", "torque/urban_15mps_g7"):
         assert tag in tags, tag
+
+
+def test_probe_visits_count_only_rows_in_the_probe_state() -> None:
+    from safeacc.envs.core import V_SCALE
+    from safeacc.training.probes import VISIT_DV_MPS, GearProbes
+
+    probes = GearProbes()
+    own = probes._obs.copy()
+    assert probes.visits(own).tolist() == [1] * len(probes.names)  # each probe visits itself
+    near = own.copy()
+    near[:, 0] += 0.9 * VISIT_DV_MPS / V_SCALE
+    far = own.copy()
+    far[:, 0] += 1.1 * VISIT_DV_MPS / V_SCALE
+    in_range = own.copy()
+    in_range[:, 7] = 1.0
+    assert probes.visits(near).tolist() == [1] * len(probes.names)
+    assert probes.visits(far).sum() == 0
+    assert probes.visits(in_range).sum() == 0
+    i = probes.names.index("highway_25mps_g10")
+    assert probes.visits(np.repeat(own[i:i + 1], 5, 0))[i] == 5
 
 
 def test_cli_kill_minus_9_and_resume(tmp_path: Path) -> None:

@@ -1,7 +1,9 @@
 """Fixed probe states whose gear-change probabilities and torque a training run logs to
 TensorBoard: steady cruise at v_set, out of sensor range, 9 t, in each cruise gear (highway
 25 m/s in gears 7-10, town 15 m/s in gears 6-9). A collapsing gear head shows here first: a head
-that says "hold" with p ~ 1 in every gear never upshifts to the cheap gear."""
+that says "hold" with p ~ 1 in every gear never upshifts to the cheap gear. A probe's reading
+is extrapolation unless the behaviour goes there, so each also logs its visits: the share of
+the collected rows near it (same v_set and gear, out of range, within VISIT_DV_MPS)."""
 
 from __future__ import annotations
 
@@ -10,9 +12,11 @@ import torch
 
 from safeacc.agents.networks import Actor
 from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.core import V_SCALE
 
 PROBES = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
 CHANGES = ("down", "hold", "up")
+VISIT_DV_MPS = 1.5  # a collected row within this speed of a probe (and in its state) visits it
 
 
 class GearProbes:
@@ -32,6 +36,16 @@ class GearProbes:
         self.names = names
         self.obs = torch.as_tensor(np.stack(obs))
         self.masks = torch.as_tensor(np.stack(masks))
+        self._obs = np.stack(obs)  # [P, D]
+
+    def visits(self, obs: np.ndarray) -> np.ndarray:
+        """[P] how many rows of `obs` [n, D] are near each probe: the same v_set and gear, out
+        of range, and a speed within VISIT_DV_MPS (observation layout: envs.core.OBS_KEYS)."""
+        o, p = obs[None, :, :], self._obs[:, None, :]
+        near = ((np.abs(o[..., 0] - p[..., 0]) * V_SCALE <= VISIT_DV_MPS)
+                & (np.abs(o[..., 3] - p[..., 3]) < 1e-3) & (np.abs(o[..., 6] - p[..., 6]) < 1e-4)
+                & (o[..., 7] < 0.5))
+        return near.sum(1)
 
     @torch.no_grad()
     def scalars(self, actor: Actor) -> dict[str, float]:

@@ -108,6 +108,7 @@ class Trainer:
         self.last_episode: dict[str, Any] = {}
         self.warm = WarmStart(self)
         self.probes = GearProbes()
+        self.probe_visits, self.probe_rows = np.zeros(len(self.probes.names)), 0  # since last log
         self.stats_sum: dict[str, float] = {}
         self.stats_n = 0
         self.time_offset = 0.0
@@ -200,6 +201,8 @@ class Trainer:
             reward = reward - c.intervention_cost * np.abs(b.applied_action - actions[:, 0])
         self.replay.add(b.obs, stored, gear, logmu, reward, b.terminated, b.truncated,
                         b.next_obs, b.gear_mask, b.next_gear_mask)
+        self.probe_visits += self.probes.visits(b.obs)
+        self.probe_rows += col.num_envs
         self.env_steps += col.num_envs
         for f in b.finished:
             self.log_episode(f)
@@ -225,6 +228,10 @@ class Trainer:
                 self.stats_sum, self.stats_n = {}, 0
                 for name, p in self.probes.scalars(self.learner.actor).items():
                     self.writer.add_scalar(name, p, self.env_steps)
+                share = self.probe_visits / max(self.probe_rows, 1)
+                for probe, visits in zip(self.probes.names, share.tolist(), strict=True):
+                    self.writer.add_scalar(f"gear/{probe}/visits", visits, self.env_steps)
+                self.probe_visits[:], self.probe_rows = 0.0, 0
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self) -> Path:
