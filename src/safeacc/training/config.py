@@ -144,7 +144,10 @@ class Profile:
 # at 1e-5 the critic needs far more updates than two CPU cores give in an hour. The paper
 # profile steps 32 envs in lockstep (16 per scenario) and makes one update per 16 env steps
 # (each transition replayed ~15 times, as before 2026-12-15: half that learned half as fast per
-# env step; experiments/LOG.md, session 7).
+# env step; experiments/LOG.md, session 7). It also starts the critic at the returns' scale
+# (critic_init="mean_reward"; HMPOConfig keeps the paper's "zero"): on 3 seeds x the paper and
+# eco rewards it was ahead at 150 k env steps in 6 of 6 pairs on validation return (+2..+25 %),
+# and it kept an eco run from standing still (experiments/LOG.md, session 9).
 PROFILES: dict[str, Profile] = {
     "quick": Profile(12_000, 4_000, ("highway-train",),
                      {"num_envs": 4, "steps_per_iteration": 8, "updates_per_iteration": 2,
@@ -152,5 +155,6 @@ PROFILES: dict[str, Profile] = {
                       "replay_capacity": 100_000, "critic_lr": 1e-4, "log_every": 25}),
     "paper": Profile(1_000_000, 50_000, ("urban-train", "highway-train"),
                      {"critic_lr": 1e-4, "num_envs": 32, "steps_per_iteration": 8,
-                      "updates_per_iteration": 16, "min_replay": 8_192}),
+                      "updates_per_iteration": 16, "min_replay": 8_192,
+                      "critic_init": "mean_reward"}),
 }
