@@ -156,7 +156,7 @@ def test_probe_visits_count_only_rows_in_the_probe_state() -> None:
     from safeacc.training.probes import VISIT_DV_MPS, GearProbes
 
     probes = GearProbes()
-    own = probes._obs.copy()
+    own = probes.obs.numpy().copy()
     assert probes.visits(own).tolist() == [1] * len(probes.names)  # each probe visits itself
     near = own.copy()
     near[:, 0] += 0.9 * VISIT_DV_MPS / V_SCALE

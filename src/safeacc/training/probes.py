@@ -36,12 +36,11 @@ class GearProbes:
         self.names = names
         self.obs = torch.as_tensor(np.stack(obs))
         self.masks = torch.as_tensor(np.stack(masks))
-        self._obs = np.stack(obs)  # [P, D]
 
     def visits(self, obs: np.ndarray) -> np.ndarray:
         """[P] how many rows of `obs` [n, D] are near each probe: the same v_set and gear, out
         of range, and a speed within VISIT_DV_MPS (observation layout: envs.core.OBS_KEYS)."""
-        o, p = obs[None, :, :], self._obs[:, None, :]
+        o, p = obs[None, :, :], self.obs.numpy()[:, None, :]
         near = ((np.abs(o[..., 0] - p[..., 0]) * V_SCALE <= VISIT_DV_MPS)
                 & (np.abs(o[..., 3] - p[..., 3]) < 1e-3) & (np.abs(o[..., 6] - p[..., 6]) < 1e-4)
                 & (o[..., 7] < 0.5))
