@@ -24,20 +24,27 @@ GRID = [dict(t_headway_s=t, kp_gap=k, accel_max=a) for t in (1.5, 2.0, 2.5)
         for k in (0.02, 0.04, 0.08) for a in (1.0, 1.5)]
 
 
-def _episode(scenario: str, kw: dict, gains: PIDGains) -> tuple[float, StepQuantities]:
-    env = make_env(scenario, reward="eco", **kw)
+def _drive(env, ctrl, v_set: float | None = None) -> tuple[float, StepQuantities]:
+    """One episode (seed 0): its MPG and its steps as a reward reads them (at `v_set`, by
+    default the env's own)."""
     steps: list[dict] = []
-    summary, _ = run_episode(env, PIDController(env, gains), seed=0, on_step=steps.append)
+    summary, _ = run_episode(env, ctrl, seed=0, on_step=steps.append)
     a = {k: np.array([s[k] for s in steps]) for k in (
         "gap", "in_range", "v_host", "fuel_rate_g_s", "engine_torque_nm", "gear",
         "violations", "collision")}
     te = a["engine_torque_nm"]
-    q = StepQuantities(a["gap"], a["in_range"].astype(bool), a["v_host"], env.scenario.v_set_mps,
+    q = StepQuantities(a["gap"], a["in_range"].astype(bool), a["v_host"],
+                       env.scenario.v_set_mps if v_set is None else v_set,
                        a["fuel_rate_g_s"], np.abs(np.diff(te, prepend=te[0])),
                        np.abs(np.diff(a["gear"], prepend=1)), a["violations"] > 0,
                        a["collision"].astype(bool), env.z_sr, env.truck.fuel_max_g_s,
                        env.truck.peak_engine_torque_nm, env.z0)
     return summary["mpg"], q
+
+
+def _episode(scenario: str, kw: dict, gains: PIDGains) -> tuple[float, StepQuantities]:
+    env = make_env(scenario, reward="eco", **kw)
+    return _drive(env, PIDController(env, gains))
 
 
 @pytest.fixture(scope="module")
@@ -103,17 +110,7 @@ def from_standstill() -> dict[float, StepQuantities]:
         env = make_env("highway-train", mass_kg=9000.0, reward="eco",
                        v_set_mps=max(fraction, 0.01) * v_set)
         ctrl = _Stand() if fraction == 0.0 else PIDController(env)
-        steps: list[dict] = []
-        run_episode(env, ctrl, seed=0, on_step=steps.append)
-        a = {k: np.array([s[k] for s in steps]) for k in (
-            "gap", "in_range", "v_host", "fuel_rate_g_s", "engine_torque_nm", "gear",
-            "violations", "collision")}
-        te = a["engine_torque_nm"]
-        out[fraction] = StepQuantities(
-            a["gap"], a["in_range"].astype(bool), a["v_host"], v_set, a["fuel_rate_g_s"],
-            np.abs(np.diff(te, prepend=te[0])), np.abs(np.diff(a["gear"], prepend=1)),
-            a["violations"] > 0, a["collision"].astype(bool), env.z_sr,
-            env.truck.fuel_max_g_s, env.truck.peak_engine_torque_nm, env.z0)
+        out[fraction] = _drive(env, ctrl, v_set)[1]
     return out
 
 
