@@ -39,7 +39,7 @@ from gymnasium.vector import AutoresetMode
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.config import HMPOConfig
-from safeacc.agents.hmpo import HMPOLearner
+from safeacc.agents.hmpo import HMPOLearner, env_action
 from safeacc.agents.networks import Actor, Critic
 from safeacc.envs.core import V_SCALE
 from safeacc.envs.vector import TruckACCVecEnv
@@ -130,11 +130,6 @@ def v_target(setup: Setup, obs: np.ndarray, mask: np.ndarray,
         u = mean + std * torch.randn((V_SAMPLES, o.shape[0]), generator=gen)
         q = setup.target_critic.enumerate_gears(o, u)  # [N, 3, S]
         return (q.mean(0) * torch.softmax(logits, -1).T).sum(0).numpy()
-
-
-def env_action(u: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """The env's action rows [clip(u), gear change] from torques and gear indices."""
-    return np.stack([np.clip(u, -1, 1), g.astype(np.float32) - 1.0], -1).astype(np.float32)
 
 
 def make_env(setup: Setup, scenario: str, n: int) -> TruckACCVecEnv:

@@ -47,6 +47,12 @@ class Duals(torch.nn.Module):
         return F.softplus(getattr(self, name)) + 1e-8
 
 
+def env_action(torque: np.ndarray, gear: np.ndarray) -> np.ndarray:
+    """[E, 2] Box action of torque samples u and gear indices: clip(u, -1, 1), index - 1."""
+    return np.stack([np.clip(torque, -1.0, 1.0), gear.astype(np.float32) - 1.0],
+                    axis=-1).astype(np.float32)
+
+
 @dataclass
 class ActOutput:
     """What the behaviour policy did for a batch of envs (numpy, leading dim = envs)."""
@@ -59,8 +65,7 @@ class ActOutput:
 
     def env_action(self) -> np.ndarray:
         """[E, 2] Box action: clipped torque, gear index mapped to -1, 0, +1."""
-        return np.stack([np.clip(self.torque, -1.0, 1.0),
-                         self.gear.astype(np.float32) - 1.0], axis=-1).astype(np.float32)
+        return env_action(self.torque, self.gear)
 
     def log_prob(self, torque: np.ndarray) -> np.ndarray:
         """log mu(torque, gear) = log N(torque; mean, std) + log Cat(gear), per env: the exact
