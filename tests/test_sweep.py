@@ -81,7 +81,7 @@ def check_complete(out: Path, names: list[str]) -> dict[str, dict]:
         assert done[name]["env_steps"] == 480 and done[name]["finished"]
         ev = json.loads((run / "eval.json").read_text())
         assert set(ev["final"]["eval"]) == {"highway-eval", "urban-eval"}
-        assert ev["final"]["checkpoint"] == "checkpoint_000000480.pt"
+        assert ev["final"]["checkpoint"] == "policy_000000480.pt"
         check_progress(run, 480)
     return done
 

@@ -23,7 +23,9 @@ from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.config import HMPOConfig
 from safeacc.agents.policy import load_controller
 from safeacc.errors import CheckpointError, ConfigError
+from safeacc.selection import run_candidates
 from safeacc.training import CSV_COLUMNS, EnvSpec, LoopConfig, RunSettings, Trainer, warmstart
+from safeacc.training.trainer import list_policies
 
 TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5, num_envs=2,
             replay_capacity=2_000, min_replay=40, steps_per_iteration=10,
@@ -89,7 +91,11 @@ def test_checkpoints_load_weights_only_and_reject_bad_files(tmp_path: Path) -> N
     raw = torch.load(ckpts[-1], weights_only=True)
     assert raw["trainer"]["env_steps"] == 200 and raw["learner"]["steps"] > 0
     assert isinstance(raw["replay"]["data"]["obs"], torch.Tensor)
-    for path in (ckpts[-1], tmp_path / "run" / "policy.pt"):
+    policies = list_policies(tmp_path / "run")  # one actor per checkpoint, all kept
+    assert [p.name for p in policies] == ["policy_000000100.pt", "policy_000000200.pt"]
+    assert run_candidates(tmp_path / "run", 8) == policies
+    assert load_checkpoint(policies[-1])["trainer"]["env_steps"] == 200
+    for path in (ckpts[-1], tmp_path / "run" / "policy.pt", policies[0]):
         ctrl = load_controller(path)
         obs = np.zeros(8, np.float32)
         ctrl.reset(obs, {})
@@ -125,8 +131,15 @@ def test_resume_after_a_kill_continues_exactly(tmp_path: Path) -> None:
     assert any(int(r["step"]) > 200 for r in rows_before)
     with open(tmp_path / "b" / "progress.csv", "a") as fh:
         fh.write("300,99,0,urban-tr")
+    stale = list_policies(tmp_path / "b")[-1]
+    stale.write_bytes(b"the policy of a checkpoint that never made it")
     resumed = _train(tmp_path / "b", steps=400, resume=True)
     assert resumed.env_steps == full.env_steps == 400
+    # the snapshot from after the checkpoint resumed from is replaced, the same as never killed
+    for p, q in zip(list_policies(tmp_path / "b"), list_policies(tmp_path / "full"), strict=True):
+        mine, theirs = (load_checkpoint(x)["learner"]["actor"] for x in (p, q))
+        assert p.name == q.name and mine.keys() == theirs.keys()
+        assert all(torch.equal(mine[k], theirs[k]) for k in mine)
     assert resumed.learner.steps == full.learner.steps
     assert _comparable(_rows(tmp_path / "b")) == _comparable(_rows(tmp_path / "full"))
     for p, q in zip(resumed.learner.actor.parameters(), full.learner.actor.parameters(),

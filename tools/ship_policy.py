@@ -1,9 +1,9 @@
 """Ship a trained policy inside the package (src/safeacc/data/checkpoints), with provenance.
 
-Extracts the actor of one checkpoint of a `safeacc train` run into `<controller>_seed<S>.pt`
-(the format of a run's policy.pt, loadable with weights_only=True), copies the run's training
-log up to that checkpoint, and records command, seed, commit, date and training totals in
-manifest.json and PROVENANCE.md. Run:
+Extracts the actor of one checkpoint (or its policy snapshot) of a `safeacc train` run into
+`<controller>_seed<S>.pt` (the format of a run's policy.pt, loadable with weights_only=True),
+copies the run's training log up to that checkpoint, and records command, seed, commit, date
+and training totals in manifest.json and PROVENANCE.md. Run:
 
     python tools/ship_policy.py RUN_DIR --controller rl-ecbf --command "safeacc train ..."
         [--checkpoint checkpoint_000900032.pt] [--started-at-commit SHA] [--note TEXT]
@@ -22,7 +22,7 @@ from safeacc.agents.checkpoint import load_checkpoint, save_checkpoint
 from safeacc.io import atomic_write_json, atomic_write_text
 from safeacc.pretrained import MANIFEST_FORMAT, RL_CONTROLLERS, sha256_of
 from safeacc.training.progress import progress_csv, progress_until
-from safeacc.training.trainer import list_checkpoints
+from safeacc.training.trainer import POLICIES_DIR, list_checkpoints, list_policies
 
 DEST = Path(__file__).resolve().parents[1] / "src" / "safeacc" / "data" / "checkpoints"
 
@@ -47,14 +47,17 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path, help="a safeacc train output directory")
     p.add_argument("--controller", required=True, choices=sorted(RL_CONTROLLERS))
-    p.add_argument("--checkpoint", help="checkpoint file name in RUN (default: the newest)")
+    p.add_argument("--checkpoint", help="checkpoint or policy snapshot file name in RUN or "
+                   "RUN/policies (default: the newest)")
     p.add_argument("--command", required=True, help="the exact command that trained the run")
     p.add_argument("--started-at-commit", default=None, help="git commit the run started at")
     p.add_argument("--note", default="", help="anything a user should know about this policy")
     args = p.parse_args()
 
-    ckpts = list_checkpoints(args.run)
-    path = args.run / args.checkpoint if args.checkpoint else (ckpts[-1] if ckpts else None)
+    ckpts = list_policies(args.run) or list_checkpoints(args.run)
+    path = (ckpts[-1] if ckpts else None) if not args.checkpoint else next(
+        (d / args.checkpoint for d in (args.run, args.run / POLICIES_DIR)
+         if (d / args.checkpoint).is_file()), None)
     if path is None or not path.is_file():
         sys.exit(f"ship_policy: no checkpoint {args.checkpoint or ''} in {args.run}")
     data = load_checkpoint(path)
@@ -73,6 +76,9 @@ def main() -> int:
                     "actor": data["learner"]["actor"]},
         "trainer": {"env_steps": env_steps}})
     log, totals = truncated_log(args.run / "progress.csv", env_steps)
+    if "wall_time_s" not in tr:  # a policy snapshot copied from an older trainer's policy.pt
+        tr = {**tr, "wall_time_s": float(progress_until(args.run / "progress.csv", env_steps)
+                                         [-1]["wall_time_s"])}
     atomic_write_text(DEST / f"{name}.progress.csv", log)
 
     manifest_path = DEST / "manifest.json"

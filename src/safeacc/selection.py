@@ -23,7 +23,7 @@ from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
 from safeacc.rollout import run_batch
 from safeacc.training.envspec import EnvSpec
-from safeacc.training.trainer import list_checkpoints
+from safeacc.training.trainer import list_checkpoints, list_policies
 
 VALIDATION_SEED = 10_000  # rows use seeds 10000, 10001, ...; training uses SeedSequence seeds
 CRITERIA = ("mpg", "return")
@@ -93,8 +93,9 @@ def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",
 
 
 def run_candidates(run: Path, last: int) -> list[Path]:
-    """The newest `last` full checkpoints of a run directory."""
-    found = list_checkpoints(run)
+    """The newest `last` checkpoints of a run directory: its policy snapshots (one per
+    checkpoint, all kept), or for a run from before them its kept full checkpoints."""
+    found = list_policies(run) or list_checkpoints(run)
     if not found:
         raise ConfigError(f"no checkpoints in {run}")
     return found[-last:]

@@ -14,7 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "of its own training scenarios (never the evaluation scenarios)")
     p.add_argument("run", type=Path, help="a safeacc train output directory")
     p.add_argument("--last", type=positive_int, default=8,
-                   help="consider the newest N checkpoints (default 8)")
+                   help="consider the newest N checkpoints (default 8; every checkpoint's "
+                   "policy is kept in RUN/policies, older runs: the kept full checkpoints)")
     p.add_argument("--episodes", type=positive_int, default=3,
                    help="validation episodes per training scenario (default 3)")
     p.add_argument("--by", choices=("mpg", "return"), default="mpg",

@@ -11,7 +11,9 @@ whole replay, every RNG and every env's state.
 
 Output directory: config.json, progress.csv (one row per finished episode), tb/ (TensorBoard),
 checkpoint_<step>.pt (full, the newest `keep_checkpoints`), policy.pt (actor only, for
-`safeacc evaluate --controller rl --checkpoint DIR/policy.pt`).
+`safeacc evaluate --controller rl --checkpoint DIR/policy.pt`) and policies/policy_<step>.pt
+(the same at every checkpoint, all kept: ~0.5 MB each, so `safeacc select` can pick among the
+whole run and learning curves can be evaluated after the fact).
 """
 
 from __future__ import annotations
@@ -51,6 +53,24 @@ from safeacc.training.warmstart import WarmStart, demo_log_prob
 def list_checkpoints(out: Path) -> list[Path]:
     """Full checkpoints in `out`, oldest first."""
     return sorted(out.glob("checkpoint_*.pt"))
+
+
+POLICIES_DIR = "policies"
+
+
+def policy_snapshot(out: Path, env_steps: int) -> Path:
+    """Where the actor-only policy of the checkpoint at `env_steps` is kept."""
+    return out / POLICIES_DIR / f"policy_{env_steps:09d}.pt"
+
+
+def list_policies(out: Path) -> list[Path]:
+    """The run's kept policy snapshots (one per checkpoint), oldest first."""
+    return sorted((out / POLICIES_DIR).glob("policy_*.pt"))
+
+
+def snapshot_step(path: Path) -> int:
+    """The env step in a checkpoint's or policy snapshot's file name."""
+    return int(path.stem.rsplit("_", 1)[1])
 
 
 def _learning(loop: Mapping[str, Any]) -> dict[str, Any]:
@@ -246,11 +266,12 @@ class Trainer:
             "rng": global_rng_state(),
         }
         save_checkpoint(path, payload)
-        save_checkpoint(self.out / "policy.pt", {
-            **record,
-            "learner": {"obs_dim": self.learner.obs_dim, "steps": self.learner.steps,
-                        "actor": self.learner.actor.state_dict()},
-            "trainer": {"env_steps": self.env_steps}})
+        policy = {**record,
+                  "learner": {"obs_dim": self.learner.obs_dim, "steps": self.learner.steps,
+                              "actor": self.learner.actor.state_dict()},
+                  "trainer": {"env_steps": self.env_steps, "wall_time_s": self.wall_time()}}
+        save_checkpoint(self.out / "policy.pt", policy)
+        save_checkpoint(policy_snapshot(self.out, self.env_steps), policy)
         for old in list_checkpoints(self.out)[:-self.loop.keep_checkpoints]:
             old.unlink(missing_ok=True)
         self.writer.flush()
@@ -271,6 +292,9 @@ class Trainer:
                 self.collector, self.learner, self.replay = self._fresh()
                 continue
             kept = truncate_progress(self.progress_path, self.env_steps)
+            for stale in list_policies(self.out):  # from after the checkpoint resumed from
+                if snapshot_step(stale) > self.env_steps:
+                    stale.unlink(missing_ok=True)
             self.say(f"resumed from {path.name} at step {self.env_steps} "
                      f"({self.learner.steps} updates, {kept} episodes logged)")
             return

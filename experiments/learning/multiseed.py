@@ -1,0 +1,76 @@
+"""Train the multi-seed runs of `safeacc reproduce --profile paper --seeds N --out DIR` in a
+chosen controller order (same TrialSpecs, same run dirs, so reproduce reuses them), and keep
+a copy of every policy.pt the trainers write as DIR/runs/<run>/policies/policy_<step>.pt,
+for selection and the time-to-beat-PID measurement after the fact (the trainer now writes them
+itself; the copy covers runs whose trainer process started before it did).
+
+    python experiments/learning/multiseed.py /work/runs/rep16 \
+        --order rl-ecbf,rl-ecbf-eco,rl-reward-shaping
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import threading
+from pathlib import Path
+
+import torch
+
+from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS
+from safeacc.sweep.grid import TrialSpec, effective_reward
+from safeacc.sweep.runner import run_trials
+from safeacc.training.config import PROFILES
+
+
+def snapshot_loop(runs: list[Path], stop: threading.Event, period_s: float = 15.0) -> None:
+    """Copy each run's policy.pt to policies/policy_<env_steps>.pt when it changes (policy.pt
+    is written atomically, so a copy never sees half a file)."""
+    seen: dict[Path, float] = {}
+    while not stop.is_set():
+        for run in runs:
+            src = run / "policy.pt"
+            try:
+                mtime = src.stat().st_mtime
+            except FileNotFoundError:
+                continue
+            if seen.get(run) == mtime:
+                continue
+            tmp = run / "policies" / ".copy.pt"
+            tmp.parent.mkdir(exist_ok=True)
+            shutil.copyfile(src, tmp)
+            step = torch.load(tmp, weights_only=True)["trainer"]["env_steps"]
+            tmp.replace(run / "policies" / f"policy_{step:09d}.pt")
+            seen[run] = mtime
+        stop.wait(period_s)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--profile", default="paper")
+    ap.add_argument("--order", default="rl-ecbf,rl-ecbf-eco,rl-reward-shaping")
+    a = ap.parse_args()
+    target = PROFILES[a.profile].steps
+    trials = []
+    for controller in a.order.split(","):
+        safety = RL_CONTROLLERS[controller]
+        for seed in range(a.seeds):
+            run = a.out / "runs" / f"{controller}_seed{seed}"
+            spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
+                             seed, a.profile, target, dirname=run.name)
+            trials.append((spec, run))
+    stop = threading.Event()
+    watcher = threading.Thread(target=snapshot_loop, args=([r for _, r in trials], stop),
+                               daemon=True)
+    watcher.start()
+    try:
+        for rec in run_trials(trials, evaluate=False, show_progress=False, use_ray=True):
+            print(rec.get("dirname", ""), rec.get("error", "ok"), flush=True)
+    finally:
+        stop.set()
+        watcher.join()
+
+
+if __name__ == "__main__":
+    main()
