@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from pathlib import Path
 from typing import Any
 
@@ -106,7 +105,7 @@ def main() -> None:
                  if first and first["wall_time_s"] is not None else "none"))
         report["runs"][str(run)] = rows
     if a.json:
-        atomic_write_json(a.json, json.loads(json.dumps(report)))
+        atomic_write_json(a.json, report)
 
 
 if __name__ == "__main__":
