@@ -95,3 +95,29 @@ def test_gear_branch_pairs_are_finite_and_the_branches_differ(tmp_path, capsys) 
     assert pairs()[1] == rows
     _, init = pairs("--init-seed", "0")
     assert len(init) > 0 and all(r["q_online"] == r["q_target"] for r in init)
+
+
+def test_curve_reads_every_snapshot_against_the_pid(tmp_path, write_cycle) -> None:
+    pytest.importorskip("torch")
+    import shutil
+
+    from learning import curve  # experiments/learning/curve.py
+
+    from safeacc.pretrained import default_checkpoint
+
+    run = tmp_path / "run"
+    (run / "policies").mkdir(parents=True)
+    for step in (100, 200, 300):  # a run's snapshot layout, without a clock (older trainer)
+        shutil.copyfile(default_checkpoint("rl-ecbf"), run / "policies" / f"policy_{step:09d}.pt")
+    (run / "progress.csv").write_text("step,wall_time_s\n150,60.0\n250,120.0\n")
+    short = {"cycle": str(write_cycle([0.0] * 3 + [10.0] * 40 + [5.0] * 20))}
+    pid = curve.pid_reference(short)
+    bound = {sc: pid[sc]["mpg"] + 1.0 for sc in pid}  # any headroom: the share is linear in it
+    rows = curve.curve(run, pid, bound, every=2, overrides=short)
+    assert [r["step"] for r in rows] == [100, 300]  # every 2nd, counted back from the newest
+    assert [r["wall_time_s"] for r in rows] == [None, 120.0]
+    for r in rows:
+        for sc, ev in r["eval"].items():
+            assert r["share"][sc] == pytest.approx(ev["mpg"] - pid[sc]["mpg"])
+        assert r["beats_pid_return"] == all(
+            ev["episode_return"] >= pid[sc]["episode_return"] for sc, ev in r["eval"].items())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +29,11 @@ from safeacc.sweep.evaluation import EVAL_KEYS, EVAL_SCENARIOS, eval_checkpoint
 from safeacc.training.trainer import list_policies, snapshot_step
 
 
-def pid_reference() -> dict[str, dict[str, Any]]:
+def pid_reference(overrides: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:
     """The PID on each eval scenario at 9 t (the Table 2 row), paper reward."""
     out = {}
     for scenario in EVAL_SCENARIOS:
-        vec = TruckACCVecEnv(1, scenario)
+        vec = TruckACCVecEnv(1, scenario, **dict(overrides or {}))
         pid = PIDController(vec.core)
         (s,), _ = run_batch(vec, lambda obs, info, pid=pid: pid.act(obs[0], {})[None], seed=0,
                             options={"mass_kg": [EVAL_MASS_KG]})
@@ -47,15 +48,32 @@ def bound_mpg() -> dict[str, float]:
     return {r["scenario"]: float(r["mpg"]) for r in rows if r["mass_kg"] == EVAL_MASS_KG}
 
 
-def wall_times(run: Path) -> dict[int, float]:
-    """Training wall time (s) at each logged step (the last episode row at or before it)."""
+def wall_at(run: Path, step: int) -> float | None:
+    """Training wall time (s) of the last episode row at or before `step` (a lower bound)."""
     with open(run / "progress.csv", newline="") as fh:
-        return {int(r["step"]): float(r["wall_time_s"]) for r in csv.DictReader(fh)}
-
-
-def wall_at(times: dict[int, float], step: int) -> float | None:
-    before = [t for s, t in times.items() if s <= step]
+        before = [float(r["wall_time_s"]) for r in csv.DictReader(fh) if int(r["step"]) <= step]
     return max(before) if before else None
+
+
+def curve(run: Path, pid: Mapping[str, Mapping[str, Any]], bound: Mapping[str, float],
+          every: int = 1, overrides: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Every `every`-th policy snapshot of `run` (counted back from the newest) on the eval
+    scenarios, with its share of the bound's headroom over the PID and whether it beats it."""
+    rows = []
+    for path in list_policies(run)[::-1][::every][::-1]:
+        ev = eval_checkpoint(path, None, overrides)
+        step = snapshot_step(path)
+        # the snapshot's own clock; a copy of an older trainer's policy.pt has none: then the
+        # last episode row before it
+        wall = load_checkpoint(path)["trainer"].get("wall_time_s") or wall_at(run, step)
+        share = {sc: (ev[sc]["mpg"] - pid[sc]["mpg"]) / (bound[sc] - pid[sc]["mpg"])
+                 for sc in EVAL_SCENARIOS}
+        rows.append({
+            "step": step, "wall_time_s": wall, "eval": ev, "share": share,
+            "beats_pid_return": all(ev[sc]["episode_return"] >= pid[sc]["episode_return"]
+                                    for sc in EVAL_SCENARIOS),
+            "beats_pid_mpg": all(ev[sc]["mpg"] >= pid[sc]["mpg"] for sc in EVAL_SCENARIOS)})
+    return rows
 
 
 def main() -> None:
@@ -66,43 +84,28 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     pid, bound = pid_reference(), bound_mpg()
-    hw, ur = EVAL_SCENARIOS
     print("PID: " + ", ".join(f"{sc} MPG {pid[sc]['mpg']:.3f} return "
                               f"{pid[sc]['episode_return']:.0f} gap "
                               f"{pid[sc]['mean_inrange_gap_m']:.1f}" for sc in EVAL_SCENARIOS))
     print("bound MPG: " + ", ".join(f"{sc} {bound[sc]:.3f}" for sc in EVAL_SCENARIOS))
     report: dict[str, Any] = {"pid": pid, "bound_mpg": bound, "runs": {}}
     for run in a.runs:
-        snaps = list_policies(run)
-        snaps = snaps[::-1][::a.every][::-1]
-        times = wall_times(run)
-        rows = []
         print(f"\n{run.name}\n{'step':>8s} {'wall min':>8s}  "
               + "  ".join(f"{sc[:7] + ' MPG/ret/gap/share':>28s}" for sc in EVAL_SCENARIOS)
               + "  beats PID (return, MPG)")
-        for path in snaps:
-            ev = eval_checkpoint(path, None)
-            step = snapshot_step(path)
-            # the snapshot's own clock; a copy of an older trainer's policy.pt has none: then
-            # the last episode row before it (a lower bound)
-            wall = load_checkpoint(path)["trainer"].get("wall_time_s") or wall_at(times, step)
-            share = {sc: (ev[sc]["mpg"] - pid[sc]["mpg"]) / (bound[sc] - pid[sc]["mpg"])
-                     for sc in EVAL_SCENARIOS}
-            beats_ret = all(ev[sc]["episode_return"] >= pid[sc]["episode_return"]
-                            for sc in EVAL_SCENARIOS)
-            beats_mpg = all(ev[sc]["mpg"] >= pid[sc]["mpg"] for sc in EVAL_SCENARIOS)
-            rows.append({"step": step, "wall_time_s": wall, "eval": ev, "share": share,
-                         "beats_pid_return": beats_ret, "beats_pid_mpg": beats_mpg})
+        rows = curve(run, pid, bound, a.every)
+        for r in rows:
+            ev, share = r["eval"], r["share"]
             cells = "  ".join(f"{ev[sc]['mpg']:6.2f}/{ev[sc]['episode_return']:6.0f}/"
                               f"{ev[sc]['mean_inrange_gap_m']:5.1f}/{share[sc]:+6.2f}"
                               f"{'!' if ev[sc]['violations'] or ev[sc]['collisions'] else ' '}"
                               for sc in EVAL_SCENARIOS)
-            print(f"{step:8d} {(wall or 0) / 60:8.1f}  {cells}  {int(beats_ret)} {int(beats_mpg)}",
-                  flush=True)
+            print(f"{r['step']:8d} {(r['wall_time_s'] or 0) / 60:8.1f}  {cells}  "
+                  f"{int(r['beats_pid_return'])} {int(r['beats_pid_mpg'])}")
         first = next((r for r in rows if r["beats_pid_return"]), None)
-        print(f"first snapshot beating the PID's return on {hw} and {ur}: "
-              + (f"{first['step']} env steps, {first['wall_time_s'] / 60:.0f} min"
-                 if first and first["wall_time_s"] is not None else "none"))
+        print("first snapshot beating the PID's return on both eval scenarios: "
+              + (f"{first['step']} env steps, {(first['wall_time_s'] or 0) / 60:.0f} min"
+                 if first else "none"))
         report["runs"][str(run)] = rows
     if a.json:
         atomic_write_json(a.json, report)
