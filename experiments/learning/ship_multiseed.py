@@ -1,0 +1,79 @@
+"""Pick and ship the multi-seed runs of `multiseed.py` / `safeacc reproduce --seeds 3`: per
+controller, once all its seeds have finished, `safeacc.selection.select` over the newest
+`--last` policy snapshots on validation episodes of the training scenarios (never the eval
+scenarios), by the run's own validation return (the objective it was trained for; collisions
+first), then `tools/ship_policy.py` with the command and the pick in the provenance.
+
+    python experiments/learning/ship_multiseed.py /work/runs/rep16 --started-at-commit 7a11d95
+        [--controllers rl-ecbf] [--by return] [--last 8] [--dry-run]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from safeacc.io import atomic_write_json
+from safeacc.pretrained import RL_CONTROLLERS
+from safeacc.selection import run_candidates, select
+
+ROOT = Path(__file__).resolve().parents[2]
+COMMAND = ("safeacc reproduce --profile paper --seeds 3 --out {out} (trained through "
+           "python experiments/learning/multiseed.py {out}, the same trials in the order "
+           "rl-ecbf, rl-ecbf-eco, rl-reward-shaping, two at a time with one torch thread "
+           "each; killed and resumed from checkpoints between sessions)")
+
+
+def finished(run: Path) -> bool:
+    done = run / "done.json"
+    return done.is_file() and bool(json.loads(done.read_text()).get("finished"))
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("out", type=Path, help="the reproduce / multiseed output directory")
+    p.add_argument("--controllers", default=",".join(RL_CONTROLLERS))
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--by", choices=("return", "mpg"), default="return")
+    p.add_argument("--last", type=int, default=8)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--started-at-commit", required=True, help="git commit the runs started at")
+    p.add_argument("--dry-run", action="store_true", help="select, but do not ship")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    for controller in a.controllers.split(","):
+        runs = [a.out / "runs" / f"{controller}_seed{s}" for s in range(a.seeds)]
+        missing = [r.name for r in runs if not finished(r)]
+        if missing:
+            print(f"{controller}: not shipped, unfinished: {', '.join(missing)}")
+            continue
+        for run in runs:
+            best, results = select(run_candidates(run, a.last), a.episodes, a.by)
+            atomic_write_json(run / "selection.json", {
+                "pick": best.checkpoint.name, "by": a.by, "episodes": a.episodes,
+                "candidates": [r.to_dict() for r in results]})
+            table = ", ".join(f"{r.checkpoint.stem.split('_')[1].lstrip('0')[:-3]} k "
+                              f"{r.episode_return:.0f}/{r.mpg:.2f}/{r.collisions}"
+                              for r in results)
+            note = (f"picked by safeacc.selection.select (fewest validation collisions, then "
+                    f"the highest validation {a.by}; {a.episodes} episodes per training "
+                    f"scenario, seeds 10000..) among the newest {len(results)} policy "
+                    f"snapshots, return/MPG/collisions: {table}; not by the eval scenarios")
+            print(f"{run.name}: {best.checkpoint.name} ({note})", flush=True)
+            if not a.dry_run:
+                subprocess.run([sys.executable, str(ROOT / "tools" / "ship_policy.py"),
+                                str(run), "--controller", controller,
+                                "--checkpoint", best.checkpoint.name,
+                                "--command", COMMAND.format(out=a.out), "--note", note,
+                                "--started-at-commit", a.started_at_commit],
+                               check=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
