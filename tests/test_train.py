@@ -117,6 +117,19 @@ def test_checkpoints_load_weights_only_and_reject_bad_files(tmp_path: Path) -> N
         assert "\n" not in str(exc.value) and str(bad.name) in str(exc.value)
 
 
+def test_a_kill_between_checkpoint_and_policy_snapshot_is_mended_on_resume(tmp_path: Path
+                                                                           ) -> None:
+    _train(tmp_path, steps=200)
+    snapshot = list_policies(tmp_path)[-1]
+    snapshot.unlink()  # the full checkpoint at 200 was written, its policy never
+    _train(tmp_path, steps=300, resume=True)
+    assert [p.name for p in list_policies(tmp_path)] == [
+        "policy_000000100.pt", "policy_000000200.pt", "policy_000000300.pt"]
+    actor = load_checkpoint(snapshot)["learner"]["actor"]
+    full = load_checkpoint(tmp_path / "checkpoint_000000200.pt")["learner"]["actor"]
+    assert all(torch.equal(actor[k], full[k]) for k in full)
+
+
 def _comparable(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
 

@@ -54,11 +54,12 @@ def main() -> int:
     p.add_argument("--note", default="", help="anything a user should know about this policy")
     args = p.parse_args()
 
-    ckpts = list_policies(args.run) or list_checkpoints(args.run)
-    path = (ckpts[-1] if ckpts else None) if not args.checkpoint else next(
-        (d / args.checkpoint for d in (args.run, args.run / POLICIES_DIR)
-         if (d / args.checkpoint).is_file()), None)
-    if path is None or not path.is_file():
+    if args.checkpoint:
+        path = next((d / args.checkpoint for d in (args.run, args.run / POLICIES_DIR)
+                     if (d / args.checkpoint).is_file()), None)
+    else:
+        path = next(reversed(list_policies(args.run) or list_checkpoints(args.run)), None)
+    if path is None:
         sys.exit(f"ship_policy: no checkpoint {args.checkpoint or ''} in {args.run}")
     data = load_checkpoint(path)
     run = dict(data["run"])
@@ -76,9 +77,11 @@ def main() -> int:
                     "actor": data["learner"]["actor"]},
         "trainer": {"env_steps": env_steps}})
     log, totals = truncated_log(args.run / "progress.csv", env_steps)
-    if "wall_time_s" not in tr:  # a policy snapshot copied from an older trainer's policy.pt
-        tr = {**tr, "wall_time_s": float(progress_until(args.run / "progress.csv", env_steps)
-                                         [-1]["wall_time_s"])}
+    if "wall_time_s" not in tr:  # a policy snapshot copied from an older trainer's policy.pt:
+        rows = progress_until(args.run / "progress.csv", env_steps)  # its last episode's clock
+        if not rows:
+            sys.exit(f"ship_policy: {path} has no wall time and no episode logged before it")
+        tr = {**tr, "wall_time_s": float(rows[-1]["wall_time_s"])}
     atomic_write_text(DEST / f"{name}.progress.csv", log)
 
     manifest_path = DEST / "manifest.json"

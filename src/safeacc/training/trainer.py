@@ -266,16 +266,20 @@ class Trainer:
             "rng": global_rng_state(),
         }
         save_checkpoint(path, payload)
+        self._save_policy(record)
+        for old in list_checkpoints(self.out)[:-self.loop.keep_checkpoints]:
+            old.unlink(missing_ok=True)
+        self.writer.flush()
+        return path
+
+    def _save_policy(self, record: dict[str, Any]) -> None:
+        """policy.pt and the step's snapshot in policies/: the settings and the actor only."""
         policy = {**record,
                   "learner": {"obs_dim": self.learner.obs_dim, "steps": self.learner.steps,
                               "actor": self.learner.actor.state_dict()},
                   "trainer": {"env_steps": self.env_steps, "wall_time_s": self.wall_time()}}
         save_checkpoint(self.out / "policy.pt", policy)
         save_checkpoint(policy_snapshot(self.out, self.env_steps), policy)
-        for old in list_checkpoints(self.out)[:-self.loop.keep_checkpoints]:
-            old.unlink(missing_ok=True)
-        self.writer.flush()
-        return path
 
     def _resume(self) -> None:
         """Continue from the newest checkpoint that loads whole; an unreadable or damaged one
@@ -295,6 +299,8 @@ class Trainer:
             for stale in list_policies(self.out):  # from after the checkpoint resumed from
                 if snapshot_step(stale) > self.env_steps:
                     stale.unlink(missing_ok=True)
+            if not policy_snapshot(self.out, self.env_steps).is_file():  # killed in between
+                self._save_policy(self.record())
             self.say(f"resumed from {path.name} at step {self.env_steps} "
                      f"({self.learner.steps} updates, {kept} episodes logged)")
             return
