@@ -25,7 +25,7 @@ from safeacc.agents.policy import load_controller
 from safeacc.errors import CheckpointError, ConfigError
 from safeacc.selection import run_candidates
 from safeacc.training import CSV_COLUMNS, EnvSpec, LoopConfig, RunSettings, Trainer, warmstart
-from safeacc.training.trainer import list_policies
+from safeacc.training.progress import list_policies
 
 TINY = dict(hidden_sizes=(32, 32), num_samples=4, batch_size=4, retrace_steps=5, num_envs=2,
             replay_capacity=2_000, min_replay=40, steps_per_iteration=10,

@@ -21,8 +21,13 @@ from pathlib import Path
 from safeacc.agents.checkpoint import load_checkpoint, save_checkpoint
 from safeacc.io import atomic_write_json, atomic_write_text
 from safeacc.pretrained import MANIFEST_FORMAT, RL_CONTROLLERS, sha256_of
-from safeacc.training.progress import progress_csv, progress_until
-from safeacc.training.trainer import POLICIES_DIR, list_checkpoints, list_policies
+from safeacc.training.progress import (
+    POLICIES_DIR,
+    list_checkpoints,
+    list_policies,
+    progress_csv,
+    progress_until,
+)
 
 DEST = Path(__file__).resolve().parents[1] / "src" / "safeacc" / "data" / "checkpoints"
 

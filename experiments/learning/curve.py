@@ -26,7 +26,7 @@ from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.io import atomic_write_json
 from safeacc.rollout import run_batch
 from safeacc.sweep.evaluation import EVAL_KEYS, EVAL_SCENARIOS, eval_checkpoint
-from safeacc.training.trainer import list_policies, snapshot_step
+from safeacc.training.progress import list_policies, snapshot_step
 
 
 def pid_reference(overrides: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:

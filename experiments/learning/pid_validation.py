@@ -20,7 +20,7 @@ from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.rollout import run_episode
 from safeacc.selection import VALIDATION_SEED, run_env_spec
-from safeacc.training.trainer import list_checkpoints
+from safeacc.training.progress import list_checkpoints
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
 from safeacc.rollout import run_batch
 from safeacc.training.envspec import EnvSpec
-from safeacc.training.trainer import list_checkpoints, list_policies
+from safeacc.training.progress import list_checkpoints, list_policies
 
 VALIDATION_SEED = 10_000  # rows use seeds 10000, 10001, ...; training uses SeedSequence seeds
 CRITERIA = ("mpg", "return")

@@ -24,8 +24,9 @@ from safeacc.errors import ConfigError, SafeACCError
 from safeacc.io import atomic_write_json
 from safeacc.sweep.grid import TrialSpec
 from safeacc.training.config import PROFILES
+from safeacc.training.progress import list_checkpoints
 from safeacc.training.runs import RunPlan, plan_run
-from safeacc.training.trainer import Trainer, list_checkpoints
+from safeacc.training.trainer import Trainer
 
 DONE_FILE = "done.json"
 EVAL_FILE = "eval.json"

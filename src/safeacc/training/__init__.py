@@ -10,8 +10,8 @@ from safeacc.training.config import (
     RunSettings,
 )
 from safeacc.training.envspec import EnvSpec
-from safeacc.training.progress import CSV_COLUMNS
-from safeacc.training.trainer import Trainer, list_checkpoints
+from safeacc.training.progress import CSV_COLUMNS, list_checkpoints
+from safeacc.training.trainer import Trainer
 
 __all__ = ["CSV_COLUMNS", "PROFILES", "RUNTIME_KEYS", "SAFETY_MODES", "EnvSpec", "LoopConfig",
            "Profile", "RunSettings", "Trainer", "list_checkpoints"]

@@ -1,5 +1,6 @@
-"""progress.csv of a training run: one row per finished episode, cut back to a checkpoint's step
-on resume so that nothing is lost or counted twice."""
+"""The files of a training run's directory: progress.csv, one row per finished episode, cut
+back to a checkpoint's step on resume so that nothing is lost or counted twice; and the
+listings of its full checkpoints and of its policy snapshots (policies/, one per checkpoint)."""
 
 from __future__ import annotations
 
@@ -73,3 +74,26 @@ def _number(text: str | None) -> Any:
     except (TypeError, ValueError):
         return text
     return int(x) if x.is_integer() and "." not in str(text) else x
+
+
+def list_checkpoints(out: Path) -> list[Path]:
+    """Full checkpoints in `out`, oldest first."""
+    return sorted(out.glob("checkpoint_*.pt"))
+
+
+POLICIES_DIR = "policies"
+
+
+def policy_snapshot(out: Path, env_steps: int) -> Path:
+    """Where the actor-only policy of the checkpoint at `env_steps` is kept."""
+    return out / POLICIES_DIR / f"policy_{env_steps:09d}.pt"
+
+
+def list_policies(out: Path) -> list[Path]:
+    """The run's kept policy snapshots (one per checkpoint), oldest first."""
+    return sorted((out / POLICIES_DIR).glob("policy_*.pt"))
+
+
+def snapshot_step(path: Path) -> int:
+    """The env step in a checkpoint's or policy snapshot's file name."""
+    return int(path.stem.rsplit("_", 1)[1])

@@ -15,7 +15,7 @@ from safeacc.io import check_output_dir
 from safeacc.settings import parse_float_overrides, parse_override
 from safeacc.training.config import PROFILES, RUNTIME_KEYS, LoopConfig, RunSettings
 from safeacc.training.envspec import EnvSpec
-from safeacc.training.trainer import list_checkpoints
+from safeacc.training.progress import list_checkpoints
 
 
 @dataclass

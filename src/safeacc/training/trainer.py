@@ -46,31 +46,15 @@ from safeacc.training.collector import Collector, Finished
 from safeacc.training.config import RUNTIME_KEYS, LoopConfig, RunSettings
 from safeacc.training.envspec import EnvSpec
 from safeacc.training.probes import GearProbes
-from safeacc.training.progress import CSV_COLUMNS, truncate_progress
+from safeacc.training.progress import (
+    CSV_COLUMNS,
+    list_checkpoints,
+    list_policies,
+    policy_snapshot,
+    snapshot_step,
+    truncate_progress,
+)
 from safeacc.training.warmstart import WarmStart, demo_log_prob
-
-
-def list_checkpoints(out: Path) -> list[Path]:
-    """Full checkpoints in `out`, oldest first."""
-    return sorted(out.glob("checkpoint_*.pt"))
-
-
-POLICIES_DIR = "policies"
-
-
-def policy_snapshot(out: Path, env_steps: int) -> Path:
-    """Where the actor-only policy of the checkpoint at `env_steps` is kept."""
-    return out / POLICIES_DIR / f"policy_{env_steps:09d}.pt"
-
-
-def list_policies(out: Path) -> list[Path]:
-    """The run's kept policy snapshots (one per checkpoint), oldest first."""
-    return sorted((out / POLICIES_DIR).glob("policy_*.pt"))
-
-
-def snapshot_step(path: Path) -> int:
-    """The env step in a checkpoint's or policy snapshot's file name."""
-    return int(path.stem.rsplit("_", 1)[1])
 
 
 def _learning(loop: Mapping[str, Any]) -> dict[str, Any]:
