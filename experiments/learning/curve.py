@@ -21,22 +21,17 @@ import torch
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.boundtable import load, shipped_path
 from safeacc.constants import EVAL_MASS_KG
-from safeacc.controllers.pid import PIDController
-from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.io import atomic_write_json
-from safeacc.rollout import run_batch
+from safeacc.reproduce import Unit, evaluate_unit
 from safeacc.sweep.evaluation import EVAL_KEYS, EVAL_SCENARIOS, eval_checkpoint
 from safeacc.training.progress import list_policies, snapshot_step
 
 
 def pid_reference(overrides: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:
-    """The PID on each eval scenario at 9 t (the Table 2 row), paper reward."""
+    """The PID on each eval scenario at 9 t: reproduce's Table 2 unit (paper reward)."""
     out = {}
     for scenario in EVAL_SCENARIOS:
-        vec = TruckACCVecEnv(1, scenario, **dict(overrides or {}))
-        pid = PIDController(vec.core)
-        (s,), _ = run_batch(vec, lambda obs, info, pid=pid: pid.act(obs[0], {})[None], seed=0,
-                            options={"mass_kg": [EVAL_MASS_KG]})
+        (s,), _ = evaluate_unit(Unit("pid", None, scenario, (EVAL_MASS_KG,)), dict(overrides or {}))
         out[scenario] = {k: s[k] for k in EVAL_KEYS}
     return out
 

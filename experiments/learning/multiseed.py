@@ -16,10 +16,8 @@ from pathlib import Path
 
 import torch
 
-from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS
-from safeacc.sweep.grid import TrialSpec, effective_reward
+from safeacc.reproduce import training_trials
 from safeacc.sweep.runner import run_trials
-from safeacc.training.config import PROFILES
 
 
 def snapshot_loop(runs: list[Path], stop: threading.Event, period_s: float = 15.0) -> None:
@@ -51,15 +49,8 @@ def main() -> None:
     ap.add_argument("--profile", default="paper")
     ap.add_argument("--order", default="rl-ecbf,rl-ecbf-eco,rl-reward-shaping")
     a = ap.parse_args()
-    target = PROFILES[a.profile].steps
-    trials = []
-    for controller in a.order.split(","):
-        safety = RL_CONTROLLERS[controller]
-        for seed in range(a.seeds):
-            run = a.out / "runs" / f"{controller}_seed{seed}"
-            spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
-                             seed, a.profile, target, dirname=run.name)
-            trials.append((spec, run))
+    trials = [(spec, run) for _, spec, run in training_trials(
+        a.out, a.profile, a.seeds, None, a.order.split(","))]
     stop = threading.Event()
     watcher = threading.Thread(target=snapshot_loop, args=([r for _, r in trials], stop),
                                daemon=True)

@@ -13,10 +13,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, sha256_of, shipped_po
 from safeacc.report import EVAL_FILTER, MASSES_KG, SCENARIOS, SWEEP_SCENARIO, TABLE2_MASS_KG, report
 from safeacc.rollout import TRACE_KEYS, run_batch
 from safeacc.training.progress import read_progress
+
+if TYPE_CHECKING:
+    from safeacc.sweep.grid import TrialSpec
 
 
 @functools.lru_cache(maxsize=1)
@@ -319,24 +322,36 @@ def pretrained_sources(seeds: int | None) -> list[PolicySource]:
     return out
 
 
-def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
-                  show_progress: bool) -> list[PolicySource]:
-    """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>, as the trials
-    of a sweep (`safeacc.sweep`: Ray tasks when Ray is installed, else one after another)."""
+def training_trials(out: Path, profile: str, seeds: int, steps: int | None,
+                    controllers: Sequence[str] = tuple(RL_CONTROLLERS)
+                    ) -> list[tuple[str, TrialSpec, Path]]:
+    """(controller, trial, run dir DIR/runs/<controller>_seed<k>) of every training run of
+    `reproduce` without --pretrained, in the order of `controllers`."""
     from safeacc.sweep.grid import TrialSpec, effective_reward
-    from safeacc.sweep.runner import ray_installed, run_trials
     from safeacc.training.config import PROFILES
 
     target = steps or PROFILES[profile].steps
-    trials, sources = [], []
-    for controller, safety in RL_CONTROLLERS.items():
+    out_list = []
+    for controller in controllers:
+        safety = RL_CONTROLLERS[controller]
         for seed in range(seeds):
             run = out / "runs" / f"{controller}_seed{seed}"
             spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
                              seed, profile, target, dirname=run.name)
-            trials.append((spec, run))
-            sources.append(PolicySource(controller, seed, run / "policy.pt",
-                                        run / "progress.csv", "trained"))
+            out_list.append((controller, spec, run))
+    return out_list
+
+
+def train_sources(out: Path, profile: str, seeds: int, steps: int | None,
+                  show_progress: bool) -> list[PolicySource]:
+    """Train (or resume, or reuse finished) runs DIR/runs/<controller>_seed<k>, as the trials
+    of a sweep (`safeacc.sweep`: Ray tasks when Ray is installed, else one after another)."""
+    from safeacc.sweep.runner import ray_installed, run_trials
+
+    planned = training_trials(out, profile, seeds, steps)
+    trials = [(spec, run) for _, spec, run in planned]
+    sources = [PolicySource(controller, spec.seed, run / "policy.pt", run / "progress.csv",
+                            "trained") for controller, spec, run in planned]
     use_ray = ray_installed()
     if not use_ray and show_progress:
         print("Ray is not installed (pip install -e '.[sweep]'): training the runs one "
