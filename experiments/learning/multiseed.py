@@ -48,15 +48,22 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--profile", default="paper")
     ap.add_argument("--order", default="rl-ecbf,rl-ecbf-eco,rl-reward-shaping")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="env steps per run (default: the profile's)")
+    ap.add_argument("--only-seed", type=int, default=None,
+                    help="train only this seed, in this process without Ray (start one "
+                         "process per seed to run more trials than cores)")
     a = ap.parse_args()
     trials = [(spec, run) for _, spec, run in training_trials(
-        a.out, a.profile, a.seeds, None, a.order.split(","))]
+        a.out, a.profile, a.seeds, a.steps, a.order.split(","))
+        if a.only_seed is None or spec.seed == a.only_seed]
     stop = threading.Event()
     watcher = threading.Thread(target=snapshot_loop, args=([r for _, r in trials], stop),
                                daemon=True)
     watcher.start()
     try:
-        for rec in run_trials(trials, evaluate=False, show_progress=False, use_ray=True):
+        for rec in run_trials(trials, evaluate=False, show_progress=False,
+                              use_ray=a.only_seed is None):
             print(rec.get("dirname", ""), rec.get("error", "ok"), flush=True)
     finally:
         stop.set()
