@@ -43,6 +43,8 @@ def main() -> int:
     p.add_argument("--last", type=int, default=8)
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--started-at-commit", required=True, help="git commit the runs started at")
+    p.add_argument("--command", default=COMMAND,
+                   help="the training command for the provenance ({out} is OUT)")
     p.add_argument("--dry-run", action="store_true", help="select, but do not ship")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -69,7 +71,7 @@ def main() -> int:
                 subprocess.run([sys.executable, str(ROOT / "tools" / "ship_policy.py"),
                                 str(run), "--controller", controller,
                                 "--checkpoint", best.checkpoint.name,
-                                "--command", COMMAND.format(out=a.out), "--note", note,
+                                "--command", a.command.format(out=a.out), "--note", note,
                                 "--started-at-commit", a.started_at_commit],
                                check=True)
     return 0
