@@ -97,10 +97,11 @@ def main() -> None:
                               for sc in EVAL_SCENARIOS)
             print(f"{r['step']:8d} {(r['wall_time_s'] or 0) / 60:8.1f}  {cells}  "
                   f"{int(r['beats_pid_return'])} {int(r['beats_pid_mpg'])}")
-        first = next((r for r in rows if r["beats_pid_return"]), None)
-        print("first snapshot beating the PID's return on both eval scenarios: "
-              + (f"{first['step']} env steps, {(first['wall_time_s'] or 0) / 60:.0f} min"
-                 if first else "none"))
+        for key, what in (("beats_pid_return", "return"), ("beats_pid_mpg", "MPG")):
+            first = next((r for r in rows if r[key]), None)
+            print(f"first snapshot beating the PID's {what} on both eval scenarios: "
+                  + (f"{first['step']} env steps, {(first['wall_time_s'] or 0) / 60:.0f} min"
+                     if first else "none"))
         report["runs"][str(run)] = rows
     if a.json:
         atomic_write_json(a.json, report)
