@@ -43,7 +43,7 @@ class PolicyTorqueOptimalGear:
         a = self.policy.act(obs, info)
         s = self.env.decode_observation(obs)
         tm = self.env.truck
-        torque = float(self.env.action_to_torque(np.array([a[0]]))[0])
+        torque = self.env.action_to_torque(float(a[0]))
         accel = float(tm.acceleration(s["v_host"], s["gear"], s["mass"], s["grade"], torque))
         target, _ = self.pid.choose_gear(s["v_host"], s["gear"], s["mass"], s["grade"], accel)
         step = int(np.sign(target - s["gear"]))
