@@ -23,6 +23,7 @@ from safeacc.agents.policy import HMPOController, load_controller
 from safeacc.controllers.pid import PIDController
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import OBS_KEYS
+from safeacc.evaluate import policy_env_kwargs
 from safeacc.pretrained import default_checkpoint
 from safeacc.rollout import run_episode
 from safeacc.safety import SafetyFilter
@@ -90,11 +91,12 @@ def cruise_gear_probabilities(policy: HMPOController) -> dict[int, np.ndarray]:
 
 
 def cruise_from_gear(controller: Any, scenario: str, v0: float, gear: int,
-                     steps: int = 100, settle: int = 20) -> dict[str, float]:
+                     steps: int = 100, settle: int = 20,
+                     env_kw: dict[str, Any] | None = None) -> dict[str, float]:
     """Start at speed v0 in `gear`, out of sensor range (9 t), and let `controller` drive
     `steps` agent steps: settled speed, final gear, fuel rate and reward per step after
     `settle` steps."""
-    env = TruckACCEnv(scenario, mass_kg=9000.0)
+    env = TruckACCEnv(scenario, mass_kg=9000.0, **(env_kw or {}))
     obs, info = env.reset(seed=0)
     env.core.v[:] = v0
     env.core.gear[:] = gear
@@ -116,6 +118,9 @@ def main() -> None:
     torch.set_num_threads(1)
     path = args.checkpoint or default_checkpoint("rl-ecbf")
     policy = load_controller(path)
+    # every env here takes the action map the policy was trained with (the PID's torque is
+    # mapped through whichever the env has)
+    env_kw = policy_env_kwargs(path)
     print(f"{path}")
     for gear, prob in cruise_gear_probabilities(policy).items():
         print(f"  cruise 25 m/s in gear {gear:2d}: p(down, hold, up) = "
@@ -129,7 +134,7 @@ def main() -> None:
         for gear in gears:
             cells = []
             for name, ctrl in (("policy", policy), ("PID", PIDController(TruckACCEnv(sc)))):
-                c = cruise_from_gear(ctrl, sc, v0, gear)
+                c = cruise_from_gear(ctrl, sc, v0, gear, env_kw=env_kw)
                 cells.append(f"{name} {c['v']:5.2f} m/s g{c['gear']:<2d} {c['fuel']:5.2f} g/s "
                              f"{c['reward']:.3f}")
                 if name == "policy" and c["reward"] > best:
@@ -140,7 +145,7 @@ def main() -> None:
     for sc in ("highway-eval", "urban-eval"):
         fixed = f"policy told gear {best_gear[sc]} + PID gears"
         for name in ("policy", "policy torque + PID gears", fixed, "PID"):
-            env = SafetyFilter(TruckACCEnv(sc))
+            env = SafetyFilter(TruckACCEnv(sc, **env_kw))
             ctrl: Any = {
                 "policy": policy, "PID": PIDController(env.unwrapped),
                 "policy torque + PID gears": PolicyTorqueOptimalGear(policy, env),

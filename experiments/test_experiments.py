@@ -12,6 +12,7 @@ import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
 from learning import gear_branch  # experiments/learning/gear_branch.py
+from learning.gear_hunting import shift_stats
 
 from safeacc import cli
 from safeacc.controllers.pid import PIDController
@@ -121,3 +122,17 @@ def test_curve_reads_every_snapshot_against_the_pid(tmp_path, write_cycle) -> No
             assert r["share"][sc] == pytest.approx(ev["mpg"] - pid[sc]["mpg"])
         assert r["beats_pid_return"] == all(
             ev["episode_return"] >= pid[sc]["episode_return"] for sc, ev in r["eval"].items())
+
+
+def test_shift_stats_counts_round_trips_within_the_window_only() -> None:
+    # 9 -> 10 at 2 s and back at 4 s (a round trip), 9 -> 8 at 30 s (no return)
+    t = np.arange(40, dtype=float)
+    gear = np.full(40, 9.0)
+    gear[2:4] = 10.0
+    gear[30:] = 8.0
+    in_range = (t < 10).astype(float)
+    st = shift_stats({"gear": gear, "time_s": t, "in_range": in_range}, within_s=10.0)
+    assert (st["shifts"], st["in_range"], st["out_of_range"], st["round_trips"]) == (3, 2, 1, 1)
+    assert st["top_pairs"].startswith("9-10: 2")
+    assert shift_stats({"gear": gear, "time_s": t, "in_range": in_range},
+                       within_s=1.0)["round_trips"] == 0
