@@ -1,6 +1,8 @@
 """Where a policy's gear shifts happen on the eval scenarios (9 t, ECBF), next to the PID's:
 shifts in and out of sensor range, and "round trips" (a shift undone within `--within` s),
-the signature of a gear head hunting between two gears. Measures; changes nothing.
+the signature of a gear head hunting between two gears; and how sure the gear head is of the
+change it picks (median probability of the argmax, in and out of range), since the
+deterministic policy flips whenever two near-equal choices swap. Measures; changes nothing.
 
     python experiments/learning/gear_hunting.py CHECKPOINT [CHECKPOINT ...] [--within 10]
 """
@@ -14,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from safeacc.agents.policy import load_controller
+from safeacc.agents.policy import HMPOController, load_controller
 from safeacc.controllers.pid import PIDController
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import policy_env_kwargs
@@ -35,6 +37,25 @@ def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]
             "top_pairs": ", ".join(f"{a}-{b}: {n}" for (a, b), n in top)}
 
 
+class GearProbabilities:
+    """The deterministic policy, recording its gear head's (masked) probabilities per step."""
+
+    def __init__(self, policy: HMPOController) -> None:
+        self.policy = policy
+        self.probs: list[np.ndarray] = []
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        self.policy.reset(obs, info)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        mask = info.get("gear_mask")
+        m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
+        with torch.no_grad():
+            _, _, logits = self.policy.actor(torch.as_tensor(np.asarray(obs, np.float32))[None], m)
+        self.probs.append(torch.softmax(logits, -1)[0].numpy())
+        return self.policy.act(obs, info)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+")
@@ -42,17 +63,23 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>5s} {'shifts':>6s} {'in rng':>6s} "
-          f"{'out rng':>7s} {'trips':>5s}  most shifted pairs")
+          f"{'out rng':>7s} {'trips':>5s} {'p in':>5s} {'p out':>5s}  most shifted pairs")
     for sc in ("highway-eval", "urban-eval"):
         for name in [*a.checkpoints, "PID"]:
             pid = name == "PID"
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
             env = SafetyFilter(TruckACCEnv(sc, mass_kg=9000.0, **kw))
-            ctrl = PIDController(env.unwrapped) if pid else load_controller(name)
+            ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
+                load_controller(name))
             s, trace = run_episode(env, ctrl, seed=0)
             st = shift_stats(trace, a.within)
+            sure = "    -     -"
+            if not pid:  # median probability of the chosen gear change, in / out of range
+                p_max = np.max(ctrl.probs, axis=1)
+                inr = trace["in_range"] > 0.5
+                sure = f"{np.median(p_max[inr]):5.2f} {np.median(p_max[~inr]):5.2f}"
             print(f"{sc:13s} {name.split('/')[-1][:28]:28s} {s['mpg']:5.2f} {st['shifts']:6d} "
-                  f"{st['in_range']:6d} {st['out_of_range']:7d} {st['round_trips']:5d}  "
+                  f"{st['in_range']:6d} {st['out_of_range']:7d} {st['round_trips']:5d} {sure}  "
                   f"{st['top_pairs']}")
 
 
