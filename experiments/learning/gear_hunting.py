@@ -40,8 +40,8 @@ def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]
 class GearProbabilities:
     """The deterministic policy, recording its gear head's (masked) probabilities per step."""
 
-    def __init__(self, policy: HMPOController) -> None:
-        self.policy = policy
+    def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0) -> None:
+        self.policy, self.min_shift_prob = policy, min_shift_prob
         self.probs: list[np.ndarray] = []
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
@@ -52,14 +52,21 @@ class GearProbabilities:
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
         with torch.no_grad():
             _, _, logits = self.policy.actor(torch.as_tensor(np.asarray(obs, np.float32))[None], m)
-        self.probs.append(torch.softmax(logits, -1)[0].numpy())
-        return self.policy.act(obs, info)
+        prob = torch.softmax(logits, -1)[0].numpy()
+        self.probs.append(prob)
+        action = self.policy.act(obs, info)
+        if action[1] != 0 and prob.max() < self.min_shift_prob:  # the probe: an unsure shift
+            action = np.array([action[0], 0.0], dtype=np.float32)  # becomes "hold"
+        return action
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--within", type=float, default=10.0, help="round-trip window [s]")
+    p.add_argument("--min-shift-prob", type=float, default=0.0,
+                   help="probe: hold instead of a shift the gear head picks with less than "
+                        "this probability (how much of the hunting is indecision)")
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>5s} {'shifts':>6s} {'in rng':>6s} "
@@ -70,7 +77,7 @@ def main() -> None:
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
             env = SafetyFilter(TruckACCEnv(sc, mass_kg=9000.0, **kw))
             ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
-                load_controller(name))
+                load_controller(name), a.min_shift_prob)
             s, trace = run_episode(env, ctrl, seed=0)
             st = shift_stats(trace, a.within)
             sure = "    -     -"
