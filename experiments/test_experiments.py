@@ -12,7 +12,7 @@ import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
 from learning import gear_branch  # experiments/learning/gear_branch.py
-from learning.gear_hunting import shift_stats
+from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli
 from safeacc.controllers.pid import PIDController
@@ -136,3 +136,14 @@ def test_shift_stats_counts_round_trips_within_the_window_only() -> None:
     assert st["top_pairs"].startswith("9-10: 2")
     assert shift_stats({"gear": gear, "time_s": t, "in_range": in_range},
                        within_s=1.0)["round_trips"] == 0
+
+
+def test_gear_excess_is_zero_in_the_best_gear_and_positive_in_a_worse_one() -> None:
+    truck = TruckACCEnv("highway-eval").truck
+    n = 5  # a 25 m/s cruise at 2 kN m of wheel torque, held in one gear
+    base = {"v_host": np.full(n, 25.0), "traction_torque_nm": np.full(n, 2000.0),
+            "in_range": np.ones(n)}
+    excess = {g: gear_excess({**base, "gear": np.full(n, float(g))}, truck, 9000.0)["in"]
+              for g in (8, 9, 10)}
+    assert min(excess.values()) == pytest.approx(0.0, abs=1e-9)
+    assert max(excess.values()) > 1.0

@@ -2,7 +2,9 @@
 shifts in and out of sensor range, and "round trips" (a shift undone within `--within` s),
 the signature of a gear head hunting between two gears; and how sure the gear head is of the
 change it picks (median probability of the argmax, in and out of range), since the
-deterministic policy flips whenever two near-equal choices swap. Measures; changes nothing.
+deterministic policy flips whenever two near-equal choices swap; and the gear choice's excess
+fuel ("xs"): what the gears driven burn over the best valid gear for the same wheel torque and
+speed, from the engine map. Measures; changes nothing but under the `--min-shift-prob` probe.
 
     python experiments/learning/gear_hunting.py CHECKPOINT [CHECKPOINT ...] [--within 10]
 """
@@ -60,6 +62,27 @@ class GearProbabilities:
         return action
 
 
+def gear_excess(trace: dict[str, np.ndarray], truck: Any, mass_kg: float) -> dict[str, float]:
+    """Fuel the gears driven burn over the best valid gear for the same wheel torque and
+    speed, in % of the latter, in and out of range (static: the engine map at each step)."""
+    gears = np.arange(1, truck.p.n_gears + 1)
+    v, g, t, inr = (trace["v_host"], trace["gear"].astype(int), trace["traction_torque_nm"],
+                    trace["in_range"] > 0.5)
+    here, best = np.full(len(v), np.nan), np.full(len(v), np.nan)
+    for i in range(len(v)):
+        lo, hi = truck.valid_gear_range(v[i])
+        cand = gears[(gears >= lo) & (gears <= hi)]
+        t_min, t_max = truck.traction_limits(v[i], cand, mass_kg)
+        ok = (t[i] >= t_min) & (t[i] <= t_max)
+        if ok.any() and g[i] in cand:
+            fuel = truck.operating_point(v[i], cand, mass_kg, np.full(cand.shape, t[i]))
+            best[i] = fuel.fuel_rate_g_s[ok].min()
+            here[i] = fuel.fuel_rate_g_s[cand == g[i]][0]
+    ok = np.isfinite(best)
+    return {k: 100.0 * (here[sel & ok].sum() / max(best[sel & ok].sum(), 1e-9) - 1.0)
+            for k, sel in (("in", inr), ("out", ~inr))}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+")
@@ -70,7 +93,8 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>5s} {'shifts':>6s} {'in rng':>6s} "
-          f"{'out rng':>7s} {'trips':>5s} {'p in':>5s} {'p out':>5s}  most shifted pairs")
+          f"{'out rng':>7s} {'trips':>5s} {'p in':>5s} {'p out':>5s} {'xs in':>6s} "
+          f"{'xs out':>6s}  most shifted pairs")
     for sc in ("highway-eval", "urban-eval"):
         for name in [*a.checkpoints, "PID"]:
             pid = name == "PID"
@@ -85,9 +109,10 @@ def main() -> None:
                 p_max = np.max(ctrl.probs, axis=1)
                 inr = trace["in_range"] > 0.5
                 sure = f"{np.median(p_max[inr]):5.2f} {np.median(p_max[~inr]):5.2f}"
+            xs = gear_excess(trace, env.unwrapped.truck, 9000.0)
             print(f"{sc:13s} {name.split('/')[-1][:28]:28s} {s['mpg']:5.2f} {st['shifts']:6d} "
-                  f"{st['in_range']:6d} {st['out_of_range']:7d} {st['round_trips']:5d} {sure}  "
-                  f"{st['top_pairs']}")
+                  f"{st['in_range']:6d} {st['out_of_range']:7d} {st['round_trips']:5d} {sure} "
+                  f"{xs['in']:5.1f}% {xs['out']:5.1f}%  {st['top_pairs']}")
 
 
 if __name__ == "__main__":
