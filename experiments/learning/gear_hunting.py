@@ -50,7 +50,7 @@ class GearProbabilities:
         self.policy.reset(obs, info)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        mask = info.get("gear_mask")
+        mask = info.get("gear_mask") if self.policy.use_gear_mask else None  # as act() does
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
         with torch.no_grad():
             _, _, logits = self.policy.actor(torch.as_tensor(np.asarray(obs, np.float32))[None], m)
