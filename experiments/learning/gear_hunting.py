@@ -4,7 +4,8 @@ the signature of a gear head hunting between two gears; and how sure the gear he
 change it picks (median probability of the argmax, in and out of range), since the
 deterministic policy flips whenever two near-equal choices swap; and the gear choice's excess
 fuel ("xs"): what the gears driven burn over the best valid gear for the same wheel torque and
-speed, from the engine map. Measures; changes nothing but under the `--min-shift-prob` probe.
+speed, from the engine map, and how often the head stays below that gear in range with an
+upshift open. Measures; changes nothing but under the `--min-shift-prob` probe.
 
     python experiments/learning/gear_hunting.py CHECKPOINT [CHECKPOINT ...] [--within 10]
 """
@@ -45,11 +46,13 @@ class GearProbabilities:
     def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0) -> None:
         self.policy, self.min_shift_prob = policy, min_shift_prob
         self.probs: list[np.ndarray] = []
+        self.up_open: list[bool] = []  # whether the gearbox would carry out an upshift
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         self.policy.reset(obs, info)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        self.up_open.append(bool(np.asarray(info.get("gear_mask", (True,) * 3))[2]))
         mask = info.get("gear_mask") if self.policy.use_gear_mask else None  # as act() does
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
         with torch.no_grad():
@@ -62,13 +65,14 @@ class GearProbabilities:
         return action
 
 
-def gear_excess(trace: dict[str, np.ndarray], truck: Any, mass_kg: float) -> dict[str, float]:
-    """Fuel the gears driven burn over the best valid gear for the same wheel torque and
-    speed, in % of the latter, in and out of range (static: the engine map at each step)."""
+def best_gears(trace: dict[str, np.ndarray], truck: Any, mass_kg: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per step: the fuel rate of the gear driven, that of the best valid gear for the same
+    wheel torque and speed (the engine map), and that gear; NaN / 0 where none delivers it."""
     gears = np.arange(1, truck.p.n_gears + 1)
-    v, g, t, inr = (trace["v_host"], trace["gear"].astype(int), trace["traction_torque_nm"],
-                    trace["in_range"] > 0.5)
+    v, g, t = trace["v_host"], trace["gear"].astype(int), trace["traction_torque_nm"]
     here, best = np.full(len(v), np.nan), np.full(len(v), np.nan)
+    best_gear = np.zeros(len(v), dtype=int)
     for i in range(len(v)):
         lo, hi = truck.valid_gear_range(v[i])
         cand = gears[(gears >= lo) & (gears <= hi)]
@@ -76,9 +80,17 @@ def gear_excess(trace: dict[str, np.ndarray], truck: Any, mass_kg: float) -> dic
         ok = (t[i] >= t_min) & (t[i] <= t_max)
         if ok.any() and g[i] in cand:
             fuel = truck.operating_point(v[i], cand, mass_kg, np.full(cand.shape, t[i]))
-            best[i] = fuel.fuel_rate_g_s[ok].min()
+            k = int(np.argmin(np.where(ok, fuel.fuel_rate_g_s, np.inf)))
+            best[i], best_gear[i] = fuel.fuel_rate_g_s[k], cand[k]
             here[i] = fuel.fuel_rate_g_s[cand == g[i]][0]
-    ok = np.isfinite(best)
+    return here, best, best_gear
+
+
+def gear_excess(trace: dict[str, np.ndarray], truck: Any, mass_kg: float) -> dict[str, float]:
+    """Fuel the gears driven burn over the best valid gear for the same wheel torque and
+    speed, in % of the latter, in and out of range (static: the engine map at each step)."""
+    here, best, _ = best_gears(trace, truck, mass_kg)
+    inr, ok = trace["in_range"] > 0.5, np.isfinite(best)
     return {k: 100.0 * (here[sel & ok].sum() / max(best[sel & ok].sum(), 1e-9) - 1.0)
             for k, sel in (("in", inr), ("out", ~inr))}
 
@@ -110,9 +122,18 @@ def main() -> None:
                 inr = trace["in_range"] > 0.5
                 sure = f"{np.median(p_max[inr]):5.2f} {np.median(p_max[~inr]):5.2f}"
             xs = gear_excess(trace, env.unwrapped.truck, 9000.0)
+            below = ""
+            if not pid:  # in range below the best gear: is "up" what the head then asks for?
+                _, _, best_gear = best_gears(trace, env.unwrapped.truck, 9000.0)
+                low = (trace["gear"] < best_gear) & (trace["in_range"] > 0.5)
+                p_up = np.array(ctrl.probs)[1:, 2][low[:-1]]  # the next decision's p(up)
+                up_open = np.array(ctrl.up_open)[1:][low[:-1]]
+                below = (f"; {low.sum()} in-range steps below the best gear, upshift open at "
+                         f"{up_open.mean() if up_open.size else float('nan'):.0%}, median p(up) "
+                         f"next {np.median(p_up) if p_up.size else float('nan'):.2f}")
             print(f"{sc:13s} {name.split('/')[-1][:28]:28s} {s['mpg']:5.2f} {st['shifts']:6d} "
                   f"{st['in_range']:6d} {st['out_of_range']:7d} {st['round_trips']:5d} {sure} "
-                  f"{xs['in']:5.1f}% {xs['out']:5.1f}%  {st['top_pairs']}")
+                  f"{xs['in']:5.1f}% {xs['out']:5.1f}%  {st['top_pairs']}{below}")
 
 
 if __name__ == "__main__":
