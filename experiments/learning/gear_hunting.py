@@ -90,9 +90,14 @@ def gear_excess(trace: dict[str, np.ndarray], truck: Any, mass_kg: float) -> dic
     """Fuel the gears driven burn over the best valid gear for the same wheel torque and
     speed, in % of the latter, in and out of range (static: the engine map at each step)."""
     here, best, _ = best_gears(trace, truck, mass_kg)
-    inr, ok = trace["in_range"] > 0.5, np.isfinite(best)
+    return excess_percent(here, best, trace["in_range"] > 0.5)
+
+
+def excess_percent(here: np.ndarray, best: np.ndarray, in_range: np.ndarray) -> dict[str, float]:
+    """`gear_excess` from `best_gears`' per-step fuel rates."""
+    ok = np.isfinite(best)
     return {k: 100.0 * (here[sel & ok].sum() / max(best[sel & ok].sum(), 1e-9) - 1.0)
-            for k, sel in (("in", inr), ("out", ~inr))}
+            for k, sel in (("in", in_range), ("out", ~in_range))}
 
 
 def main() -> None:
@@ -116,16 +121,15 @@ def main() -> None:
                 load_controller(name), a.min_shift_prob)
             s, trace = run_episode(env, ctrl, seed=0)
             st = shift_stats(trace, a.within)
-            sure = "    -     -"
+            inr = trace["in_range"] > 0.5
+            here, best, best_gear = best_gears(trace, env.unwrapped.truck, 9000.0)
+            xs = excess_percent(here, best, inr)
+            sure, below = "    -     -", ""
             if not pid:  # median probability of the chosen gear change, in / out of range
                 p_max = np.max(ctrl.probs, axis=1)
-                inr = trace["in_range"] > 0.5
                 sure = f"{np.median(p_max[inr]):5.2f} {np.median(p_max[~inr]):5.2f}"
-            xs = gear_excess(trace, env.unwrapped.truck, 9000.0)
-            below = ""
-            if not pid:  # in range below the best gear: is "up" what the head then asks for?
-                _, _, best_gear = best_gears(trace, env.unwrapped.truck, 9000.0)
-                low = (trace["gear"] < best_gear) & (trace["in_range"] > 0.5)
+                # in range below the best gear: is "up" what the head then asks for?
+                low = (trace["gear"] < best_gear) & inr
                 p_up = np.array(ctrl.probs)[1:, 2][low[:-1]]  # the next decision's p(up)
                 up_open = np.array(ctrl.up_open)[1:][low[:-1]]
                 below = (f"; {low.sum()} in-range steps below the best gear, upshift open at "
