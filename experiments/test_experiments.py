@@ -96,6 +96,14 @@ def test_gear_branch_pairs_are_finite_and_the_branches_differ(tmp_path, capsys) 
     assert pairs()[1] == rows
     _, init = pairs("--init-seed", "0")
     assert len(init) > 0 and all(r["q_online"] == r["q_target"] for r in init)
+    # up against hold, and down against hold one step after a forced upshift
+    for extra, change in ((("--change", "up"), "up"), (("--after-change", "up"), "down")):
+        out, rows = pairs(*extra)
+        allowed = sum(int(n) for n in re.findall(rf"{change} allowed in (\d+)", out))
+        assert allowed > 0 and len(rows) == 2 * allowed
+        assert {r["rejoin"] for r in rows} <= {"undone", "followed", "other", "never"}
+        assert all(0 <= int(r["apart"]) <= 10 for r in rows)
+        assert all(np.isfinite(float(r["d_boot"])) for r in rows)
 
 
 def test_curve_reads_every_snapshot_against_the_pid(tmp_path, write_cycle) -> None:

@@ -1,15 +1,17 @@
 """Exact, state-matched check of the critic's Q(s, u, down) - Q(s, u, hold) (issue 16).
 
     python experiments/learning/gear_branch.py CHECKPOINT [...] [--rows-per-scenario 16]
-        [--samples 4] [--horizon 150] [--snapshots 100 300 600] [--init-seed SEED] [--save CSV]
+        [--samples 4] [--horizon 150] [--snapshots 100 300 600] [--change down|up]
+        [--init-seed SEED] [--save CSV]
 
 States are drawn on-policy: every training scenario of the checkpoint is run from reset in
 `--rows-per-scenario` rows with the checkpoint's target actor (stochastic, masked gears), and
 the vectorised env is snapshotted whole (lead trace, time, previous engine torque, the rows'
 RNGs) at the `--snapshots` steps. At every live snapshot row where "down" is allowed, for
 `--samples` torque samples u ~ pi(.|s), two branches start from the *same* state: (u, down) and
-(u, hold). Both then follow the target actor for `--horizon` steps with common random numbers
-(the same Gaussian noise, the same uniform for the gear draw, the same env RNG), and a
+(u, hold) (with `--change up`: (u, up) and (u, hold), at the rows where "up" is allowed). Both
+then follow the target actor for `--horizon` steps with common random numbers (the same
+Gaussian noise, the same uniform for the gear draw, the same env RNG), and a
 bootstrap gamma^H V_target(s_H) closes the return (V_target: the target actor's gears over 10
 torque samples of the target critic). The discounted difference of the two returns is
 Q^pi(s, u, down) - Q^pi(s, u, hold) of the target policy up to the bootstrap's error; it is set
@@ -22,6 +24,9 @@ critic evaluates (Retrace with pi_target), so its sign and size are evidence abo
 `--init-seed SEED` replaces the checkpoint's networks by the initial ones of a run with that
 seed (the environments stay the checkpoint's). Prints only; `--save PATH` writes every pair as
 CSV. Single-threaded torch; the random numbers are fixed (seed 123), so a rerun is exact.
+`--after-change up` takes the states one step after an upshift forced at the on-policy states
+(does pi undo an upshift there, and should it?); "apart" and "rejoin" say how long the two
+branches' gears differ and how they meet again (the change undone, or hold following it).
 """
 
 from __future__ import annotations
@@ -48,7 +53,8 @@ from safeacc.training.envspec import EnvSpec
 SEED = 123  # the torch generator of every noise draw
 RESET_SEED = 90_000  # env seeds of the on-policy rows: RESET_SEED + row
 V_SAMPLES = 10  # torque samples of the bootstrap value
-DOWN, HOLD = 0, 1  # gear-change indices of the actor and the critic
+DOWN, HOLD, UP = 0, 1, 2  # gear-change indices of the actor and the critic
+CHANGES = {"down": DOWN, "up": UP}
 
 
 @dataclass
@@ -62,12 +68,15 @@ class Pair:
     gear: int
     in_range: bool
     u: float  # the shared first torque
-    d_ret: float  # H-step discounted return difference, no bootstrap
+    d_ret: float  # H-step discounted return difference (change - hold), no bootstrap
     d_boot: float  # ... plus the bootstrap: the true difference
     d_r0: float  # first-step reward difference (x reward_scale, like all returns here)
     q_online: float
     q_target: float
     both_live: bool  # neither branch ended within H steps
+    apart: int  # steps of the H at which the two branches drive different gears
+    rejoin: str  # how the gears first met again: "undone" (the change branch shifted back to
+    # the start gear), "followed" (hold reached the changed gear), "other", or "never"
 
 
 @dataclass
@@ -172,32 +181,41 @@ def branch_env(setup: Setup, scenario: str, snap: Snapshot, rows: np.ndarray
 
 
 def branch(setup: Setup, scenario: str, snap: Snapshot, samples: int, horizon: int,
-           gen: torch.Generator) -> list[Pair]:
-    """The (u, down) and (u, hold) branches of every live snapshot row where down is allowed."""
-    src = np.flatnonzero(snap.alive & snap.mask[:, DOWN] & snap.mask[:, HOLD])
+           gen: torch.Generator, change: int = DOWN) -> list[Pair]:
+    """The (u, change) and (u, hold) branches of every live snapshot row where the change is
+    allowed (change: DOWN or UP)."""
+    src = np.flatnonzero(snap.alive & snap.mask[:, change] & snap.mask[:, HOLD])
     if not len(src):
         return []
     P = len(src) * samples
     pair_src = np.repeat(src, samples)  # pair -> snapshot row
-    env = branch_env(setup, scenario, snap, np.concatenate([pair_src, pair_src]))  # down, hold
+    env = branch_env(setup, scenario, snap, np.concatenate([pair_src, pair_src]))  # change, hold
     ob, mk = env.core.observe(), env.core.gear_mask()
     assert np.allclose(ob[:P], snap.obs[pair_src]) and np.allclose(ob[P:], snap.obs[pair_src])
 
-    # first action: the same u ~ pi(.|s) in both branches, gear down in one and hold in the other
+    # first action: the same u ~ pi(.|s) in both branches, the change in one and hold in the other
     z, uu = torch.randn(P, generator=gen), torch.rand(P, generator=gen)
     u0, _ = policy(setup.actor, ob[:P], mk[:P], z, uu)
     with torch.no_grad():
         o, ut = torch.as_tensor(ob[:P]), torch.as_tensor(u0)
         q_on = setup.critic.all_gears(o, ut).numpy()
         q_tg = setup.target_critic.all_gears(o, ut).numpy()
-    act = env_action(np.concatenate([u0, u0]), np.repeat([DOWN, HOLD], P))
+    act = env_action(np.concatenate([u0, u0]), np.repeat([change, HOLD], P))
 
     ret = np.zeros(2 * P)
     disc = 1.0
     live = np.ones(2 * P, bool)
     r_first = np.zeros(2 * P)
+    apart = np.zeros(P, int)
+    start_gear = ob[:P, 3].copy()
+    rejoin = np.full(P, "never", dtype=object)
     for k in range(horizon):
         ob, r, term, trunc, info = env.step(act)
+        both = live[:P] & live[P:]
+        apart += both & (ob[:P, 3] != ob[P:, 3])
+        met = both & (rejoin == "never") & (ob[:P, 3] == ob[P:, 3]) & (k > 0)
+        rejoin[met & (ob[:P, 3] == start_gear)] = "undone"
+        rejoin[met & (ob[:P, 3] != start_gear) & (ob[P:, 3] != start_gear)] = "followed"
         r = r * setup.reward_scale  # in the critic's unit (an exact no-op at 1.0)
         ret += disc * np.where(live, r, 0.0)
         if k == 0:
@@ -216,22 +234,40 @@ def branch(setup: Setup, scenario: str, snap: Snapshot, samples: int, horizon: i
                  bool(o0[p, 7] > 0.5), float(u0[p]), float(ret[p] - ret[P + p]),
                  float(ret[p] + boot[p] - ret[P + p] - boot[P + p]),
                  float(r_first[p] - r_first[P + p]),
-                 float(q_on[p, DOWN] - q_on[p, HOLD]), float(q_tg[p, DOWN] - q_tg[p, HOLD]),
-                 bool(live[p] and live[P + p]))
+                 float(q_on[p, change] - q_on[p, HOLD]), float(q_tg[p, change] - q_tg[p, HOLD]),
+                 bool(live[p] and live[P + p]), int(apart[p]), str(rejoin[p]))
             for p in range(P)]
 
 
-def run(setup: Setup, rows: int, samples: int, horizon: int, snapshots: list[int]
-        ) -> list[Pair]:
-    """Every pair of every training scenario of the checkpoint (the noise restarts at SEED)."""
+def after_change(setup: Setup, scenario: str, snap: Snapshot, change: int,
+                 gen: torch.Generator) -> Snapshot:
+    """The snapshot one step later, where every live row where `change` is allowed took it
+    (torque u ~ pi), the others followed pi: the states just after a forced shift."""
+    rows = np.arange(len(snap.alive))
+    env = branch_env(setup, scenario, snap, rows)
+    z, uu = torch.randn(len(rows), generator=gen), torch.rand(len(rows), generator=gen)
+    u, g = policy(setup.actor, snap.obs, snap.mask, z, uu)
+    forced = snap.alive & snap.mask[:, change]
+    obs, _, term, trunc, info = env.step(env_action(u, np.where(forced, change, g)))
+    return Snapshot(snap.step + 1, copy.deepcopy(env.state_dict()), obs.copy(),
+                    info["gear_mask"].copy(), forced & ~(term | trunc))
+
+
+def run(setup: Setup, rows: int, samples: int, horizon: int, snapshots: list[int],
+        change: str = "down", after: str | None = None) -> list[Pair]:
+    """Every pair of every training scenario of the checkpoint (the noise restarts at SEED);
+    with `after`, at the states one step after that change was forced (see after_change)."""
     gen = torch.Generator().manual_seed(SEED)
+    c = CHANGES[change]
     pairs: list[Pair] = []
     for name in setup.spec.scenarios:
         for snap in on_policy_snapshots(setup, name, rows, snapshots, gen):
-            down = int((snap.alive & snap.mask[:, DOWN] & snap.mask[:, HOLD]).sum())
+            if after is not None:
+                snap = after_change(setup, name, snap, CHANGES[after], gen)
+            n = int((snap.alive & snap.mask[:, c] & snap.mask[:, HOLD]).sum())
             print(f"{name} step {snap.step}: {int(snap.alive.sum())} of {rows} rows alive, "
-                  f"down allowed in {down}")
-            pairs += branch(setup, name, snap, samples, horizon, gen)
+                  f"{change} allowed in {n}")
+            pairs += branch(setup, name, snap, samples, horizon, gen, c)
     return pairs
 
 
@@ -251,7 +287,10 @@ def summary(label: str, pairs: list[Pair]) -> str:
             f"(+boot) {true.mean():+.3f} ±{se:.3f}  first-step dr {col['d_r0'].mean():+.4f}  "
             f"critic online {col['q_online'].mean():+.3f}  target {col['q_target'].mean():+.3f}"
             f"  corr(online, true) {correlation(col['q_online'], true):+.2f}"
-            f"  corr(target, true) {correlation(col['q_target'], true):+.2f}")
+            f"  corr(target, true) {correlation(col['q_target'], true):+.2f}"
+            f"  gears apart {col['apart'].mean():.0f} steps, rejoin undone / followed / never "
+            f"{(col['rejoin'] == 'undone').mean():.2f} / {(col['rejoin'] == 'followed').mean():.2f}"
+            f" / {(col['rejoin'] == 'never').mean():.2f}")
 
 
 def report(pairs: list[Pair], scenarios: list[str]) -> list[str]:
@@ -285,6 +324,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--horizon", type=int, default=150, help="branch steps H before the bootstrap")
     p.add_argument("--snapshots", type=int, nargs="+", default=[100, 300, 600], metavar="STEP",
                    help="agent steps of the on-policy run at which states are taken")
+    p.add_argument("--change", choices=sorted(CHANGES), default="down",
+                   help="the gear change branched against hold")
+    p.add_argument("--after-change", choices=sorted(CHANGES), default=None,
+                   help="branch at the states one step after this change was forced (e.g. "
+                        "--after-change up --change down: does pi undo an upshift, and should "
+                        "it?)")
     p.add_argument("--init-seed", type=int, default=None, metavar="SEED",
                    help="check the initial networks of a run with this seed instead")
     p.add_argument("--save", default=None, metavar="PATH", help="write every pair as CSV")
@@ -296,7 +341,8 @@ def main(argv: list[str] | None = None) -> int:
         for path in a.checkpoints:
             t0 = time.perf_counter()
             setup = load(path, a.init_seed)
-            pairs = run(setup, a.rows_per_scenario, a.samples, a.horizon, a.snapshots)
+            pairs = run(setup, a.rows_per_scenario, a.samples, a.horizon, a.snapshots, a.change,
+                        a.after_change)
             nets = "its networks" if a.init_seed is None else f"initial, seed {a.init_seed}"
             print(f"{path} ({nets}): {len(pairs)} (s, u) pairs, H={a.horizon}, "
                   f"{time.perf_counter() - t0:.0f} s")

@@ -5,9 +5,10 @@ change it picks (median probability of the argmax, in and out of range), since t
 deterministic policy flips whenever two near-equal choices swap; and the gear choice's excess
 fuel ("xs"): what the gears driven burn over the best valid gear for the same wheel torque and
 speed, from the engine map, and how often the head stays below that gear in range with an
-upshift open. Measures; changes nothing but under the `--min-shift-prob` probe.
+upshift open. Measures; changes nothing but under the `--min-shift-prob` and `--dwell` probes.
 
     python experiments/learning/gear_hunting.py CHECKPOINT [CHECKPOINT ...] [--within 10]
+        [--min-shift-prob P] [--dwell STEPS]
 """
 
 from __future__ import annotations
@@ -43,13 +44,16 @@ def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]
 class GearProbabilities:
     """The deterministic policy, recording its gear head's (masked) probabilities per step."""
 
-    def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0) -> None:
-        self.policy, self.min_shift_prob = policy, min_shift_prob
+    def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0,
+                 dwell: int = 0) -> None:
+        self.policy, self.min_shift_prob, self.dwell = policy, min_shift_prob, dwell
+        self.since_up = dwell  # agent steps since the last upshift
         self.probs: list[np.ndarray] = []
         self.up_open: list[bool] = []  # whether the gearbox would carry out an upshift
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         self.policy.reset(obs, info)
+        self.since_up = self.dwell
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         self.up_open.append(bool(np.asarray(info.get("gear_mask", (True,) * 3))[2]))
@@ -62,6 +66,10 @@ class GearProbabilities:
         action = self.policy.act(obs, info)
         if action[1] != 0 and prob.max() < self.min_shift_prob:  # the probe: an unsure shift
             action = np.array([action[0], 0.0], dtype=np.float32)  # becomes "hold"
+        hold_ok = bool(np.asarray(info.get("gear_mask", (True,) * 3))[1])
+        if action[1] < 0 and self.since_up < self.dwell and hold_ok:  # the dwell probe: no
+            action = np.array([action[0], 0.0], dtype=np.float32)  # downshift soon after an up
+        self.since_up = 0 if action[1] > 0 else self.since_up + 1
         return action
 
 
@@ -107,6 +115,9 @@ def main() -> None:
     p.add_argument("--min-shift-prob", type=float, default=0.0,
                    help="probe: hold instead of a shift the gear head picks with less than "
                         "this probability (how much of the hunting is indecision)")
+    p.add_argument("--dwell", type=int, default=0, metavar="STEPS",
+                   help="probe: hold instead of a downshift within this many agent steps of "
+                        "an upshift (is undoing upshifts what keeps the head in low gears?)")
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>5s} {'shifts':>6s} {'in rng':>6s} "
@@ -118,7 +129,7 @@ def main() -> None:
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
             env = SafetyFilter(TruckACCEnv(sc, mass_kg=9000.0, **kw))
             ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
-                load_controller(name), a.min_shift_prob)
+                load_controller(name), a.min_shift_prob, a.dwell)
             s, trace = run_episode(env, ctrl, seed=0)
             st = shift_stats(trace, a.within)
             inr = trace["in_range"] > 0.5
