@@ -11,7 +11,7 @@ import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
-from learning import gear_branch  # experiments/learning/gear_branch.py
+from learning import after_upshift, gear_branch  # experiments/learning/
 from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli
@@ -63,16 +63,23 @@ def test_cruise_gear_probabilities_of_the_shipped_policy() -> None:
         assert p.shape == (3,) and np.isclose(p.sum(), 1.0, atol=1e-5)
 
 
-def test_gear_branch_pairs_are_finite_and_the_branches_differ(tmp_path, capsys) -> None:
-    run = tmp_path / "run"
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory) -> str:
+    """A 40-step ECBF run on both training scenarios with tiny networks: its checkpoint."""
+    run = tmp_path_factory.mktemp("tiny") / "run"
     sets = ["hidden_sizes=16", "num_samples=2", "batch_size=2", "retrace_steps=3",
             "num_envs=2", "replay_capacity=500", "min_replay=20", "max_episode_steps=40",
             "steps_per_iteration=10", "torch_threads=1"]
     assert cli.main(["train", "--safety", "ecbf", "--steps", "40", "--checkpoint-every", "40",
                      "--scenario", "urban-train,highway-train", "--out", str(run),
                      "--no-progress", *[f"--set={s}" for s in sets]]) == 0
+    return str(run / "checkpoint_000000040.pt")
+
+
+def test_gear_branch_pairs_are_finite_and_the_branches_differ(tiny_checkpoint, tmp_path,
+                                                              capsys) -> None:
     capsys.readouterr()
-    args = [str(run / "checkpoint_000000040.pt"), "--rows-per-scenario", "4", "--samples", "2",
+    args = [tiny_checkpoint, "--rows-per-scenario", "4", "--samples", "2",
             "--horizon", "10", "--snapshots", "20", "40"]
 
     def pairs(*extra: str) -> tuple[str, list[dict[str, str]]]:
@@ -104,6 +111,20 @@ def test_gear_branch_pairs_are_finite_and_the_branches_differ(tmp_path, capsys) 
         assert {r["rejoin"] for r in rows} <= {"undone", "followed", "other", "never"}
         assert all(0 <= int(r["apart"]) <= 10 for r in rows)
         assert all(np.isfinite(float(r["d_boot"])) for r in rows)
+
+
+def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:
+    capsys.readouterr()
+    assert after_upshift.main([tiny_checkpoint, "--rows-per-scenario", "4"]) == 0
+    out = capsys.readouterr().out
+    assert len(re.findall(r"^  on-policy (urban|highway)-train ", out, re.M)) == 2
+    rows = re.findall(r"^  replay after (\w+) +rows +(\d+): p\(down, hold, up\) \[([^\]]+)\], "
+                      r"E-step \[([^\]]+)\]", out, re.M)
+    assert [r[0] for r in rows] == ["upshift", "hold", "downshift"]
+    for _, n, p, w in rows:  # each group's probabilities sum to 1 (nan for an empty group)
+        if int(n):
+            assert np.isclose(sum(map(float, p.split())), 1.0, atol=2e-3)
+            assert np.isclose(sum(map(float, w.split())), 1.0, atol=2e-3)
 
 
 def test_curve_reads_every_snapshot_against_the_pid(tmp_path, write_cycle) -> None:
