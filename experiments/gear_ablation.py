@@ -145,7 +145,9 @@ def main() -> None:
     for sc in ("highway-eval", "urban-eval"):
         fixed = f"policy told gear {best_gear[sc]} + PID gears"
         for name in ("policy", "policy torque + PID gears", fixed, "PID"):
-            env = SafetyFilter(TruckACCEnv(sc, **env_kw))
+            env = TruckACCEnv(sc, **env_kw)
+            if name != "PID":  # the PID runs unfiltered, as in Table 2
+                env = SafetyFilter(env)
             ctrl: Any = {
                 "policy": policy, "PID": PIDController(env.unwrapped),
                 "policy torque + PID gears": PolicyTorqueOptimalGear(policy, env),

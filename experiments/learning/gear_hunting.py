@@ -127,7 +127,9 @@ def main() -> None:
         for name in [*a.checkpoints, "PID"]:
             pid = name == "PID"
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
-            env = SafetyFilter(TruckACCEnv(sc, mass_kg=9000.0, **kw))
+            env = TruckACCEnv(sc, mass_kg=9000.0, **kw)
+            if not pid:  # the PID runs unfiltered, as in Table 2 (evaluate.default_filter)
+                env = SafetyFilter(env)
             ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
                 load_controller(name), a.min_shift_prob, a.dwell)
             s, trace = run_episode(env, ctrl, seed=0)
