@@ -6,13 +6,12 @@ import csv
 import re
 from dataclasses import fields
 
-import gear_dwell  # experiments/gear_dwell.py
 import numpy as np
 import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
-from learning import after_upshift, gear_branch  # experiments/learning/
+from learning import after_upshift, gear_branch, gear_dwell  # experiments/learning/
 from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli

@@ -6,15 +6,17 @@ deterministic policy flips whenever two near-equal choices swap; and the gear ch
 fuel ("xs"): what the gears driven burn over the best valid gear for the same wheel torque and
 speed, from the engine map, and how often the head stays below that gear in range with an
 upshift open. Measures; changes nothing but under the `--min-shift-prob` and `--dwell` probes.
+`--scenarios highway-train urban-train --seed 10000` measures on validation episodes instead.
 
     python experiments/learning/gear_hunting.py CHECKPOINT [CHECKPOINT ...] [--within 10]
-        [--min-shift-prob P] [--dwell STEPS]
+        [--min-shift-prob P] [--dwell S] [--scenarios NAME ...] [--seed N]
 """
 
 from __future__ import annotations
 
 import argparse
 from collections import Counter
+from contextlib import nullcontext
 from typing import Any
 
 import numpy as np
@@ -26,6 +28,11 @@ from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import policy_env_kwargs
 from safeacc.rollout import run_episode
 from safeacc.safety import SafetyFilter
+
+try:  # run as a script: experiments/learning is on sys.path
+    import gear_dwell
+except ModuleNotFoundError:  # imported as learning.gear_hunting (experiments/ on sys.path)
+    from learning import gear_dwell
 
 
 def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]:
@@ -44,16 +51,13 @@ def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]
 class GearProbabilities:
     """The deterministic policy, recording its gear head's (masked) probabilities per step."""
 
-    def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0,
-                 dwell: int = 0) -> None:
-        self.policy, self.min_shift_prob, self.dwell = policy, min_shift_prob, dwell
-        self.since_up = dwell  # agent steps since the last upshift
+    def __init__(self, policy: HMPOController, min_shift_prob: float = 0.0) -> None:
+        self.policy, self.min_shift_prob = policy, min_shift_prob
         self.probs: list[np.ndarray] = []
         self.up_open: list[bool] = []  # whether the gearbox would carry out an upshift
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         self.policy.reset(obs, info)
-        self.since_up = self.dwell
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         self.up_open.append(bool(np.asarray(info.get("gear_mask", (True,) * 3))[2]))
@@ -66,10 +70,6 @@ class GearProbabilities:
         action = self.policy.act(obs, info)
         if action[1] != 0 and prob.max() < self.min_shift_prob:  # the probe: an unsure shift
             action = np.array([action[0], 0.0], dtype=np.float32)  # becomes "hold"
-        hold_ok = bool(np.asarray(info.get("gear_mask", (True,) * 3))[1])
-        if action[1] < 0 and self.since_up < self.dwell and hold_ok:  # the dwell probe: no
-            action = np.array([action[0], 0.0], dtype=np.float32)  # downshift soon after an up
-        self.since_up = 0 if action[1] > 0 else self.since_up + 1
         return action
 
 
@@ -115,15 +115,17 @@ def main() -> None:
     p.add_argument("--min-shift-prob", type=float, default=0.0,
                    help="probe: hold instead of a shift the gear head picks with less than "
                         "this probability (how much of the hunting is indecision)")
-    p.add_argument("--dwell", type=int, default=0, metavar="STEPS",
-                   help="probe: hold instead of a downshift within this many agent steps of "
-                        "an upshift (is undoing upshifts what keeps the head in low gears?)")
+    p.add_argument("--dwell", type=float, default=0.0, metavar="S",
+                   help="run the policies (not the PID) with gear_dwell.py's gearbox, which "
+                        "refuses a downshift for S s after an upshift")
+    p.add_argument("--scenarios", nargs="+", default=["highway-eval", "urban-eval"])
+    p.add_argument("--seed", type=int, default=0, help="episode seed (validation: 10000)")
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"{'scenario':13s} {'controller':28s} {'MPG':>5s} {'shifts':>6s} {'in rng':>6s} "
           f"{'out rng':>7s} {'trips':>5s} {'p in':>5s} {'p out':>5s} {'xs in':>6s} "
           f"{'xs out':>6s}  most shifted pairs")
-    for sc in ("highway-eval", "urban-eval"):
+    for sc in a.scenarios:
         for name in [*a.checkpoints, "PID"]:
             pid = name == "PID"
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
@@ -131,8 +133,9 @@ def main() -> None:
             if not pid:  # the PID runs unfiltered, as in Table 2 (evaluate.default_filter)
                 env = SafetyFilter(env)
             ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
-                load_controller(name), a.min_shift_prob, a.dwell)
-            s, trace = run_episode(env, ctrl, seed=0)
+                load_controller(name), a.min_shift_prob)
+            with gear_dwell.gearbox_dwell(a.dwell) if a.dwell and not pid else nullcontext():
+                s, trace = run_episode(env, ctrl, seed=a.seed)
             st = shift_stats(trace, a.within)
             inr = trace["in_range"] > 0.5
             here, best, best_gear = best_gears(trace, env.unwrapped.truck, 9000.0)

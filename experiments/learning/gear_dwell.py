@@ -1,8 +1,8 @@
 """Probe (not the paper's setting): a gearbox that refuses a downshift for `--dwell` seconds
 after an upshift, for every `safeacc` command run through this script.
 
-    python experiments/gear_dwell.py --dwell 10 train --profile paper --reward eco ...
-    python experiments/gear_dwell.py --dwell 10 select RUN
+    python experiments/learning/gear_dwell.py --dwell 10 train --profile paper --reward eco ...
+    python experiments/learning/gear_dwell.py --dwell 10 select RUN
 
 Why (experiments/LOG.md, session 12): under the eco policies an upshift while following is
 worth about nothing, because the stochastic policy undoes 62-76 % of them within a few steps,
