@@ -79,6 +79,9 @@ def check_complete(out: Path, names: list[str]) -> dict[str, dict]:
         run = out / "trials" / name
         done[name] = json.loads((run / "done.json").read_text())
         assert done[name]["env_steps"] == 480 and done[name]["finished"]
+        # training throughput (learning, checkpoints) is below the collection rate alone
+        assert 0 < done[name]["train_env_steps_per_s"] < done[name]["env_steps_per_s"]
+        assert done[name]["train_wall_s"] > 0
         ev = json.loads((run / "eval.json").read_text())
         assert set(ev["final"]["eval"]) == {"highway-eval", "urban-eval"}
         assert ev["final"]["checkpoint"] == "policy_000000480.pt"

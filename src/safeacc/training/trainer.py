@@ -361,6 +361,7 @@ class Trainer:
                                 disable=not self.show_progress or not console.is_terminal)
         t_env = t_learn = 0.0
         n_env = n_upd = 0
+        t_start = time.perf_counter()
         with progress:
             task = progress.add_task("train", total=s.steps, completed=self.env_steps,
                                      status="")
@@ -390,5 +391,9 @@ class Trainer:
         self.writer.close()
         return {"env_steps": self.env_steps, "learner_updates": self.learner.steps,
                 "episodes": self.episodes_done, **self.totals,
+                # env_steps_per_s is collection alone (envs, filter, acting); the training
+                # throughput, learning and checkpoints included, is train_env_steps_per_s
                 "env_steps_per_s": n_env / max(t_env, 1e-9),
-                "updates_per_s": n_upd / max(t_learn, 1e-9) if n_upd else 0.0}
+                "updates_per_s": n_upd / max(t_learn, 1e-9) if n_upd else 0.0,
+                "train_wall_s": time.perf_counter() - t_start,
+                "train_env_steps_per_s": n_env / max(time.perf_counter() - t_start, 1e-9)}
