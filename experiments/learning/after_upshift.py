@@ -41,6 +41,11 @@ def gear_probs(actor: torch.nn.Module, obs: np.ndarray, mask: np.ndarray) -> np.
     return torch.softmax(logits, -1).numpy()
 
 
+def mean_p(ps: list[np.ndarray]) -> str:
+    """The mean of stacked [S, 3] probabilities, printed ("-" for none)."""
+    return np.array2string(np.concatenate(ps).mean(0), precision=3) if ps else "-"
+
+
 def on_policy(setup: gb.Setup, rows: int) -> None:
     """p(down, hold, up) before and one step after a forced upshift, per training scenario."""
     gen = torch.Generator().manual_seed(gb.SEED)
@@ -54,10 +59,8 @@ def on_policy(setup: gb.Setup, rows: int) -> None:
                 before.append(gear_probs(setup.actor, snap.obs[sel], snap.mask[sel]))
             if sel_post.any():
                 after.append(gear_probs(setup.actor, post.obs[sel_post], post.mask[sel_post]))
-        fmt = lambda ps: (np.array2string(np.concatenate(ps).mean(0), precision=3)  # noqa: E731
-                          if ps else "-")
-        print(f"  on-policy {name:14s} in range, up open: p(down, hold, up) {fmt(before)}; "
-              f"one step after a forced upshift {fmt(after)}")
+        print(f"  on-policy {name:14s} in range, up open: p(down, hold, up) {mean_p(before)}; "
+              f"one step after a forced upshift {mean_p(after)}")
 
 
 def replay_rows(path: str) -> None:

@@ -389,11 +389,11 @@ class Trainer:
         if not list_checkpoints(self.out):
             self.checkpoint()
         self.writer.close()
+        wall = time.perf_counter() - t_start
         return {"env_steps": self.env_steps, "learner_updates": self.learner.steps,
                 "episodes": self.episodes_done, **self.totals,
                 # env_steps_per_s is collection alone (envs, filter, acting); the training
                 # throughput, learning and checkpoints included, is train_env_steps_per_s
                 "env_steps_per_s": n_env / max(t_env, 1e-9),
                 "updates_per_s": n_upd / max(t_learn, 1e-9) if n_upd else 0.0,
-                "train_wall_s": time.perf_counter() - t_start,
-                "train_env_steps_per_s": n_env / max(time.perf_counter() - t_start, 1e-9)}
+                "train_wall_s": wall, "train_env_steps_per_s": n_env / max(wall, 1e-9)}
