@@ -17,6 +17,7 @@ from learning.gear_hunting import gear_excess, shift_stats
 from safeacc import cli
 from safeacc.controllers.pid import PIDController
 from safeacc.envs import SCENARIOS, TruckACCEnv
+from safeacc.envs.core import ACCBatch
 from safeacc.training import EnvSpec
 from safeacc.training.runs import plan_run
 
@@ -208,10 +209,12 @@ def test_gear_dwell_refuses_downshifts_after_an_upshift_and_restores_the_env() -
                 n += 1
         return n
 
+    originals = (ACCBatch.step, ACCBatch.gear_mask, ACCBatch.reset_row)
     free = _up_then_down_trace(0.0)
     held = _up_then_down_trace(10.0)
     assert quick_reversals(*free, within=10.0) > 5  # without a dwell the controller hunts
     assert quick_reversals(*held, within=10.0) == 0
     assert held[0].max() > free[0].max()  # the upshifts stick, so it climbs higher
-    again = _up_then_down_trace(0.0)  # the patch is gone after the block
+    again = _up_then_down_trace(0.0)  # a zero dwell is the plain gearbox, run after run
     assert all(np.array_equal(x, y) for x, y in zip(free, again, strict=True))
+    assert (ACCBatch.step, ACCBatch.gear_mask, ACCBatch.reset_row) == originals  # restored
