@@ -11,13 +11,12 @@ import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
-from learning import after_upshift, gear_branch, gear_dwell  # experiments/learning/
+from learning import after_upshift, gear_branch  # experiments/learning/
 from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli
 from safeacc.controllers.pid import PIDController
 from safeacc.envs import SCENARIOS, TruckACCEnv
-from safeacc.envs.core import ACCBatch
 from safeacc.training import EnvSpec
 from safeacc.training.runs import plan_run
 
@@ -177,44 +176,3 @@ def test_gear_excess_is_zero_in_the_best_gear_and_positive_in_a_worse_one() -> N
               for g in (8, 9, 10)}
     assert min(excess.values()) == pytest.approx(0.0, abs=1e-9)
     assert max(excess.values()) > 1.0
-
-
-def _up_then_down_trace(dwell_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gears, times and upper valid gears of a controller that upshifts whenever it may and
-    asks for a downshift at every other step (highway-train, moderate torque)."""
-    with gear_dwell.gearbox_dwell(dwell_s):
-        env = TruckACCEnv("highway-train", mass_kg=9000.0)
-        obs, info = env.reset(seed=0)
-        gears, times, top = [], [], []
-        for k in range(300):
-            up = bool(info["gear_mask"][2])
-            obs, _, term, trunc, info = env.step(np.array([0.4, 1.0 if up and k % 2 else -1.0],
-                                                          dtype=np.float32))
-            gears.append(info["gear"])
-            times.append(info["time_s"])
-            top.append(env.unwrapped.truck.valid_gear_range(np.array([info["v_host"]]))[1][0])
-            if term or trunc:
-                break
-    return np.array(gears), np.array(times), np.array(top)
-
-
-def test_gear_dwell_refuses_downshifts_after_an_upshift_and_restores_the_env() -> None:
-    def quick_reversals(gears: np.ndarray, times: np.ndarray, top: np.ndarray, within: float
-                        ) -> int:  # downshifts within `within` s of the last upshift that the
-        n, last_up = 0, -np.inf  # speed did not force (the old gear still valid: <= top)
-        for i in range(1, len(gears)):
-            if gears[i] > gears[i - 1]:
-                last_up = times[i]
-            elif gears[i] < gears[i - 1] and times[i] - last_up < within and gears[i - 1] <= top[i]:
-                n += 1
-        return n
-
-    originals = (ACCBatch.step, ACCBatch.gear_mask, ACCBatch.reset_row)
-    free = _up_then_down_trace(0.0)
-    held = _up_then_down_trace(10.0)
-    assert quick_reversals(*free, within=10.0) > 5  # without a dwell the controller hunts
-    assert quick_reversals(*held, within=10.0) == 0
-    assert held[0].max() > free[0].max()  # the upshifts stick, so it climbs higher
-    again = _up_then_down_trace(0.0)  # a zero dwell is the plain gearbox, run after run
-    assert all(np.array_equal(x, y) for x, y in zip(free, again, strict=True))
-    assert (ACCBatch.step, ACCBatch.gear_mask, ACCBatch.reset_row) == originals  # restored

@@ -463,6 +463,76 @@ def test_gear_mask_says_which_changes_the_gearbox_takes():
     assert info["gear_mask"].shape == (3,) and info["gear_mask"][1]
 
 
+def _up_then_down_trace(**kw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gears, times and upper valid gears of a controller that upshifts whenever it may and
+    asks for a downshift at every other step (highway-train, moderate torque)."""
+    env = TruckACCEnv("highway-train", mass_kg=9000.0, **kw)
+    _, info = env.reset(seed=0)
+    gears, times, top = [], [], []
+    for k in range(300):
+        up = bool(info["gear_mask"][2])
+        _, _, term, trunc, info = env.step(act(0.4, 1.0 if up and k % 2 else -1.0))
+        gears.append(info["gear"])
+        times.append(info["time_s"])
+        top.append(env.truck.valid_gear_range(np.array([info["v_host"]]))[1][0])
+        if term or trunc:
+            break
+    return np.array(gears), np.array(times), np.array(top)
+
+
+def test_gear_dwell_refuses_the_agents_downshifts_after_an_upshift():
+    def quick_reversals(gears: np.ndarray, times: np.ndarray, top: np.ndarray) -> int:
+        n, last_up = 0, -np.inf  # downshifts within 10 s of the last upshift that the speed
+        for i in range(1, len(gears)):  # did not force (the old gear still valid: <= top)
+            if gears[i] > gears[i - 1]:
+                last_up = times[i]
+            elif gears[i] < gears[i - 1] and times[i] - last_up < 10.0 and gears[i - 1] <= top[i]:
+                n += 1
+        return n
+
+    free, held = _up_then_down_trace(), _up_then_down_trace(gear_dwell_s=10.0)
+    assert quick_reversals(*free) > 5  # without a dwell the controller hunts
+    assert quick_reversals(*held) == 0
+    assert held[0].max() > free[0].max()  # the upshifts stick, so it climbs higher
+    zero = _up_then_down_trace(gear_dwell_s=0.0)  # a zero dwell is the plain gearbox
+    assert all(np.array_equal(x, y) for x, y in zip(free, zero, strict=True))
+
+
+def test_gear_dwell_masks_the_downshift_for_its_duration_and_holds_instead():
+    env = TruckACCEnv("highway-eval", gear_dwell_s=2.0)
+    env.reset(seed=0)
+    env.v, env.gear = 20.0, 8
+    lo, hi = env.truck.valid_gear_range(20.0)
+    assert lo < 8 < hi
+    _, _, _, _, info = env.step(act(0.05, 1.0))  # upshift to 9
+    assert info["gear"] == 9 and info["gear_mask"].tolist() == [False, True, True]
+    _, _, _, _, info = env.step(act(0.05, -1.0))  # refused: held, and reported as overridden
+    assert info["gear"] == 9 and info["gear_overridden"] and not info["gear_mask"][0]
+    for _ in range(2):  # 1.5 s after the upshift the mask still refuses, at 2 s it allows
+        _, _, _, _, info = env.step(act(0.05, 0.0))
+    assert not info["gear_mask"][0]
+    _, _, _, _, info = env.step(act(0.05, 0.0))
+    assert info["gear_mask"][0]
+    _, _, _, _, info = env.step(act(0.05, -1.0))
+    assert info["gear"] == 8 and not info["gear_overridden"]
+    state = env.core.state_dict()  # the clock is state: a resumed run keeps counting
+    assert state["since_upshift_s"][0] == pytest.approx(2.5)
+    del state["since_upshift_s"]  # a state saved before the option: no upshift to wait on
+    env.core.load_state_dict(state)
+    assert env.core.since_upshift_s[0] == np.inf
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), 1e4, "x"])
+def test_gear_dwell_rejects_bad_values(bad):
+    with pytest.raises(ConfigError, match="gear_dwell_s"):
+        TruckACCEnv("highway-eval", gear_dwell_s=bad)
+
+
+def test_gear_dwell_is_recorded_only_when_set():
+    assert "gear_dwell_s" not in TruckACCEnv("highway-eval").core.settings()
+    assert TruckACCEnv("highway-eval", gear_dwell_s=10.0).core.settings()["gear_dwell_s"] == 10.0
+
+
 def test_gear_override_reported(cycle_env):
     env = cycle_env([0.0] * 20, initial_gap_m=500.0)
     env.reset(seed=0)

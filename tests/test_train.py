@@ -381,6 +381,35 @@ def test_reward_variant_is_recorded_and_resume_refuses_other_envs(
                      "--safety", "none", "--filter-set", "k1=0.3"]) == 2
 
 
+def test_gear_dwell_is_recorded_resumed_and_evaluated_with(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`--gear-dwell S` is in the env block of config.json and the checkpoints, a resume keeps
+    it (another value is refused), and evaluation and validation build the policy's envs
+    with it; a run without it records nothing new."""
+    from safeacc.evaluate import policy_env_kwargs
+    from safeacc.selection import run_env_spec
+
+    out = tmp_path / "dw"
+    base = ["train", "--out", str(out), "--no-progress", *TINY_SET]
+    assert cli.main([*base, "--steps", "30", "--gear-dwell", "5"]) == 0
+    env = json.loads((out / "config.json").read_text())["env"]
+    assert env["gear_dwell_s"] == 5.0
+    assert policy_env_kwargs(out / "policy.pt")["gear_dwell_s"] == 5.0
+    assert run_env_spec(load_checkpoint(out / "policy.pt"))[0].gear_dwell_s == 5.0
+    resume = ["train", "--out", str(out), "--no-progress", "--resume"]
+    assert cli.main([*resume, "--steps", "60"]) == 0
+    assert cli.main([*resume, "--steps", "60", "--gear-dwell", "5"]) == 0
+    capsys.readouterr()
+    assert cli.main([*resume, "--steps", "90", "--gear-dwell", "3"]) == 2
+    assert "--gear-dwell 3 differs from the run's 5" in capsys.readouterr().err
+    assert cli.main([*base, "--steps", "30", "--out", str(tmp_path / "x"),
+                     "--gear-dwell", "-1"]) == 2
+    assert "gear_dwell_s" in capsys.readouterr().err
+    assert cli.main([*base, "--steps", "30", "--out", str(tmp_path / "plain")]) == 0
+    assert "gear_dwell_s" not in json.loads((tmp_path / "plain" / "config.json").read_text())["env"]
+    assert "gear_dwell_s" not in policy_env_kwargs(tmp_path / "plain" / "policy.pt")
+
+
 def test_critic_value_init_happens_once_and_resume_keeps_it(tmp_path: Path) -> None:
     """critic_init=mean_reward shifts the critic at the first update only: a run resumed past
     it ends bit-identical to one run straight through, and both differ from a zero init."""

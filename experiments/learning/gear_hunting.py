@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from contextlib import nullcontext
 from typing import Any
 
 import numpy as np
@@ -28,11 +27,6 @@ from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import policy_env_kwargs
 from safeacc.rollout import run_episode
 from safeacc.safety import SafetyFilter
-
-try:  # run as a script: experiments/learning is on sys.path
-    import gear_dwell
-except ModuleNotFoundError:  # imported as learning.gear_hunting (experiments/ on sys.path)
-    from learning import gear_dwell
 
 
 def shift_stats(trace: dict[str, np.ndarray], within_s: float) -> dict[str, Any]:
@@ -116,8 +110,8 @@ def main() -> None:
                    help="probe: hold instead of a shift the gear head picks with less than "
                         "this probability (how much of the hunting is indecision)")
     p.add_argument("--dwell", type=float, default=0.0, metavar="S",
-                   help="run the policies (not the PID) with gear_dwell.py's gearbox, which "
-                        "refuses a downshift for S s after an upshift")
+                   help="run the policies (not the PID) with gear_dwell_s = S (a downshift "
+                        "refused for S s after an upshift; default: the policy's own)")
     p.add_argument("--scenarios", nargs="+", default=["highway-eval", "urban-eval"])
     p.add_argument("--seed", type=int, default=0, help="episode seed (validation: 10000)")
     a = p.parse_args()
@@ -129,13 +123,14 @@ def main() -> None:
         for name in [*a.checkpoints, "PID"]:
             pid = name == "PID"
             kw = {} if pid else policy_env_kwargs(name)  # the action map it was trained with
+            if a.dwell and not pid:
+                kw["gear_dwell_s"] = a.dwell
             env = TruckACCEnv(sc, mass_kg=9000.0, **kw)
             if not pid:  # the PID runs unfiltered, as in Table 2 (evaluate.default_filter)
                 env = SafetyFilter(env)
             ctrl = PIDController(env.unwrapped) if pid else GearProbabilities(
                 load_controller(name), a.min_shift_prob)
-            with gear_dwell.gearbox_dwell(a.dwell) if a.dwell and not pid else nullcontext():
-                s, trace = run_episode(env, ctrl, seed=a.seed)
+            s, trace = run_episode(env, ctrl, seed=a.seed)
             st = shift_stats(trace, a.within)
             inr = trace["in_range"] > 0.5
             here, best, best_gear = best_gears(trace, env.unwrapped.truck, 9000.0)

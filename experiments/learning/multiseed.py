@@ -10,6 +10,7 @@ chosen controller order (same TrialSpecs, same run dirs, so reproduce reuses the
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 from safeacc.reproduce import training_trials
@@ -27,10 +28,12 @@ def main() -> None:
     ap.add_argument("--only-seed", type=int, default=None,
                     help="train only this seed, in this process without Ray (start one "
                          "process per seed to run more trials than cores)")
+    ap.add_argument("--gear-dwell", type=float, default=0.0, metavar="S",
+                    help="train with EnvSpec.gear_dwell_s = S (default 0: the recipe's)")
     a = ap.parse_args()
-    trials = [(spec, run) for _, spec, run in training_trials(
-        a.out, a.profile, a.seeds, a.steps, a.order.split(","))
-        if a.only_seed is None or spec.seed == a.only_seed]
+    planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))
+    trials = [(replace(spec, gear_dwell_s=a.gear_dwell), run) for _, spec, run in planned
+              if a.only_seed is None or spec.seed == a.only_seed]
     for rec in run_trials(trials, evaluate=False, show_progress=False,
                           use_ray=a.only_seed is None):
         print(rec.get("dirname", ""), rec.get("error", "ok"), flush=True)

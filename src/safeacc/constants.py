@@ -50,6 +50,7 @@ CYCLE_STEP_MIN_S = 1e-3  # time between samples (shipped: 1 s; lookups have 1e-9
 Z0_MAX_M = 1_000.0  # minimum gap, sensor range and certify grids are below these
 SENSOR_RANGE_MAX_M = 10_000.0
 AGENT_PERIOD_MAX_S = 10.0
+GEAR_DWELL_MAX_S = 600.0  # gear_dwell_s: ten minutes is no dwell any gearbox has
 # what a safety filter accepts as a state (wider than what the env can produce from plausible
 # inputs); any other state gets full braking, reported infeasible (docs/safety.md 1.3)
 FILTER_GAP_MAX_M = 1e7  # > INITIAL_GAP_MAX_M + CYCLE_DURATION_MAX_S * SPEED_MAX_MPS

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from safeacc.cli.types import non_negative_int, positive_int
+from safeacc.cli.types import finite_float, non_negative_int, positive_int
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES, SAFETY_MODES
 
@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="override a reward weight (repeatable), e.g. --reward-set w_z=0.1")
     p.add_argument("--filter-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a filter setting (repeatable), e.g. --filter-set k1=0.3")
+    p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
+                   help="refuse the agent's downshifts for S seconds after an upshift "
+                   "(default 0: none, as in the paper; docs/physics.md)")
     p.add_argument("--scenario", metavar="A,B", default=None,
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
@@ -52,7 +55,8 @@ def main(args: argparse.Namespace) -> int:
                     seed=args.seed,
                     scenarios=args.scenario.split(",") if args.scenario is not None else None,
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
-                    reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set)
+                    reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set,
+                    gear_dwell_s=args.gear_dwell)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,
                       resume=plan.resume, show_progress=not args.no_progress)
     result = trainer.run()

@@ -23,6 +23,7 @@ from safeacc.constants import (
     DT_SIM_S,
     FILTER_DT_MAX_S,
     FILTER_DT_MIN_S,
+    GEAR_DWELL_MAX_S,
     GRADE_MAX,
     SENSOR_RANGE_M,
     SENSOR_RANGE_MAX_M,
@@ -61,7 +62,7 @@ OBSERVATION_SPACE = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 # keyword arguments of ACCBatch (the rest of an env's keywords override scenario fields)
 CORE_KEYS = ("reward", "reward_weights", "filter", "z0_m", "sensor_range_m", "dt_sim_s",
-             "agent_period_s", "truck", "action_map")
+             "agent_period_s", "truck", "action_map", "gear_dwell_s")
 
 
 class ACCBatch:
@@ -70,13 +71,15 @@ class ACCBatch:
     All state lives in arrays of shape (n,); rows are reset independently. `filter` is the
     safety layer: None, a barrier name ("ecbf", "stopping"), a dict of `make_filter`
     arguments or a `BarrierFilter`; `torque_filter` is the hook it is installed in (any
-    callable (FollowState, proposed) -> applied torque or FilterResult)."""
+    callable (FollowState, proposed) -> applied torque or FilterResult). `gear_dwell_s` > 0
+    refuses the agent's downshifts for that long after an upshift (docs/physics.md)."""
 
     def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper",
                  reward_weights: Mapping[str, float] | None = None, filter: Any = None,
                  z0_m: float = Z0_M, sensor_range_m: float = SENSOR_RANGE_M,
                  dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
-                 truck: str = "clemson_amt", action_map: str = "truck") -> None:
+                 truck: str = "clemson_amt", action_map: str = "truck",
+                 gear_dwell_s: float = 0.0) -> None:
         sc = scenario
         self.truck_name = str(truck)
         self.truck = TruckModel(load_truck(truck))
@@ -85,6 +88,7 @@ class ACCBatch:
         check_range(sensor_range_m, "sensor_range_m", 0.0, SENSOR_RANGE_MAX_M, " m")
         check_number(dt_sim_s, "dt_sim_s", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
         check_range(agent_period_s, "agent_period_s", 0.0, AGENT_PERIOD_MAX_S, " s")
+        self.gear_dwell = check_number(gear_dwell_s, "gear_dwell_s", 0.0, GEAR_DWELL_MAX_S, " s")
         n_sub = agent_period_s / dt_sim_s
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
@@ -121,6 +125,7 @@ class ACCBatch:
         self.t, self.x_host, self.v, self.mass, self.lead_offset = (z.copy() for _ in range(5))
         self.gear = np.ones(self.n, dtype=np.int64)
         self.prev_engine_torque = np.full(self.n, np.nan)
+        self.since_upshift_s = np.full(self.n, np.inf)  # for gear_dwell_s
 
     @property
     def barrier(self) -> BarrierFilter | None:
@@ -136,7 +141,9 @@ class ACCBatch:
                            else {"barrier": f"custom:{type(f).__qualname__}"}),
                 "truck": {"name": self.truck_name, "sha256": self.truck.p.sha256},
                 "z0_m": self.z0, "sensor_range_m": self.z_sr, "dt_sim_s": self.dt,
-                "agent_period_s": self.n_sub * self.dt, "action_map": self.torque_map.kind}
+                "agent_period_s": self.n_sub * self.dt, "action_map": self.torque_map.kind,
+                # only when set: the records of envs without a dwell stay as they were
+                **({"gear_dwell_s": self.gear_dwell} if self.gear_dwell else {})}
 
     # ------------------------------------------------------------------ action mapping
     def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
@@ -151,11 +158,12 @@ class ACCBatch:
 
     def gear_mask(self) -> np.ndarray:
         """(n, 3) bools: which gear changes (down, hold, up) the gearbox would carry out now;
-        a refused one (below gear 1, above the top gear, or out of the engine's speed range at
-        the current speed) would be turned into another."""
+        a refused one (below gear 1, above the top gear, out of the engine's speed range at
+        the current speed, or a downshift within gear_dwell_s of an upshift) would be turned
+        into another."""
         lo, hi = self.truck.valid_gear_range(self.v)
-        return np.stack([self.gear - 1 >= lo, np.ones(self.n, dtype=bool),
-                         self.gear + 1 <= hi], axis=-1)
+        down = (self.gear - 1 >= lo) & (self.since_upshift_s >= self.gear_dwell - 1e-9)
+        return np.stack([down, np.ones(self.n, dtype=bool), self.gear + 1 <= hi], axis=-1)
 
     @staticmethod
     def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
@@ -198,6 +206,7 @@ class ACCBatch:
         self.mass[row] = draw(sc.mass_kg, rng)
         self.lead_offset[row] = draw(sc.initial_gap_m, rng)
         self.prev_engine_torque[row] = np.nan
+        self.since_upshift_s[row] = np.inf
         if sc.initial_speed_mps != 0.0:  # drawn only then: standstill starts keep their streams
             v_lead0 = float(self.lead.speed(self.t)[row])
             v_cap = v_lead0 + max(self.gap()[row] - self.z0, 0.0) / INITIAL_CLOSING_TIME_S
@@ -205,7 +214,8 @@ class ACCBatch:
             lo, hi = self.truck.valid_gear_range(self.v[row : row + 1])
             self.gear[row] = int(rng.integers(lo[0], hi[0] + 1))
 
-    STATE_KEYS = ("t", "x_host", "v", "mass", "lead_offset", "gear", "prev_engine_torque")
+    STATE_KEYS = ("t", "x_host", "v", "mass", "lead_offset", "gear", "prev_engine_torque",
+                  "since_upshift_s")
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Every row's state (and its lead trace, noise included) as arrays: what a resumed
@@ -220,6 +230,8 @@ class ACCBatch:
         want = {**{k: getattr(self, k).shape for k in self.STATE_KEYS},
                 "lead_speed": self.lead.speed_mps.shape, "lead_dist": self.lead._dist.shape,
                 "lead_slope": self.lead._slope.shape}
+        if "since_upshift_s" not in state:  # saved before gear_dwell_s: no upshift to wait on
+            state = {**state, "since_upshift_s": np.full(self.n, np.inf)}
         for k, shape in want.items():
             if k not in state or tuple(np.shape(state[k])) != shape:
                 raise ConfigError(f"env state: '{k}' missing or not of shape {shape}")
@@ -259,8 +271,10 @@ class ACCBatch:
         tm, sc, n = self.truck, self.scenario, self.n
         a = np.asarray(actions, dtype=float).reshape(n, 2)
         gear0 = self.gear.copy()
-        gear, overridden = tm.resolve_gear(self.v, self.gear + self.gear_change_from_action(
-            np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0)))
+        change = self.gear_change_from_action(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
+        dwelling = (change < 0) & (self.since_upshift_s < self.gear_dwell - 1e-9)
+        gear, overridden = tm.resolve_gear(self.v, self.gear + np.where(dwelling, 0, change))
+        overridden |= dwelling
         self.gear = gear
         # the torque action maps in the state the step starts from, in the gear it runs in
         start = (self.v.copy(), gear.copy(), self.mass.copy(), self.grade_at(self.x_host))
@@ -316,6 +330,8 @@ class ACCBatch:
             if not alive.any():
                 break
         collision = ~alive
+        self.since_upshift_s = np.where(self.gear > gear0, 0.0,
+                                        self.since_upshift_s + self.n_sub * self.dt)
 
         # mass varies within episodes in training scenarios (paper section IV)
         if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):

@@ -37,6 +37,7 @@ class TrialSpec:
     reward_sets: tuple[str, ...] = ()
     filter_sets: tuple[str, ...] = ()
     dirname: str | None = None  # a run directory name other than `name` (reproduce's layout)
+    gear_dwell_s: float = 0.0  # EnvSpec.gear_dwell_s of the run
 
     @property
     def name(self) -> str:
@@ -58,7 +59,8 @@ class TrialSpec:
                 "checkpoint_every": self.checkpoint_every,
                 "scenarios": list(self.scenarios) if self.scenarios else None,
                 "sets": list(self.sets), "reward_sets": list(self.reward_sets),
-                "filter_sets": list(self.filter_sets)}
+                "filter_sets": list(self.filter_sets),
+                **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {})}
 
 
 @dataclass(frozen=True)
