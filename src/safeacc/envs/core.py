@@ -162,8 +162,12 @@ class ACCBatch:
         the current speed, or a downshift within gear_dwell_s of an upshift) would be turned
         into another."""
         lo, hi = self.truck.valid_gear_range(self.v)
-        down = (self.gear - 1 >= lo) & (self.since_upshift_s >= self.gear_dwell - 1e-9)
+        down = (self.gear - 1 >= lo) & ~self._dwelling()
         return np.stack([down, np.ones(self.n, dtype=bool), self.gear + 1 <= hi], axis=-1)
+
+    def _dwelling(self) -> np.ndarray:
+        """Rows whose last upshift is less than gear_dwell_s ago: a downshift is refused."""
+        return self.since_upshift_s < self.gear_dwell - 1e-9
 
     @staticmethod
     def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
@@ -272,7 +276,7 @@ class ACCBatch:
         a = np.asarray(actions, dtype=float).reshape(n, 2)
         gear0 = self.gear.copy()
         change = self.gear_change_from_action(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
-        dwelling = (change < 0) & (self.since_upshift_s < self.gear_dwell - 1e-9)
+        dwelling = (change < 0) & self._dwelling()
         gear, overridden = tm.resolve_gear(self.v, self.gear + np.where(dwelling, 0, change))
         overridden |= dwelling
         self.gear = gear
