@@ -11,12 +11,13 @@ import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
-from learning import after_upshift, gear_branch  # experiments/learning/
+from learning import after_upshift, gear_branch, return_terms  # experiments/learning/
 from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli
 from safeacc.controllers.pid import PIDController
 from safeacc.envs import SCENARIOS, TruckACCEnv
+from safeacc.rollout import run_episode
 from safeacc.training import EnvSpec
 from safeacc.training.runs import plan_run
 
@@ -176,3 +177,15 @@ def test_gear_excess_is_zero_in_the_best_gear_and_positive_in_a_worse_one() -> N
               for g in (8, 9, 10)}
     assert min(excess.values()) == pytest.approx(0.0, abs=1e-9)
     assert max(excess.values()) > 1.0
+
+
+@pytest.mark.parametrize("reward", ["paper", "eco", "shaping"])
+def test_return_terms_add_up_to_the_return(write_cycle, reward) -> None:
+    lead = [0.0] * 5 + [2.0 * k for k in range(7)] + [12.0] * 60 + [6.0, 0.0] + [0.0] * 30
+    env = TruckACCEnv("urban-eval", cycle=str(write_cycle(lead)), initial_gap_m=12.0,
+                      reward=reward)
+    env.core.reward = rec = return_terms.TermRecorder(env.core.reward)
+    s, _ = run_episode(env, PIDController(env), seed=0)
+    assert sum(rec.sums.values()) == pytest.approx(s["episode_return"], rel=1e-9)
+    assert all(rec.sums[k] > 0 for k in ("w_f", "w_T", "w_g", "w_z", "w_os"))
+    assert (rec.sums["penalties"] < 0) == (reward == "shaping" and s["violations"] > 0)

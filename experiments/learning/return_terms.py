@@ -1,0 +1,84 @@
+"""Where an episode's return comes from: its reward split into the terms of equations (17) /
+(18) (or eco's), for the PID and policy checkpoints on the eval scenarios at 9 t, as Table 2
+runs them (the PID unfiltered, the policies behind the ECBF). Why the rl-ecbf policies earn
+less of the paper reward than the PID (issue 16's acceptance): which term they lose.
+
+    python experiments/learning/return_terms.py pid src/safeacc/data/checkpoints/rl-ecbf_seed*.pt
+        [--reward paper|eco] [--scenarios highway-eval urban-eval]
+
+Every reward variant is linear in its `w_*` weights, so term k is the variant with every
+other `w_*` weight set to 0 (the other settings kept); the terms add up to the return.
+Measures; never selects.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from safeacc.envs.reward import VARIANTS, Reward, StepQuantities
+from safeacc.evaluate import make_controller, make_env, policy_env_kwargs
+from safeacc.rollout import run_episode
+
+
+class TermRecorder:
+    """Stands in for an env's Reward: returns the same reward and sums each w_* term."""
+
+    def __init__(self, reward: Reward) -> None:
+        self.reward = reward
+        self.fn = VARIANTS[reward.name][0]
+        self.keys = [k for k in reward.weights if k.startswith("w_")]
+        self.sums: dict[str, float] = defaultdict(float)
+
+    def __call__(self, q: StepQuantities) -> np.ndarray:
+        w = dict(self.reward.weights)
+        for k in self.keys:
+            alone = {**w, **{j: 0.0 for j in self.keys if j != k}}
+            self.sums[k] += float(np.sum(self.fn(q, alone)))
+        r = self.reward(q)
+        self.sums["penalties"] += float(np.sum(r - self.fn(q, w)))
+        return r
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.reward.to_dict()
+
+
+def episode_terms(controller: str, scenario: str, reward: str = "paper") -> dict[str, float]:
+    """The return of one eval episode (seed 0) and its terms; `controller` is "pid" or a
+    policy checkpoint."""
+    pid = controller == "pid"
+    kw = {} if pid else policy_env_kwargs(controller)
+    env = make_env(scenario, filter=None if pid else "ecbf", reward=reward, **kw)
+    core = env.unwrapped.core
+    core.reward = rec = TermRecorder(core.reward)
+    ctrl = make_controller("pid" if pid else "rl", env, None if pid else Path(controller))
+    s, _ = run_episode(env, ctrl, seed=0)
+    return {"return": float(s["episode_return"]), "mpg": float(s["mpg"]),
+            "gap": float(s["mean_inrange_gap_m"]), **rec.sums}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("controllers", nargs="+", help='"pid" or policy checkpoints')
+    p.add_argument("--reward", default="paper", choices=sorted(VARIANTS))
+    p.add_argument("--scenarios", nargs="+", default=["highway-eval", "urban-eval"])
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    for sc in a.scenarios:
+        rows = {c: episode_terms(c, sc, a.reward) for c in a.controllers}
+        keys = [k for k in next(iter(rows.values())) if k not in ("return", "mpg", "gap")]
+        print(f"\n{sc} ({a.reward} reward): return and its terms; MPG; mean in-range gap [m]")
+        print(f"{'controller':34s} {'return':>8s} " + " ".join(f"{k:>9s}" for k in keys)
+              + f" {'MPG':>6s} {'gap':>6s}")
+        for c, r in rows.items():
+            print(f"{Path(c).name[:34]:34s} {r['return']:8.1f} "
+                  + " ".join(f"{r[k]:9.1f}" for k in keys) + f" {r['mpg']:6.2f} {r['gap']:6.1f}")
+
+
+if __name__ == "__main__":
+    main()
