@@ -12,7 +12,7 @@ from safeacc.cli import main
 from safeacc.errors import ConfigError
 from safeacc.sweep.grid import grid_from_toml, make_grid
 from safeacc.sweep.summary import build_summary, markdown
-from safeacc.sweep.trial import check_trial
+from safeacc.sweep.trial import check_trial, trial_plan
 
 GRID_TOML = """
 seeds = [0, 1, 2]
@@ -47,6 +47,15 @@ def test_grid_expands_every_combination_with_names_and_groups(tmp_path: Path) ->
         8000.0}
 
 
+def test_gear_dwell_reaches_every_trial_and_its_run(tmp_path: Path) -> None:
+    trials = make_grid({"seeds": [0, 1], "gear_dwell_s": 10}).trials()
+    assert {t.gear_dwell_s for t in trials} == {10.0}
+    assert trials[0].to_dict()["gear_dwell_s"] == 10.0
+    assert "gear_dwell_s" not in make_grid({}).trials()[0].to_dict()  # older records unchanged
+    plan = trial_plan(trials[0], tmp_path / "trials" / trials[0].name)
+    assert plan.env.gear_dwell_s == 10.0 and plan.env.block()["gear_dwell_s"] == 10.0
+
+
 def test_defaults_and_shaping_duplicates() -> None:
     (t,) = make_grid({}).trials()
     assert (t.name, t.safety, t.reward, t.seed, t.mass_kg) == ("ecbf_paper_seed0", "ecbf",
@@ -68,6 +77,8 @@ def test_defaults_and_shaping_duplicates() -> None:
     ({"steps": 0}, "steps must be an integer >= 1"),
     ({"steps": True}, "steps must be an integer"),
     ({"set": [3]}, "set must be a string"),
+    ({"gear_dwell_s": -1}, "gear_dwell_s must be a number >= 0"),
+    ({"gear_dwell_s": "10"}, "gear_dwell_s must be a number"),
 ])
 def test_bad_grid_values(raw: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -85,6 +96,8 @@ def test_invalid_combinations_are_refused_before_training(tmp_path: Path) -> Non
         check({"mass_kg": [50_000]})
     with pytest.raises(ConfigError, match="--set"):
         check({"set": ["nope=1"]})
+    with pytest.raises(ConfigError, match="gear_dwell_s"):
+        check({"gear_dwell_s": 1e4})
     assert not (tmp_path / "trials").exists() or not any((tmp_path / "trials").iterdir())
 
 

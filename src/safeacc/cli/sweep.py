@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from safeacc.cli.types import positive_int
+from safeacc.cli.types import finite_float, positive_int
 from safeacc.errors import ConfigError
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES
@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=positive_int, default=None, help="env steps per trial")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N")
     p.add_argument("--scenario", metavar="A,B", default=None, help="training scenario(s)")
+    p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
+                   dest="gear_dwell_s", help="every trial's gear dwell in seconds (safeacc "
+                   "train --gear-dwell; default 0)")
     for opt, what in (("--set", "agent or loop setting"), ("--reward-set", "reward weight"),
                       ("--filter-set", "filter setting")):
         p.add_argument(opt, action="append", default=None, metavar="KEY=VALUE",
@@ -67,7 +70,7 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
         raw["mass_kg"] = parse_number_list(args.mass, "--mass", integer=False)
     if args.scenario is not None:
         raw["scenario"] = parse_csv(args.scenario, "--scenario")
-    for key in ("profile", "steps", "checkpoint_every"):
+    for key in ("profile", "steps", "checkpoint_every", "gear_dwell_s"):
         if getattr(args, key) is not None:
             raw[key] = getattr(args, key)
     for key in ("set", "reward_set", "filter_set"):

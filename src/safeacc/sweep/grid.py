@@ -18,7 +18,7 @@ MAX_TRIALS = 10_000
 # TOML keys: the four axes (a value or a list) and the settings every trial shares
 AXIS_KEYS = ("seeds", "safety", "reward", "mass_kg")
 SHARED_KEYS = ("profile", "steps", "checkpoint_every", "scenario", "set", "reward_set",
-               "filter_set")
+               "filter_set", "gear_dwell_s")
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,7 @@ class Grid:
     reward_sets: tuple[str, ...] = ()
     filter_sets: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
+    gear_dwell_s: float = 0.0
 
     def trials(self) -> list[TrialSpec]:
         """Every combination of the axes, in a fixed order (safety, reward, mass, seed)."""
@@ -87,7 +88,7 @@ class Grid:
             raise ConfigError(f"the grid has {n} trials, more than {MAX_TRIALS}")
         out = [TrialSpec(s, effective_reward(s, r), m, k, self.profile, self.steps,
                          self.checkpoint_every, self.scenario, self.sets, self.reward_sets,
-                         self.filter_sets)
+                         self.filter_sets, gear_dwell_s=self.gear_dwell_s)
                for s, r, m, k in itertools.product(self.safety, self.reward, self.mass_kg,
                                                    self.seeds)]
         names = [t.name for t in out]
@@ -191,12 +192,15 @@ def make_grid(raw: Mapping[str, Any], source: str = "the grid") -> Grid:
     scenario = raw.get("scenario")
     sets = {k: _strs(raw[k], f"{source}: {k}") if raw.get(k) not in (None, []) else ()
             for k in ("set", "reward_set", "filter_set")}
+    dwell = raw.get("gear_dwell_s", 0.0)
+    if isinstance(dwell, bool) or not isinstance(dwell, (int, float)) or not dwell >= 0:
+        raise ConfigError(f"{source}: gear_dwell_s must be a number >= 0, got {dwell!r}")
     return Grid(
         seeds, safety, reward, mass, profile,
         None if steps is None else _int(steps, f"{source}: steps", 1),
         None if every is None else _int(every, f"{source}: checkpoint_every", 1),
         None if scenario is None else _strs(scenario, f"{source}: scenario"),
-        sets["set"], sets["reward_set"], sets["filter_set"])
+        sets["set"], sets["reward_set"], sets["filter_set"], gear_dwell_s=float(dwell))
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
