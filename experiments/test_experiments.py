@@ -5,13 +5,19 @@ from __future__ import annotations
 import csv
 import re
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 import pytest
 import train_random_start  # experiments/train_random_start.py
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
-from learning import after_upshift, gear_branch, return_terms  # experiments/learning/
+from learning import (  # experiments/learning/
+    after_upshift,
+    gear_branch,
+    return_terms,
+    ship_multiseed,
+)
 from learning.gear_hunting import gear_excess, shift_stats
 
 from safeacc import cli
@@ -189,3 +195,18 @@ def test_return_terms_add_up_to_the_return(write_cycle, reward) -> None:
     assert sum(rec.sums.values()) == pytest.approx(s["episode_return"], rel=1e-9)
     assert all(rec.sums[k] > 0 for k in ("w_f", "w_T", "w_g", "w_z", "w_os"))
     assert (rec.sums["penalties"] < 0) == (reward == "shaping" and s["violations"] > 0)
+
+
+def test_ship_selection_is_reused_only_for_the_same_snapshots(tiny_checkpoint, monkeypatch
+                                                               ) -> None:
+    run = Path(tiny_checkpoint).parent
+    pick, rows = ship_multiseed.selection(run, 8, 1, "return")
+    assert pick == "policy_000000040.pt" and [r["checkpoint"] for r in rows] == [pick]
+
+    def no_select(*args, **kwargs):
+        raise AssertionError("selected again")
+
+    monkeypatch.setattr(ship_multiseed, "select", no_select)
+    assert ship_multiseed.selection(run, 8, 1, "return") == (pick, rows)  # reused
+    with pytest.raises(AssertionError, match="selected again"):  # other settings: not reused
+        ship_multiseed.selection(run, 8, 2, "return")

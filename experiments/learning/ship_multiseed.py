@@ -15,6 +15,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -34,6 +35,23 @@ def finished(run: Path) -> bool:
     return done.is_file() and bool(json.loads(done.read_text()).get("finished"))
 
 
+def selection(run: Path, last: int, episodes: int, by: str) -> tuple[str, list[dict[str, Any]]]:
+    """The pick among the run's newest `last` snapshots and every candidate's validation, from
+    RUN/selection.json when it was made with the same settings over the same snapshots."""
+    candidates = run_candidates(run, last)
+    path = run / "selection.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if ((old.get("by"), old.get("episodes")) == (by, episodes)
+                and [r["checkpoint"] for r in old["candidates"]] == [c.name for c in candidates]):
+            return str(old["pick"]), list(old["candidates"])
+    best, results = select(candidates, episodes, by)
+    rows = [r.to_dict() for r in results]
+    atomic_write_json(path, {"pick": best.checkpoint.name, "by": by, "episodes": episodes,
+                             "candidates": rows})
+    return best.checkpoint.name, rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("out", type=Path, help="the reproduce / multiseed output directory")
@@ -46,6 +64,9 @@ def main() -> int:
     p.add_argument("--command", default=COMMAND,
                    help="the training command for the provenance ({out} is OUT)")
     p.add_argument("--dry-run", action="store_true", help="select, but do not ship")
+    p.add_argument("--only-seed", type=int, default=None, metavar="K",
+                   help="only this seed's run (select the seeds in parallel processes with "
+                        "--dry-run, then ship them in one process: the selections are reused)")
     a = p.parse_args()
     torch.set_num_threads(1)
     for controller in a.controllers.split(","):
@@ -54,23 +75,20 @@ def main() -> int:
         if missing:
             print(f"{controller}: not shipped, unfinished: {', '.join(missing)}")
             continue
-        for run in runs:
-            best, results = select(run_candidates(run, a.last), a.episodes, a.by)
-            atomic_write_json(run / "selection.json", {
-                "pick": best.checkpoint.name, "by": a.by, "episodes": a.episodes,
-                "candidates": [r.to_dict() for r in results]})
-            table = ", ".join(f"{r.checkpoint.stem.split('_')[1].lstrip('0')[:-3]} k "
-                              f"{r.episode_return:.0f}/{r.mpg:.2f}/{r.collisions}"
+        for run in runs if a.only_seed is None else [runs[a.only_seed]]:
+            pick, results = selection(run, a.last, a.episodes, a.by)
+            table = ", ".join(f"{r['checkpoint'].split('_')[1].split('.')[0].lstrip('0')[:-3]}"
+                              f" k {r['episode_return']:.0f}/{r['mpg']:.2f}/{r['collisions']}"
                               for r in results)
             note = (f"picked by safeacc.selection.select (fewest validation collisions, then "
                     f"the highest validation {a.by}; {a.episodes} episodes per training "
                     f"scenario, seeds 10000..) among the newest {len(results)} policy "
                     f"snapshots, return/MPG/collisions: {table}; not by the eval scenarios")
-            print(f"{run.name}: {best.checkpoint.name} ({note})", flush=True)
+            print(f"{run.name}: {pick} ({note})", flush=True)
             if not a.dry_run:
                 subprocess.run([sys.executable, str(ROOT / "tools" / "ship_policy.py"),
                                 str(run), "--controller", controller,
-                                "--checkpoint", best.checkpoint.name,
+                                "--checkpoint", pick,
                                 "--command", a.command.format(out=a.out), "--note", note,
                                 "--started-at-commit", a.started_at_commit],
                                check=True)
