@@ -212,3 +212,14 @@ def test_cli_bad_input_exits_2(urban_snippet: str, capsys: pytest.CaptureFixture
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dt_s" in err[0]
+
+
+def test_shipped_bound_rows_are_current() -> None:
+    """The shipped dp-bound rows were computed by today's physics, env, PID and cycles: a change
+    to any of them must re-ship them (`python tools/ship_bound.py`), or `make run` would
+    silently spend minutes recomputing them."""
+    from safeacc.boundtable import CASES, load, shipped_path
+
+    rows = load(shipped_path())
+    assert rows is not None, "the shipped bound is stale: run python tools/ship_bound.py"
+    assert [(r["scenario"], r["mass_kg"]) for r in rows] == list(CASES)
