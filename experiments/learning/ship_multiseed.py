@@ -22,6 +22,7 @@ import torch
 from safeacc.io import atomic_write_json
 from safeacc.pretrained import RL_CONTROLLERS
 from safeacc.selection import run_candidates, select
+from safeacc.training.progress import snapshot_step
 
 ROOT = Path(__file__).resolve().parents[2]
 COMMAND = ("safeacc reproduce --profile paper --seeds 3 --out {out} (trained through "
@@ -77,8 +78,8 @@ def main() -> int:
             continue
         for run in runs if a.only_seed is None else [runs[a.only_seed]]:
             pick, results = selection(run, a.last, a.episodes, a.by)
-            table = ", ".join(f"{r['checkpoint'].split('_')[1].split('.')[0].lstrip('0')[:-3]}"
-                              f" k {r['episode_return']:.0f}/{r['mpg']:.2f}/{r['collisions']}"
+            table = ", ".join(f"{snapshot_step(Path(r['checkpoint'])) // 1000} k "
+                              f"{r['episode_return']:.0f}/{r['mpg']:.2f}/{r['collisions']}"
                               for r in results)
             note = (f"picked by safeacc.selection.select (fewest validation collisions, then "
                     f"the highest validation {a.by}; {a.episodes} episodes per training "
