@@ -242,9 +242,10 @@ def test_retrace_importance_weights_are_truncated_in_log_space() -> None:
 
 
 # ---------------------------------------------------------------------------- networks, learner
-def test_critic_enumeration_matches_forward() -> None:
+@pytest.mark.parametrize("kind", ["per_gear", "dueling", "onehot"])
+def test_critic_enumeration_matches_forward(kind: str) -> None:
     torch.manual_seed(0)
-    critic = Critic(8, (16, 16, 16))
+    critic = Critic(8, (16, 16, 16), kind=kind)
     obs, u = torch.randn(5, 8), torch.randn(4, 5) * 2.0
     q = critic.enumerate_gears(obs, u)
     ref = torch.stack([torch.stack([critic(obs, u[n], torch.full((5,), k)) for k in range(3)])
@@ -336,8 +337,9 @@ def test_gear_prior_decides_whether_a_collapsed_gear_head_can_move(prior: str,
         HMPOConfig(gear_prior="flat")
 
 
-def test_update_is_finite_deterministic_and_moves_targets_periodically() -> None:
-    cfg = _tiny_config()
+@pytest.mark.parametrize("critic", ["per_gear", "dueling", "onehot"])
+def test_update_is_finite_deterministic_and_moves_targets_periodically(critic: str) -> None:
+    cfg = _tiny_config(critic=critic)
     runs = []
     for _ in range(2):
         learner = HMPOLearner(8, cfg, seed=7)
@@ -500,10 +502,26 @@ def test_uncorrected_targets_ignore_the_behaviour_density() -> None:
         _tiny_config(retrace_correction="nstep")
 
 
-def test_critic_value_init_shifts_every_output_by_the_mean_reward_value() -> None:
+def test_dueling_critic_is_value_plus_centred_advantages() -> None:
+    """critic="dueling": Q_g = V + A_g - mean(A); the gear differences are A's alone and a
+    step on the value output moves the three gears by the same amount."""
+    torch.manual_seed(0)
+    critic = Critic(8, (16, 16), kind="dueling")
+    obs, u = torch.randn(6, 8), torch.randn(6)
+    q = critic.all_gears(obs, u)
+    h = critic.body(torch.cat([obs, u.clamp(-1, 1).unsqueeze(-1)], -1))
+    a = critic.adv(h)
+    assert torch.allclose(q.mean(-1), critic.out(h).squeeze(-1), atol=1e-6)
+    assert torch.allclose(q[:, 2] - q[:, 1], a[:, 2] - a[:, 1], atol=1e-6)
+    with pytest.raises(ConfigError, match="critic must be"):
+        _tiny_config(critic="duel")
+
+
+@pytest.mark.parametrize("kind", ["per_gear", "dueling"])
+def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: str) -> None:
     """init_critic_value(r) adds r * reward_scale / (1 - gamma) to Q at every input, in the
     critic and its target alike (the learning starts at the returns' scale)."""
-    cfg = _tiny_config(gamma=0.9, reward_scale=2.0)
+    cfg = _tiny_config(gamma=0.9, reward_scale=2.0, critic=kind)
     learner = HMPOLearner(8, cfg, seed=1)
     obs, u = torch.randn(6, 8), torch.randn(6)
     before = learner.critic.all_gears(obs, u).detach()

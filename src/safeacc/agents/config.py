@@ -41,7 +41,8 @@ class HMPOConfig(Settings):
     # gear at every speed before the head may commit (not in the paper)
     gear_uniform_updates: int = 0
     # critic layout: "per_gear" Q(s, T) with one output per gear change (one pass values all
-    # three; SPEC 6 allows it) or "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes)
+    # three; SPEC 6 allows it), "dueling" the same as V(s, T) + centred gear advantages (a
+    # probe, docs/agent.md) or "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes)
     critic: str = "per_gear"
     # mask the gear changes the gearbox would refuse (info["gear_mask"]) in the behaviour,
     # target and online policies and the E-step; policies trained before masks had none
@@ -108,8 +109,8 @@ class HMPOConfig(Settings):
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         _need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
-        _need(self.critic in ("per_gear", "onehot"),
-              f"critic must be 'per_gear' or 'onehot', got '{self.critic}'")
+        _need(self.critic in ("per_gear", "dueling", "onehot"),
+              f"critic must be 'per_gear', 'dueling' or 'onehot', got '{self.critic}'")
         _need(self.critic_init in ("zero", "mean_reward"),
               f"critic_init must be 'zero' or 'mean_reward', got '{self.critic_init}'")
         _need(self.retrace_correction in ("retrace", "none"),

@@ -16,7 +16,7 @@ from torch.nn import functional as F
 
 NUM_GEARS = 3  # gear change {-1, 0, +1}, index g = change + 1
 MASKED = -1e9  # logit of a refused gear change (finite: 0 x MASKED = 0 in KLs and losses)
-CRITICS = ("per_gear", "onehot")
+CRITICS = ("per_gear", "onehot", "dueling")
 
 
 def _activation(name: str) -> nn.Module:
@@ -86,9 +86,12 @@ class Actor(nn.Module):
 
 class Critic(nn.Module):
     """Q(s, torque) for every gear change at once (`critic="per_gear"`: one output per gear
-    change, one pass values all three) or Q(s, torque, onehot(gear)) (`"onehot"`: the paper's
-    layout, one pass per gear). The torque is clipped to [-1, 1] on the way in: the env
-    applies clip(u), so Q of an unbounded Gaussian sample is Q of what is proposed."""
+    change, one pass values all three), the same split as V + A (`"dueling"`: Q_g = V(s, u) +
+    A_g - mean_g A, so a change of the value level moves all three gears together and the
+    gear differences are their own output) or Q(s, torque, onehot(gear)) (`"onehot"`: the
+    paper's layout, one pass per gear). The torque is clipped to [-1, 1] on the way in: the
+    env applies clip(u), so Q of an unbounded Gaussian sample is Q of what is proposed.
+    `out` is the value output (its bias is where `critic_init` puts the returns' scale)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
                  kind: str = "per_gear") -> None:
@@ -99,12 +102,18 @@ class Critic(nn.Module):
         n_in = obs_dim + 1 + (NUM_GEARS if kind == "onehot" else 0)
         self.body = LayerNormMLP(n_in, hidden, activation)
         self.out = nn.Linear(hidden[-1], NUM_GEARS if kind == "per_gear" else 1)
+        if kind == "dueling":  # the gear advantages, centred in all_gears
+            self.adv = nn.Linear(hidden[-1], NUM_GEARS)
 
     def all_gears(self, obs: torch.Tensor, torque: torch.Tensor) -> torch.Tensor:
         """obs [..., D], torque [...] -> Q [..., 3], one value per gear change."""
         u = torque.clamp(-1.0, 1.0).unsqueeze(-1)
-        if self.kind == "per_gear":
-            return self.out(self.body(torch.cat([obs, u], dim=-1)))
+        if self.kind != "onehot":
+            h = self.body(torch.cat([obs, u], dim=-1))
+            if self.kind == "per_gear":
+                return self.out(h)
+            a = self.adv(h)
+            return self.out(h) + a - a.mean(-1, keepdim=True)
         shape = torque.shape
         o = obs.unsqueeze(-2).expand(*shape, NUM_GEARS, obs.shape[-1])
         uu = u.unsqueeze(-2).expand(*shape, NUM_GEARS, 1)
