@@ -14,6 +14,7 @@ from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
 from learning import (  # experiments/learning/
     after_upshift,
+    critic_fit,
     gear_branch,
     return_terms,
     ship_multiseed,
@@ -118,6 +119,33 @@ def test_gear_branch_pairs_are_finite_and_the_branches_differ(tiny_checkpoint, t
         assert {r["rejoin"] for r in rows} <= {"undone", "followed", "other", "never"}
         assert all(0 <= int(r["apart"]) <= 10 for r in rows)
         assert all(np.isfinite(float(r["d_boot"])) for r in rows)
+
+
+def test_critic_fit_warm_start_is_the_trained_critic_in_every_layout(tiny_checkpoint,
+                                                                      capsys) -> None:
+    """critic_fit.py: a dueling critic converted from the trained per-gear one is the same
+    function, so both layouts score alike before the first update; then they fit apart."""
+    import torch
+
+    from safeacc.agents.checkpoint import load_checkpoint
+
+    d = load_checkpoint(tiny_checkpoint)
+    per_gear = critic_fit.learner_for(d, "per_gear", "warm", None, 0).critic
+    dueling = critic_fit.learner_for(d, "dueling", "warm", None, 0).critic
+    obs, u = torch.randn(7, per_gear.obs_dim), torch.randn(7)
+    assert torch.allclose(per_gear.all_gears(obs, u), dueling.all_gears(obs, u), atol=1e-5)
+    capsys.readouterr()
+    assert critic_fit.main([tiny_checkpoint, "--updates", "3", "--eval-every", "3",
+                            "--rows-per-scenario", "4", "--horizon", "5", "--snapshots", "20",
+                            "--change", "down"]) == 0
+    out = capsys.readouterr().out
+    lines = {k: re.findall(rf"^{k} \(warm\) after 0 updates \[\d+ s\]: (.*)$", out, re.M)
+             for k in ("per_gear", "dueling")}
+    scores = {k: np.array([float(x) for x in re.findall(r"[-+]?\d+\.\d+", " ".join(v))])
+              for k, v in lines.items()}
+    assert len(scores["per_gear"]) >= 4  # true, critic, corr, rmse
+    assert np.allclose(scores["per_gear"], scores["dueling"], atol=0.011)  # 2-3 decimals
+    assert len(re.findall(r"^(per_gear|dueling) \(warm\) after 3 updates", out, re.M)) == 2
 
 
 def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:
