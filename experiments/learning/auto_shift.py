@@ -3,7 +3,7 @@
 
     python experiments/learning/auto_shift.py train --profile paper --reward eco --safety ecbf ...
     python experiments/learning/auto_shift.py select RUN
-    python experiments/learning/auto_shift.py evaluate --policy CHECKPOINT --scenario ...
+    python experiments/learning/auto_shift.py compare CHECKPOINT [CHECKPOINT ...]
 
 Why (experiments/LOG.md, session 14): the critic does not resolve the gear changes' values
 (fitted to a frozen eco policy, its up - hold has correlation ~0 with the branched truth,
@@ -26,6 +26,7 @@ import argparse
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,7 @@ import numpy as np
 from safeacc import cli
 from safeacc.controllers.pid import PIDGains
 from safeacc.envs.core import ACCBatch
+from safeacc.selection import validate
 
 KICKDOWN_A = 0.999
 
@@ -115,10 +117,27 @@ def auto_shift(gains: PIDGains | None = None) -> Iterator[None]:
             mask, step, reset_row)
 
 
+def compare(paths: list[str]) -> None:
+    """Validation (`safeacc.selection.validate`: 3 episodes per training scenario) of each
+    policy with its own gear head and with the economy gearbox."""
+    for path in paths:
+        own = validate(Path(path))
+        with auto_shift():
+            auto = validate(Path(path))
+        print(f"{path}: own gear head {own.mpg:.2f} MPG / return {own.episode_return:.0f}, "
+              f"economy gearbox {auto.mpg:.2f} / {auto.episode_return:.0f} (violations "
+              f"{own.violations} / {auto.violations}, collisions {own.collisions} / "
+              f"{auto.collisions})", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", nargs=argparse.REMAINDER, help="a safeacc command and its args")
+    p.add_argument("command", nargs=argparse.REMAINDER,
+                   help="a safeacc command and its args, or: compare CHECKPOINT ...")
     a = p.parse_args(argv)
+    if a.command[:1] == ["compare"]:
+        compare(a.command[1:])
+        return 0
     with auto_shift():
         return cli.main(a.command)
 
