@@ -130,8 +130,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{layout} ({a.start}) after {k} updates "
                       f"[{time.perf_counter() - t0:.0f} s]: {score(pairs)}", flush=True)
             if k < a.updates:
-                stats = learner.update(replay.sample(learner.config.batch_size))
-        print(f"{layout}: last critic loss {float(stats['loss/critic']):.4f}", flush=True)
+                loss = float(learner.update(replay.sample(learner.config.batch_size))
+                             ["loss/critic"])
+                if k == a.updates - 1:
+                    print(f"{layout}: last critic loss {loss:.4f}", flush=True)
     return 0
 
 
