@@ -72,7 +72,6 @@ def learner_for(d: dict, layout: str, start: str, lr: float | None, seed: int) -
         trained = Critic(obs_dim, cfg.hidden_sizes, cfg.activation, "per_gear")
         trained.load_state_dict(d["learner"]["critic"])
         learner.critic.load_state_dict(from_per_gear(trained, layout, cfg).state_dict())
-        learner.critic_opt = torch.optim.Adam(learner.critic.parameters(), lr=cfg.critic_lr)
     learner.target_critic.load_state_dict(learner.critic.state_dict())
     return learner
 
