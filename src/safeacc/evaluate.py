@@ -46,14 +46,16 @@ def resolve_checkpoint(name: str, checkpoint: str | Path | None = None) -> Path 
 def policy_env_kwargs(checkpoint: str | Path | None) -> dict[str, Any]:
     """The env settings a policy must be evaluated with, from its checkpoint's env block: the
     torque action map it was trained with ("fixed" for policies from before the block) and
-    its gear dwell (part of the controller it learned to be, like the PID's hunting guard)."""
+    its gear dwell and shift mode (part of the controller it learned to be, like the PID's
+    hunting guard and fuel-optimal gear choice)."""
     if checkpoint is None:
         return {}
     from safeacc.agents.checkpoint import load_checkpoint
 
     env = load_checkpoint(checkpoint).get("env") or {}
     return {"action_map": str(env.get("action_map", "fixed")),
-            **({"gear_dwell_s": float(env["gear_dwell_s"])} if env.get("gear_dwell_s") else {})}
+            **({"gear_dwell_s": float(env["gear_dwell_s"])} if env.get("gear_dwell_s") else {}),
+            **({"shift": str(env["shift"])} if env.get("shift", "agent") != "agent" else {})}
 
 
 def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:

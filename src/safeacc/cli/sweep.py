@@ -34,6 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
                    dest="gear_dwell_s", help="every trial's gear dwell in seconds (safeacc "
                    "train --gear-dwell; default 0)")
+    p.add_argument("--shift", choices=("agent", "economy"), default=None,
+                   help="who picks every trial's gear (safeacc train --shift; default agent)")
     for opt, what in (("--set", "agent or loop setting"), ("--reward-set", "reward weight"),
                       ("--filter-set", "filter setting")):
         p.add_argument(opt, action="append", default=None, metavar="KEY=VALUE",
@@ -70,7 +72,7 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
         raw["mass_kg"] = parse_number_list(args.mass, "--mass", integer=False)
     if args.scenario is not None:
         raw["scenario"] = parse_csv(args.scenario, "--scenario")
-    for key in ("profile", "steps", "checkpoint_every", "gear_dwell_s"):
+    for key in ("profile", "steps", "checkpoint_every", "gear_dwell_s", "shift"):
         if getattr(args, key) is not None:
             raw[key] = getattr(args, key)
     for key in ("set", "reward_set", "filter_set"):

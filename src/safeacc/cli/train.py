@@ -28,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
                    help="refuse the agent's downshifts for S seconds after an upshift "
                    "(default 0: none, as in the paper; docs/physics.md)")
+    p.add_argument("--shift", choices=("agent", "economy"), default=None,
+                   help="who picks the gear: the agent (default, as in the paper) or an "
+                   "economy gearbox for the agent's torque (docs/physics.md)")
     p.add_argument("--scenario", metavar="A,B", default=None,
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
@@ -56,7 +59,7 @@ def main(args: argparse.Namespace) -> int:
                     scenarios=args.scenario.split(",") if args.scenario is not None else None,
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
                     reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set,
-                    gear_dwell_s=args.gear_dwell)
+                    gear_dwell_s=args.gear_dwell, shift=args.shift)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,
                       resume=plan.resume, show_progress=not args.no_progress)
     result = trainer.run()

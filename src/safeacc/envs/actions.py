@@ -20,9 +20,29 @@ from __future__ import annotations
 import numpy as np
 
 from safeacc.errors import ConfigError
+from safeacc.shifting import economy_shift
 from safeacc.truck import ArrayLike, TruckModel
 
 ACTION_MAPS = ("truck", "fixed")
+KICKDOWN_ACTION = 0.999  # shift="economy": a torque action this high asks for full traction
+
+
+def gear_change(a: float | np.ndarray) -> np.ndarray:
+    """The gear action's thirds of [-1, 1] -> -1, 0, +1 (non-finite -> 0)."""
+    a = np.asarray(a, dtype=float)
+    return np.where(a < -1.0 / 3.0, -1, np.where(a > 1.0 / 3.0, 1, 0))
+
+
+def fixed_ranges(truck: TruckModel, mass_kg: float) -> tuple[float, float]:
+    """(traction_range, brake_range) [N m] of the "fixed" map: the full traction and full
+    braking of a truck of `mass_kg` in any valid gear at 0..50 m/s, rounded up to kN m."""
+    v = np.linspace(0.0, 50.0, 501)[:, None]
+    gears = np.arange(1, truck.p.n_gears + 1)[None, :]
+    lo, hi = truck.valid_gear_range(v[:, 0])
+    valid = (gears >= lo[:, None]) & (gears <= hi[:, None])
+    t_min, t_max = truck.traction_limits(v, gears, mass_kg)
+    return (float(np.ceil(t_max[valid].max() / 1000.0) * 1000.0),
+            float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0))
 
 
 class TorqueMap:
@@ -69,3 +89,18 @@ class TorqueMap:
             a = np.where(t >= t_road, np.where(up > 0, (t - t_road) / up, 1.0),
                          np.where(down > 0, (t - t_road) / down, -1.0))
         return np.clip(a, -1.0, 1.0)
+
+
+def economy_actions(tmap: TorqueMap, a: np.ndarray, v: np.ndarray, gear: np.ndarray,
+                    mass: np.ndarray, grade: np.ndarray, since_shift_s: np.ndarray,
+                    last_shift: np.ndarray) -> np.ndarray:
+    """(n, 2) actions with the economy gearbox's gear change (`safeacc.shifting`) in place of
+    the agent's, and the torque action re-expressed in the new gear, so that the wheel torque
+    is the one the agent asked in the old (clipped to the new gear's range)."""
+    finite = np.isfinite(a[:, 0])
+    a0 = np.clip(np.where(finite, a[:, 0], 0.0), -1.0, 1.0)
+    want = tmap.torque(a0, v, gear, mass, grade)
+    change = economy_shift(tmap.truck, v, gear, mass, want, since_shift_s, last_shift,
+                           a0 >= KICKDOWN_ACTION)
+    a1 = tmap.action(want, v, gear + change, mass, grade)
+    return np.stack([np.where(finite, a1, a[:, 0]), change.astype(float)], axis=-1)

@@ -31,7 +31,7 @@ from safeacc.constants import (
     Z0_MAX_M,
 )
 from safeacc.cycles import CycleBatch, DriveCycle, check_cycle, load_cycle
-from safeacc.envs.actions import TorqueMap
+from safeacc.envs.actions import TorqueMap, economy_actions, fixed_ranges, gear_change
 from safeacc.envs.reward import Reward, StepQuantities, make_reward
 from safeacc.envs.scenarios import (
     INITIAL_CLOSING_TIME_S,
@@ -62,7 +62,8 @@ OBSERVATION_SPACE = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 # keyword arguments of ACCBatch (the rest of an env's keywords override scenario fields)
 CORE_KEYS = ("reward", "reward_weights", "filter", "z0_m", "sensor_range_m", "dt_sim_s",
-             "agent_period_s", "truck", "action_map", "gear_dwell_s")
+             "agent_period_s", "truck", "action_map", "gear_dwell_s", "shift")
+SHIFT_MODES = ("agent", "economy")  # who picks the gear: the agent, or the economy gearbox
 
 
 class ACCBatch:
@@ -72,14 +73,15 @@ class ACCBatch:
     safety layer: None, a barrier name ("ecbf", "stopping"), a dict of `make_filter`
     arguments or a `BarrierFilter`; `torque_filter` is the hook it is installed in (any
     callable (FollowState, proposed) -> applied torque or FilterResult). `gear_dwell_s` > 0
-    refuses the agent's downshifts for that long after an upshift (docs/physics.md)."""
+    refuses the agent's downshifts for that long after an upshift; `shift="economy"` lets
+    the gearbox pick the gear for the agent's torque (`safeacc.shifting`; docs/physics.md)."""
 
     def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper",
                  reward_weights: Mapping[str, float] | None = None, filter: Any = None,
                  z0_m: float = Z0_M, sensor_range_m: float = SENSOR_RANGE_M,
                  dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
                  truck: str = "clemson_amt", action_map: str = "truck",
-                 gear_dwell_s: float = 0.0) -> None:
+                 gear_dwell_s: float = 0.0, shift: str = "agent") -> None:
         sc = scenario
         self.truck_name = str(truck)
         self.truck = TruckModel(load_truck(truck))
@@ -89,15 +91,17 @@ class ACCBatch:
         check_number(dt_sim_s, "dt_sim_s", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
         check_range(agent_period_s, "agent_period_s", 0.0, AGENT_PERIOD_MAX_S, " s")
         self.gear_dwell = check_number(gear_dwell_s, "gear_dwell_s", 0.0, GEAR_DWELL_MAX_S, " s")
+        if shift not in SHIFT_MODES:
+            raise ConfigError(f"shift must be one of {', '.join(SHIFT_MODES)}, got {shift!r}")
+        if shift == "economy" and self.gear_dwell:
+            raise ConfigError("gear_dwell_s is for the agent's shifts: not with shift='economy'")
+        self.shift = shift
         n_sub = agent_period_s / dt_sim_s
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
-        self.n = int(n)
-        self.scenario = sc
+        self.n, self.scenario = int(n), sc
         self.reward: Reward = make_reward(reward, reward_weights)
-        self.z0 = float(z0_m)
-        self.z_sr = float(sensor_range_m)
-        self.dt = float(dt_sim_s)
+        self.z0, self.z_sr, self.dt = float(z0_m), float(sensor_range_m), float(dt_sim_s)
         self.n_sub = int(round(n_sub))
         self.base_cycle: DriveCycle = check_cycle(load_cycle(sc.cycle))
         self.lead = CycleBatch(self.base_cycle, self.n)
@@ -110,14 +114,8 @@ class ACCBatch:
         self.gear_centre = 0.5 * (1 + p.n_gears)
         self.gear_scale = 0.5 * (p.n_gears - 1)
         m_hi = max(sc.mass_kg) if isinstance(sc.mass_kg, tuple) else sc.mass_kg
-        m_hi = max(m_hi, p.mass_range_kg[1])
-        v = np.linspace(0.0, 50.0, 501)[:, None]
-        gears = np.arange(1, p.n_gears + 1)[None, :]
-        lo, hi = self.truck.valid_gear_range(v[:, 0])
-        valid = (gears >= lo[:, None]) & (gears <= hi[:, None])
-        t_min, t_max = self.truck.traction_limits(v, gears, m_hi)
-        self.traction_range_nm = float(np.ceil(t_max[valid].max() / 1000.0) * 1000.0)
-        self.brake_range_nm = float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0)
+        self.traction_range_nm, self.brake_range_nm = fixed_ranges(
+            self.truck, max(m_hi, p.mass_range_kg[1]))
         self.torque_map = TorqueMap(action_map, self.truck, self.traction_range_nm,
                                     self.brake_range_nm)
 
@@ -126,6 +124,8 @@ class ACCBatch:
         self.gear = np.ones(self.n, dtype=np.int64)
         self.prev_engine_torque = np.full(self.n, np.nan)
         self.since_upshift_s = np.full(self.n, np.inf)  # for gear_dwell_s
+        self.since_shift_s = np.full(self.n, np.inf)  # the economy gearbox's clocks
+        self.last_shift = np.zeros(self.n, dtype=np.int64)
 
     @property
     def barrier(self) -> BarrierFilter | None:
@@ -143,7 +143,8 @@ class ACCBatch:
                 "z0_m": self.z0, "sensor_range_m": self.z_sr, "dt_sim_s": self.dt,
                 "agent_period_s": self.n_sub * self.dt, "action_map": self.torque_map.kind,
                 # only when set: the records of envs without a dwell stay as they were
-                **({"gear_dwell_s": self.gear_dwell} if self.gear_dwell else {})}
+                **({"gear_dwell_s": self.gear_dwell} if self.gear_dwell else {}),
+                **({"shift": self.shift} if self.shift != "agent" else {})}
 
     # ------------------------------------------------------------------ action mapping
     def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
@@ -160,7 +161,9 @@ class ACCBatch:
         """(n, 3) bools: which gear changes (down, hold, up) the gearbox would carry out now;
         a refused one (below gear 1, above the top gear, out of the engine's speed range at
         the current speed, or a downshift within gear_dwell_s of an upshift) would be turned
-        into another."""
+        into another. With shift="economy" only "hold": the gearbox shifts."""
+        if self.shift == "economy":
+            return np.arange(3)[None, :].repeat(self.n, axis=0) == 1
         lo, hi = self.truck.valid_gear_range(self.v)
         down = (self.gear - 1 >= lo) & ~self._dwelling()
         return np.stack([down, np.ones(self.n, dtype=bool), self.gear + 1 <= hi], axis=-1)
@@ -169,11 +172,7 @@ class ACCBatch:
         """Rows whose last upshift is less than gear_dwell_s ago: a downshift is refused."""
         return self.since_upshift_s < self.gear_dwell - 1e-9
 
-    @staticmethod
-    def gear_change_from_action(a: float | np.ndarray) -> np.ndarray:
-        """Thirds of [-1, 1] -> -1, 0, +1 (non-finite -> 0)."""
-        a = np.asarray(a, dtype=float)
-        return np.where(a < -1.0 / 3.0, -1, np.where(a > 1.0 / 3.0, 1, 0))
+    gear_change_from_action = staticmethod(gear_change)
 
     def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
         """Physical values behind one observation (what a model-based controller reads)."""
@@ -210,7 +209,8 @@ class ACCBatch:
         self.mass[row] = draw(sc.mass_kg, rng)
         self.lead_offset[row] = draw(sc.initial_gap_m, rng)
         self.prev_engine_torque[row] = np.nan
-        self.since_upshift_s[row] = np.inf
+        self.since_upshift_s[row] = self.since_shift_s[row] = np.inf
+        self.last_shift[row] = 0
         if sc.initial_speed_mps != 0.0:  # drawn only then: standstill starts keep their streams
             v_lead0 = float(self.lead.speed(self.t)[row])
             v_cap = v_lead0 + max(self.gap()[row] - self.z0, 0.0) / INITIAL_CLOSING_TIME_S
@@ -219,7 +219,7 @@ class ACCBatch:
             self.gear[row] = int(rng.integers(lo[0], hi[0] + 1))
 
     STATE_KEYS = ("t", "x_host", "v", "mass", "lead_offset", "gear", "prev_engine_torque",
-                  "since_upshift_s")
+                  "since_upshift_s", "since_shift_s", "last_shift")
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Every row's state (and its lead trace, noise included) as arrays: what a resumed
@@ -234,8 +234,9 @@ class ACCBatch:
         want = {**{k: getattr(self, k).shape for k in self.STATE_KEYS},
                 "lead_speed": self.lead.speed_mps.shape, "lead_dist": self.lead._dist.shape,
                 "lead_slope": self.lead._slope.shape}
-        if "since_upshift_s" not in state:  # saved before gear_dwell_s: no upshift to wait on
-            state = {**state, "since_upshift_s": np.full(self.n, np.inf)}
+        # states saved before gear_dwell_s / shift: no shift to wait on
+        state = {"since_upshift_s": np.full(self.n, np.inf), "since_shift_s": np.full(
+            self.n, np.inf), "last_shift": np.zeros(self.n, dtype=np.int64), **state}
         for k, shape in want.items():
             if k not in state or tuple(np.shape(state[k])) != shape:
                 raise ConfigError(f"env state: '{k}' missing or not of shape {shape}")
@@ -275,6 +276,9 @@ class ACCBatch:
         tm, sc, n = self.truck, self.scenario, self.n
         a = np.asarray(actions, dtype=float).reshape(n, 2)
         gear0 = self.gear.copy()
+        if self.shift == "economy":
+            a = economy_actions(self.torque_map, a, self.v, self.gear, self.mass,
+                                self.grade_at(self.x_host), self.since_shift_s, self.last_shift)
         change = self.gear_change_from_action(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
         dwelling = (change < 0) & self._dwelling()
         gear, overridden = tm.resolve_gear(self.v, self.gear + np.where(dwelling, 0, change))
@@ -334,8 +338,11 @@ class ACCBatch:
             if not alive.any():
                 break
         collision = ~alive
-        self.since_upshift_s = np.where(self.gear > gear0, 0.0,
-                                        self.since_upshift_s + self.n_sub * self.dt)
+        period = self.n_sub * self.dt
+        self.since_upshift_s = np.where(self.gear > gear0, 0.0, self.since_upshift_s + period)
+        shifted = np.sign(self.gear - gear0).astype(np.int64)
+        self.since_shift_s = np.where(shifted != 0, 0.0, self.since_shift_s + period)
+        self.last_shift = np.where(shifted != 0, shifted, self.last_shift)
 
         # mass varies within episodes in training scenarios (paper section IV)
         if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):

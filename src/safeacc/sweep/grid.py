@@ -18,7 +18,7 @@ MAX_TRIALS = 10_000
 # TOML keys: the four axes (a value or a list) and the settings every trial shares
 AXIS_KEYS = ("seeds", "safety", "reward", "mass_kg")
 SHARED_KEYS = ("profile", "steps", "checkpoint_every", "scenario", "set", "reward_set",
-               "filter_set", "gear_dwell_s")
+               "filter_set", "gear_dwell_s", "shift")
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,7 @@ class TrialSpec:
     filter_sets: tuple[str, ...] = ()
     dirname: str | None = None  # a run directory name other than `name` (reproduce's layout)
     gear_dwell_s: float = 0.0  # EnvSpec.gear_dwell_s of the run
+    shift: str = "agent"  # EnvSpec.shift of the run
 
     @property
     def name(self) -> str:
@@ -60,7 +61,8 @@ class TrialSpec:
                 "scenarios": list(self.scenarios) if self.scenarios else None,
                 "sets": list(self.sets), "reward_sets": list(self.reward_sets),
                 "filter_sets": list(self.filter_sets),
-                **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {})}
+                **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {}),
+                **({"shift": self.shift} if self.shift != "agent" else {})}
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,7 @@ class Grid:
     filter_sets: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
     gear_dwell_s: float = 0.0
+    shift: str = "agent"
 
     def trials(self) -> list[TrialSpec]:
         """Every combination of the axes, in a fixed order (safety, reward, mass, seed)."""
@@ -88,7 +91,7 @@ class Grid:
             raise ConfigError(f"the grid has {n} trials, more than {MAX_TRIALS}")
         out = [TrialSpec(s, effective_reward(s, r), m, k, self.profile, self.steps,
                          self.checkpoint_every, self.scenario, self.sets, self.reward_sets,
-                         self.filter_sets, gear_dwell_s=self.gear_dwell_s)
+                         self.filter_sets, gear_dwell_s=self.gear_dwell_s, shift=self.shift)
                for s, r, m, k in itertools.product(self.safety, self.reward, self.mass_kg,
                                                    self.seeds)]
         names = [t.name for t in out]
@@ -195,12 +198,16 @@ def make_grid(raw: Mapping[str, Any], source: str = "the grid") -> Grid:
     dwell = raw.get("gear_dwell_s", 0.0)
     if isinstance(dwell, bool) or not isinstance(dwell, (int, float)) or not dwell >= 0:
         raise ConfigError(f"{source}: gear_dwell_s must be a number >= 0, got {dwell!r}")
+    shift = raw.get("shift", "agent")
+    if shift not in ("agent", "economy"):
+        raise ConfigError(f"{source}: shift must be 'agent' or 'economy', got {shift!r}")
     return Grid(
         seeds, safety, reward, mass, profile,
         None if steps is None else _int(steps, f"{source}: steps", 1),
         None if every is None else _int(every, f"{source}: checkpoint_every", 1),
         None if scenario is None else _strs(scenario, f"{source}: scenario"),
-        sets["set"], sets["reward_set"], sets["filter_set"], gear_dwell_s=float(dwell))
+        sets["set"], sets["reward_set"], sets["filter_set"], gear_dwell_s=float(dwell),
+        shift=shift)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -44,7 +44,8 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
              scenarios: Sequence[str] | None = None, steps: int | None = None,
              checkpoint_every: int | None = None, sets: Sequence[str] = (),
              reward: str | None = None, reward_sets: Sequence[str] = (),
-             filter_sets: Sequence[str] = (), gear_dwell_s: float | None = None) -> RunPlan:
+             filter_sets: Sequence[str] = (), gear_dwell_s: float | None = None,
+             shift: str | None = None) -> RunPlan:
     """A new run from a profile and overrides, or (`resume`) the run in `out` as it was
     started, with only the number of steps, the checkpoint period and the runtime keys
     (torch_threads, log_every, keep_checkpoints) allowed to change."""
@@ -90,6 +91,8 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
         if gear_dwell_s is not None and float(gear_dwell_s) != env.gear_dwell_s:
             raise ConfigError(f"--resume: --gear-dwell {gear_dwell_s:g} differs from the run's "
                               f"{env.gear_dwell_s:g}")
+        if shift is not None and shift != env.shift:
+            raise ConfigError(f"--resume: --shift {shift} differs from the run's {env.shift}")
         for what, asked, have in (("--reward-set", weights, env.reward_weights),
                                   ("--filter-set", filt, env.filter or {})):
             for k, v in asked.items():
@@ -122,6 +125,7 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
         safety=safety or "ecbf", scenarios=names, profile=profile_name,
         steps=steps or prof.steps, seed=seed if seed is not None else 0,
         checkpoint_every=checkpoint_every or prof.checkpoint_every)
-    env = EnvSpec.for_run(settings.safety, names, reward, weights, filt, gear_dwell_s or 0.0)
+    env = EnvSpec.for_run(settings.safety, names, reward, weights, filt, gear_dwell_s or 0.0,
+                          shift or "agent")
     env.block()  # builds each env once: a bad weight or filter setting fails here
     return RunPlan(out, settings, agent, loop, env, False)
