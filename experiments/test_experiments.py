@@ -149,47 +149,16 @@ def test_critic_fit_warm_start_is_the_trained_critic_in_every_layout(tiny_checkp
     assert len(re.findall(r"^(per_gear|dueling) \(warm\) after 3 updates", out, re.M)) == 2
 
 
-def test_auto_shift_picks_the_frugal_gear_and_keeps_the_pid_rules() -> None:
-    """auto_shift.py: at a 25 m/s cruise in gear 7 the economy gearbox upshifts; it never
-    shifts for a braking torque, nor back against the last shift within min_dwell_s; the
-    agent is offered "hold" only and the patch is undone after the block."""
-    from safeacc.controllers.pid import PIDGains
-    from safeacc.envs import ACCBatch, get_scenario
-
-    gains = PIDGains()
-    core = ACCBatch(3, get_scenario("highway-train"))
-    rng = [np.random.default_rng(i) for i in range(3)]
-    for i in range(3):
-        core.reset_row(i, rng[i])
-    core.v[:], core.gear[:] = 25.0, 7
-    never, fresh = np.full(3, np.inf), np.zeros(3, int)
-    step, a1 = auto_shift.economy_gear(core, np.array([0.05, -0.5, 0.05]), never, fresh, gains)
-    assert list(step) == [1, 0, 1]  # cruise: up; braking: hold
-    want = core.torque_map.torque(np.array([0.05, -0.5, 0.05]), core.v, core.gear, core.mass,
-                                  core.grade_at(core.x_host))
-    got = core.torque_map.torque(a1, core.v, core.gear + step, core.mass,
-                                 core.grade_at(core.x_host))
-    assert np.allclose(got, want, rtol=1e-6, atol=1e-3)  # the same wheel torque in the new gear
-    core.gear[:] = 10  # now the frugal gear is lower only if the torque needs it: full traction
-    step, _ = auto_shift.economy_gear(core, np.ones(3), never, fresh, gains)
-    assert (step == -1).all()  # kickdown
-    just_up = np.zeros(3)  # an upshift 0 s ago forbids going back down, except by kickdown
-    step, _ = auto_shift.economy_gear(core, np.full(3, 0.9), just_up, np.ones(3, int), gains)
-    assert (step >= 0).all()
-    original = ACCBatch.step
-    with auto_shift.auto_shift():
-        vec_core = ACCBatch(2, get_scenario("urban-train"))
-        for i in range(2):
-            vec_core.reset_row(i, rng[i])
-        gears = [vec_core.gear.copy()]
-        for k in range(200):
-            a = np.stack([np.sin(np.full(2, k / 9.0)), np.full(2, -1.0)], -1)  # asks "down"
-            _, _, info = vec_core.step(a, rng[:2])
-            assert info["gear_mask"].tolist() == [[False, True, False]] * 2
-            gears.append(vec_core.gear.copy())
-        g = np.array(gears)
-        assert (np.diff(g, axis=0) > 0).any()  # it upshifts though the agent asks "down"
-    assert ACCBatch.step is original
+def test_auto_shift_compares_the_own_gear_head_with_the_economy_gearbox(tiny_checkpoint,
+                                                                      write_cycle) -> None:
+    """auto_shift.py validates one policy both ways, deterministically (what the gearbox does
+    is tested in tests/test_shifting.py)."""
+    lead = [0.0] * 3 + [min(2.0 * k, 18.0) for k in range(120)] + [12.0, 8.0, 5.0]
+    short = {"cycle": str(write_cycle(lead))}
+    (own, auto), = auto_shift.compare([tiny_checkpoint], overrides=short)
+    (own2, auto2), = auto_shift.compare([tiny_checkpoint], overrides=short)
+    assert (own, auto) == (own2, auto2)
+    assert np.isfinite([own.mpg, auto.mpg, own.episode_return, auto.episode_return]).all()
 
 
 def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:

@@ -58,13 +58,14 @@ def run_env_spec(data: dict[str, Any]) -> tuple[EnvSpec, tuple[str, ...]]:
 def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
              overrides: Mapping[str, Any] | None = None) -> Validation:
     """`episodes` validation episodes per training scenario of the checkpoint's run
-    (`overrides`, e.g. a short `cycle`, replace scenario fields: for smoke tests)."""
+    (`overrides` replace env settings or scenario fields, e.g. a short `cycle` for smoke
+    tests or `shift` for a probe)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
     policy = load_controller(path, OBSERVATION_SPACE.shape[0])
     mpg, ret, viol, coll = [], [], 0, 0
     for sc in scenarios:
-        vec = TruckACCVecEnv(episodes, spec.scenario(sc), **spec.env_kwargs(),
-                             **dict(overrides or {}))
+        vec = TruckACCVecEnv(episodes, spec.scenario(sc),
+                             **{**spec.env_kwargs(), **dict(overrides or {})})
         summaries, _ = run_batch(vec, policy.act_batch, seed=seed)
         mpg += [s["mpg"] for s in summaries]
         ret += [s["episode_return"] for s in summaries]

@@ -1,0 +1,166 @@
+"""The economy gearbox (`safeacc.shifting`, `ACCBatch(shift="economy")`): it picks the frugal
+gear for the agent's wheel torque by the PID's rules, keeps that torque, is env state that a
+resume continues, and is recorded, resumed and evaluated with like every env setting."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from safeacc import cli
+from safeacc.envs import ACCBatch, TruckACCEnv, get_scenario
+from safeacc.envs.actions import economy_actions
+from safeacc.errors import ConfigError
+from safeacc.shifting import ShiftRules, economy_shift
+from safeacc.sweep.grid import make_grid
+from safeacc.sweep.trial import trial_plan
+
+NEVER, NONE = np.full(3, np.inf), np.zeros(3, dtype=np.int64)
+
+
+def cruising_core(gear: int, v: float = 25.0, n: int = 3) -> ACCBatch:
+    core = ACCBatch(n, get_scenario("highway-train"))
+    rngs = [np.random.default_rng(i) for i in range(n)]
+    for i in range(n):
+        core.reset_row(i, rngs[i])
+    core.v[:], core.gear[:] = v, gear
+    return core
+
+
+def wheel_torque(core: ACCBatch, a: np.ndarray, gear: np.ndarray | None = None) -> np.ndarray:
+    g = core.gear if gear is None else gear
+    return core.torque_map.torque(a, core.v, g, core.mass, core.grade_at(core.x_host))
+
+
+def test_it_upshifts_a_cruise_holds_a_braking_torque_and_kicks_down_at_full_traction() -> None:
+    core = cruising_core(7)
+    a = np.array([0.05, -0.5, 0.05])
+    change = economy_shift(core.truck, core.v, core.gear, core.mass, wheel_torque(core, a),
+                           NEVER, NONE, a >= 0.999)
+    assert change.tolist() == [1, 0, 1]  # cruise: up; braking: never shift just for it
+    out = economy_actions(core.torque_map, np.c_[a, -np.ones(3)], core.v, core.gear,
+                          core.mass, core.grade_at(core.x_host), NEVER, NONE)
+    assert out[:, 1].tolist() == [1.0, 0.0, 1.0]  # the agent's "down" is replaced
+    assert np.allclose(wheel_torque(core, out[:, 0], core.gear + change), wheel_torque(core, a),
+                       rtol=1e-6, atol=1e-3)  # the same wheel torque in the new gear
+    core.gear[:] = 10
+    full = np.ones(3)
+    assert (economy_shift(core.truck, core.v, core.gear, core.mass, wheel_torque(core, full),
+                          NEVER, NONE, full >= 0.999) == -1).all()  # kickdown
+    # 0 s after an upshift no downshift for a strong but not full request, by the dwell rule
+    strong = np.full(3, 0.9)
+    just_up = economy_shift(core.truck, core.v, core.gear, core.mass, wheel_torque(core, strong),
+                            np.zeros(3), np.ones(3, dtype=np.int64), strong >= 0.999)
+    assert (just_up >= 0).all()
+    later = economy_shift(core.truck, core.v, core.gear, core.mass, wheel_torque(core, strong),
+                          np.full(3, ShiftRules().min_dwell_s), np.ones(3, dtype=np.int64),
+                          strong >= 0.999)
+    assert (later <= just_up).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(v=st.floats(0.0, 33.0), gear=st.integers(1, 10), mass=st.floats(5000.0, 10000.0),
+       a=st.floats(-1.0, 1.0), since=st.floats(0.0, 10.0), last=st.sampled_from([-1, 0, 1]))
+def test_its_shift_is_one_valid_gear_and_never_for_braking(v, gear, mass, a, since,
+                                                           last) -> None:
+    core = cruising_core(gear, v, n=1)
+    core.mass[:] = mass
+    lo, hi = core.truck.valid_gear_range(core.v)
+    core.gear[:] = np.clip(gear, lo, hi)  # the gear in force is valid (the box resolves it)
+    torque = wheel_torque(core, np.array([a]))
+    change = economy_shift(core.truck, core.v, core.gear, core.mass, torque, np.array([since]),
+                           np.array([last]), np.array([a >= 0.999]))
+    new = core.gear + change
+    assert change[0] in (-1, 0, 1) and lo[0] <= new[0] <= hi[0]
+    if torque[0] < 0:
+        assert change[0] == 0
+    if change[0] != 0 and change[0] == -last and since < ShiftRules().min_dwell_s:
+        assert a >= 0.999  # only a kickdown goes back within the dwell
+
+
+def test_the_env_ignores_the_agents_gear_and_offers_hold_only() -> None:
+    traces = []
+    for gear_action in (-1.0, 0.0, 1.0):
+        env = TruckACCEnv("urban-train", shift="economy", filter="ecbf")
+        _, info = env.reset(seed=3)
+        gears = []
+        for k in range(150):
+            _, _, term, trunc, info = env.step(np.array([np.sin(k / 7.0), gear_action]))
+            assert info["gear_mask"].tolist() == [False, True, False]
+            gears.append(info["gear"])
+            if term or trunc:
+                break
+        traces.append(gears)
+    assert traces[0] == traces[1] == traces[2]
+    assert max(traces[0]) > 3  # it does shift, up through the gears
+
+
+def test_its_clocks_are_state_that_a_resume_continues() -> None:
+    def run(core: ACCBatch, k0: int, k1: int) -> list[np.ndarray]:
+        rngs = [np.random.default_rng(100 + i) for i in range(2)]
+        out = []
+        for k in range(k0, k1):
+            a = np.stack([np.full(2, np.sin(k / 5.0)), np.zeros(2)], -1)
+            core.step(a, rngs)
+            out.append(core.gear.copy())
+        return out
+
+    sc = get_scenario("urban-train")
+    a = ACCBatch(2, sc, shift="economy")
+    for i in range(2):
+        a.reset_row(i, np.random.default_rng(i))
+    run(a, 0, 40)
+    state = a.state_dict()
+    assert {"since_shift_s", "last_shift"} <= set(state)
+    rest = run(a, 40, 80)
+    b = ACCBatch(2, sc, shift="economy")
+    b.load_state_dict(state)
+    assert all(np.array_equal(x, y) for x, y in zip(rest, run(b, 40, 80), strict=True))
+    old = {k: v for k, v in state.items() if k not in ("since_shift_s", "last_shift")}
+    b.load_state_dict(old)  # a state saved before the option: no shift to wait on
+    assert (b.since_shift_s == np.inf).all() and (b.last_shift == 0).all()
+
+
+def test_bad_settings_are_refused_and_only_a_set_one_is_recorded() -> None:
+    with pytest.raises(ConfigError, match="shift must be one of agent, economy"):
+        TruckACCEnv("highway-eval", shift="auto")
+    with pytest.raises(ConfigError, match="gear_dwell_s"):
+        TruckACCEnv("highway-eval", shift="economy", gear_dwell_s=5.0)
+    assert "shift" not in TruckACCEnv("highway-eval").core.settings()
+    assert TruckACCEnv("highway-eval", shift="economy").core.settings()["shift"] == "economy"
+    with pytest.raises(ConfigError, match="shift must be 'agent' or 'economy'"):
+        make_grid({"shift": "auto"})
+
+
+def test_shift_is_recorded_resumed_evaluated_and_swept_with(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture
+                                                              ) -> None:
+    from safeacc.agents.checkpoint import load_checkpoint
+    from safeacc.evaluate import policy_env_kwargs
+    from safeacc.selection import run_env_spec
+
+    tiny = ["--set=hidden_sizes=16", "--set=num_samples=2", "--set=batch_size=4",
+            "--set=retrace_steps=5", "--set=num_envs=2", "--set=replay_capacity=500",
+            "--set=min_replay=20", "--set=steps_per_iteration=10", "--set=max_episode_steps=40",
+            "--set=torch_threads=1"]
+    out = tmp_path / "eco"
+    base = ["train", "--out", str(out), "--no-progress", *tiny]
+    assert cli.main([*base, "--steps", "30", "--shift", "economy"]) == 0
+    assert json.loads((out / "config.json").read_text())["env"]["shift"] == "economy"
+    assert policy_env_kwargs(out / "policy.pt")["shift"] == "economy"
+    assert run_env_spec(load_checkpoint(out / "policy.pt"))[0].shift == "economy"
+    resume = ["train", "--out", str(out), "--no-progress", "--resume"]
+    assert cli.main([*resume, "--steps", "60"]) == 0
+    capsys.readouterr()
+    assert cli.main([*resume, "--steps", "90", "--shift", "agent"]) == 2
+    assert "--shift agent differs from the run's economy" in capsys.readouterr().err
+    trials = make_grid({"seeds": [0, 1], "shift": "economy"}).trials()
+    assert {t.shift for t in trials} == {"economy"} and trials[0].to_dict()["shift"] == "economy"
+    assert "shift" not in make_grid({}).trials()[0].to_dict()  # older records unchanged
+    plan = trial_plan(trials[0], tmp_path / "trials" / trials[0].name)
+    assert plan.env.shift == "economy" and plan.env.block()["shift"] == "economy"
