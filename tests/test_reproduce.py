@@ -18,6 +18,7 @@ from safeacc.evaluate import policy_env_kwargs
 from safeacc.pretrained import (
     RL_CONTROLLERS,
     RL_REWARDS,
+    RL_SHIFTS,
     checkpoint_dir,
     read_manifest,
     sha256_of,
@@ -191,6 +192,7 @@ def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path
         data = load_checkpoint(s.checkpoint)
         assert data["run"]["safety"] == RL_CONTROLLERS[s.controller]
         assert data["env"]["reward"]["name"] == RL_REWARDS[s.controller]
+        assert data["env"].get("shift", "agent") == RL_SHIFTS.get(s.controller, "agent")
     stamp = {s.controller: sha256_of(s.checkpoint) for s in sources}
     again = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
     assert {s.controller: sha256_of(s.checkpoint) for s in again} == stamp  # not retrained

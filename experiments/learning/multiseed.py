@@ -30,11 +30,11 @@ def main() -> None:
                          "process per seed to run more trials than cores)")
     ap.add_argument("--gear-dwell", type=float, default=0.0, metavar="S",
                     help="train with EnvSpec.gear_dwell_s = S (default 0: the recipe's)")
-    ap.add_argument("--shift", choices=("agent", "economy"), default="agent",
-                    help="train with EnvSpec.shift (default agent: the recipe's)")
+    ap.add_argument("--shift", choices=("agent", "economy"), default=None,
+                    help="train with EnvSpec.shift (default: the recipe's)")
     a = ap.parse_args()
     planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))
-    trials = [(replace(spec, gear_dwell_s=a.gear_dwell, shift=a.shift), run)
+    trials = [(replace(spec, gear_dwell_s=a.gear_dwell, shift=a.shift or spec.shift), run)
               for _, spec, run in planned if a.only_seed is None or spec.seed == a.only_seed]
     for rec in run_trials(trials, evaluate=False, show_progress=False,
                           use_ray=a.only_seed is None):

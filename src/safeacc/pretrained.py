@@ -22,6 +22,9 @@ MANIFEST_FORMAT = "safeacc-shipped-policies"
 RL_CONTROLLERS = {"rl-ecbf": "ecbf", "rl-reward-shaping": "reward-shaping", "rl-ecbf-eco": "ecbf"}
 # ... and the reward variant it is trained on
 RL_REWARDS = {"rl-ecbf": "paper", "rl-reward-shaping": "shaping", "rl-ecbf-eco": "eco"}
+# ... and who shifts when it is not the agent (docs/reproduce.md: the eco row drives through the
+# economy gearbox; the paper's two rows choose their gears themselves, as in the paper)
+RL_SHIFTS = {"rl-ecbf-eco": "economy"}
 
 
 def checkpoint_dir() -> Path:

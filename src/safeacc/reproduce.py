@@ -24,7 +24,7 @@ from safeacc import __version__
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_savez, atomic_write_json, atomic_write_text
 from safeacc.plots import plot_trace, plot_training
-from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, sha256_of, shipped_policies
+from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, RL_SHIFTS, sha256_of, shipped_policies
 from safeacc.report import EVAL_FILTER, MASSES_KG, SCENARIOS, SWEEP_SCENARIO, TABLE2_MASS_KG, report
 from safeacc.rollout import TRACE_KEYS, run_batch
 from safeacc.training.progress import read_progress
@@ -337,7 +337,8 @@ def training_trials(out: Path, profile: str, seeds: int, steps: int | None,
         for seed in range(seeds):
             run = out / "runs" / f"{controller}_seed{seed}"
             spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
-                             seed, profile, target, dirname=run.name)
+                             seed, profile, target, dirname=run.name,
+                             shift=RL_SHIFTS.get(controller, "agent"))
             out_list.append((controller, spec, run))
     return out_list
 
