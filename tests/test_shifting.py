@@ -133,7 +133,7 @@ def test_bad_settings_are_refused_and_only_a_set_one_is_recorded() -> None:
         TruckACCEnv("highway-eval", shift="economy", gear_dwell_s=5.0)
     assert "shift" not in TruckACCEnv("highway-eval").core.settings()
     assert TruckACCEnv("highway-eval", shift="economy").core.settings()["shift"] == "economy"
-    with pytest.raises(ConfigError, match="shift must be 'agent' or 'economy'"):
+    with pytest.raises(ConfigError, match="shift must be one of agent, economy, got 'auto'"):
         make_grid({"shift": "auto"})
 
 

@@ -13,6 +13,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from safeacc.envs.core import SHIFT_MODES
 from safeacc.reproduce import training_trials
 from safeacc.sweep.runner import run_trials
 
@@ -30,7 +31,7 @@ def main() -> None:
                          "process per seed to run more trials than cores)")
     ap.add_argument("--gear-dwell", type=float, default=0.0, metavar="S",
                     help="train with EnvSpec.gear_dwell_s = S (default 0: the recipe's)")
-    ap.add_argument("--shift", choices=("agent", "economy"), default=None,
+    ap.add_argument("--shift", choices=SHIFT_MODES, default=None,
                     help="train with EnvSpec.shift (default: the recipe's)")
     a = ap.parse_args()
     planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))

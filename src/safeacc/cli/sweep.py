@@ -7,6 +7,7 @@ import argparse
 from typing import Any
 
 from safeacc.cli.types import finite_float, positive_int
+from safeacc.envs.core import SHIFT_MODES
 from safeacc.errors import ConfigError
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES
@@ -34,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
                    dest="gear_dwell_s", help="every trial's gear dwell in seconds (safeacc "
                    "train --gear-dwell; default 0)")
-    p.add_argument("--shift", choices=("agent", "economy"), default=None,
+    p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks every trial's gear (safeacc train --shift; default agent)")
     for opt, what in (("--set", "agent or loop setting"), ("--reward-set", "reward weight"),
                       ("--filter-set", "filter setting")):

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from safeacc.cli.types import finite_float, non_negative_int, positive_int
+from safeacc.envs.core import SHIFT_MODES
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES, SAFETY_MODES
 
@@ -28,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
                    help="refuse the agent's downshifts for S seconds after an upshift "
                    "(default 0: none, as in the paper; docs/physics.md)")
-    p.add_argument("--shift", choices=("agent", "economy"), default=None,
+    p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks the gear: the agent (default, as in the paper) or an "
                    "economy gearbox for the agent's torque (docs/physics.md)")
     p.add_argument("--scenario", metavar="A,B", default=None,

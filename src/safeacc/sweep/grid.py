@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from safeacc.envs.core import SHIFT_MODES
 from safeacc.errors import ConfigError
 from safeacc.training.config import PROFILES, SAFETY_MODES
 
@@ -199,8 +200,9 @@ def make_grid(raw: Mapping[str, Any], source: str = "the grid") -> Grid:
     if isinstance(dwell, bool) or not isinstance(dwell, (int, float)) or not dwell >= 0:
         raise ConfigError(f"{source}: gear_dwell_s must be a number >= 0, got {dwell!r}")
     shift = raw.get("shift", "agent")
-    if shift not in ("agent", "economy"):
-        raise ConfigError(f"{source}: shift must be 'agent' or 'economy', got {shift!r}")
+    if shift not in SHIFT_MODES:
+        raise ConfigError(f"{source}: shift must be one of {', '.join(SHIFT_MODES)}, got "
+                          f"{shift!r}")
     return Grid(
         seeds, safety, reward, mass, profile,
         None if steps is None else _int(steps, f"{source}: steps", 1),
