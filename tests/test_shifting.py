@@ -164,3 +164,26 @@ def test_shift_is_recorded_resumed_evaluated_and_swept_with(tmp_path: Path,
     assert "shift" not in make_grid({}).trials()[0].to_dict()  # older records unchanged
     plan = trial_plan(trials[0], tmp_path / "trials" / trials[0].name)
     assert plan.env.shift == "economy" and plan.env.block()["shift"] == "economy"
+
+
+def test_evaluate_shift_and_dwell_options(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`safeacc evaluate --shift / --gear-dwell` replace the controller's own gearbox setting,
+    are reported in the row, and a combination the env refuses is a one-line error."""
+    cycle = tmp_path / "short.csv"  # 3 min: launch, cruise, slow down, stop
+    speeds = [min(t * 0.8, 15.0) if t < 120 else max(15.0 - (t - 120) * 0.5, 0.0)
+              for t in range(181)]
+    cycle.write_text("time_s,speed_mps\n" + "".join(f"{t},{v}\n" for t, v in enumerate(speeds)))
+    base = ["evaluate", "--controller", "pid", "--cycle", str(cycle), "--v-set", "15"]
+    rows = {}
+    for extra in ([], ["--shift", "economy"], ["--gear-dwell", "4"]):
+        out = tmp_path / f"row{len(rows)}.json"
+        assert cli.main([*base, *extra, "--json", str(out)]) == 0
+        rows[" ".join(extra)] = json.loads(out.read_text())
+    own, eco, dwell = rows[""], rows["--shift economy"], rows["--gear-dwell 4"]
+    assert (own["shift"], own["gear_dwell_s"]) == ("agent", 0.0)
+    assert (eco["shift"], dwell["gear_dwell_s"]) == ("economy", 4.0)
+    assert eco["fuel_kg"] != own["fuel_kg"]  # the gearbox, not the PID, chose the gears
+    capsys.readouterr()
+    assert cli.main([*base, "--shift", "economy", "--gear-dwell", "4"]) == 2
+    err = capsys.readouterr().err
+    assert "gear_dwell_s" in err and "Traceback" not in err

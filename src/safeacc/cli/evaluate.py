@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from typing import Any, cast
 
-from safeacc.cli.types import add_env_arguments, env_overrides
+from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
 from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.core import SHIFT_MODES
 from safeacc.evaluate import (
     CONTROLLER_NAMES,
     default_filter,
@@ -17,9 +18,9 @@ from safeacc.evaluate import (
 )
 from safeacc.io import atomic_write_json, check_output_file
 
-TABLE_KEYS = ("mass_kg", "filter", "mpg", "mean_inrange_gap_m", "min_gap_m", "violations",
-              "collisions", "interventions", "infeasible", "shifts", "distance_m", "fuel_kg",
-              "steps", "mean_speed_error_out_of_range_mps")
+TABLE_KEYS = ("mass_kg", "filter", "shift", "mpg", "mean_inrange_gap_m", "min_gap_m",
+              "violations", "collisions", "interventions", "infeasible", "shifts", "distance_m",
+              "fuel_kg", "steps", "mean_speed_error_out_of_range_mps")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,6 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
                    help="safety filter at every physics step (default: ecbf for rl "
                    "controllers trained with it, none for pid and reward shaping)")
+    p.add_argument("--shift", choices=SHIFT_MODES, default=None,
+                   help="who picks the gear: the controller or the economy gearbox for its "
+                   "torque (default: the checkpoint's own setting; agent for the PID)")
+    p.add_argument("--gear-dwell", type=finite_float, default=None, metavar="S",
+                   help="refuse downshifts for S seconds after an upshift (default: the "
+                   "checkpoint's own setting; 0 for the PID)")
     add_env_arguments(p)
     p.add_argument("--json", metavar="OUT.json", help="write the metrics as one JSON object")
     p.add_argument("--plot", metavar="OUT.png", help="plot gap, speeds and gear over time")
@@ -62,8 +69,13 @@ def main(args: argparse.Namespace) -> int:
         check_plot_path(args.plot)
     filt = args.filter if args.filter is not None else default_filter(args.controller)
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
+    gearbox = policy_env_kwargs(checkpoint)  # the policy's own, unless the options say
+    if args.shift is not None:
+        gearbox["shift"] = args.shift
+    if args.gear_dwell is not None:
+        gearbox["gear_dwell_s"] = args.gear_dwell
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
-                   **policy_env_kwargs(checkpoint))
+                   **gearbox)
     row, trace = evaluate(args.controller, env, checkpoint, args.seed)
     print_table([row], f"safeacc evaluate: {row['controller']} on {row['scenario']}")
     if args.json is not None:
