@@ -85,6 +85,8 @@ def check_complete(out: Path, names: list[str]) -> dict[str, dict]:
         ev = json.loads((run / "eval.json").read_text())
         assert set(ev["final"]["eval"]) == {"highway-eval", "urban-eval"}
         assert ev["final"]["checkpoint"] == "policy_000000480.pt"
+        gaps = [c["mean_inrange_gap_m"] for c in ev["candidates"]]  # validation's, too
+        assert all(g is None or g > 0 for g in gaps), gaps
         check_progress(run, 480)
     return done
 

@@ -31,18 +31,22 @@ CRITERIA = ("mpg", "return")
 
 @dataclass(frozen=True)
 class Validation:
-    """A checkpoint's validation: mean MPG and return, total violations and collisions."""
+    """A checkpoint's validation: mean MPG and return, total violations and collisions, and
+    the mean in-range gap (over the episodes that had the lead in range; NaN if none did)."""
 
     checkpoint: Path
     mpg: float
     episode_return: float
     violations: int
     collisions: int
+    mean_inrange_gap_m: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
+        gap = self.mean_inrange_gap_m
         return {"checkpoint": self.checkpoint.name, "mpg": self.mpg,
                 "episode_return": self.episode_return, "violations": self.violations,
-                "collisions": self.collisions}
+                "collisions": self.collisions,
+                "mean_inrange_gap_m": gap if np.isfinite(gap) else None}
 
 
 def run_env_spec(data: dict[str, Any]) -> tuple[EnvSpec, tuple[str, ...]]:
@@ -62,16 +66,18 @@ def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
     tests or `shift` for a probe)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
     policy = load_controller(path, OBSERVATION_SPACE.shape[0])
-    mpg, ret, viol, coll = [], [], 0, 0
+    mpg, ret, gap, viol, coll = [], [], [], 0, 0
     for sc in scenarios:
         vec = TruckACCVecEnv(episodes, spec.scenario(sc),
                              **{**spec.env_kwargs(), **dict(overrides or {})})
         summaries, _ = run_batch(vec, policy.act_batch, seed=seed)
         mpg += [s["mpg"] for s in summaries]
         ret += [s["episode_return"] for s in summaries]
+        gap += [s["mean_inrange_gap_m"] for s in summaries if np.isfinite(s["mean_inrange_gap_m"])]
         viol += sum(int(s["violations"]) for s in summaries)
         coll += sum(int(s["collisions"]) for s in summaries)
-    return Validation(path, float(np.mean(mpg)), float(np.mean(ret)), viol, coll)
+    return Validation(path, float(np.mean(mpg)), float(np.mean(ret)), viol, coll,
+                      float(np.mean(gap)) if gap else float("nan"))
 
 
 def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",

@@ -35,10 +35,11 @@ def main(args: argparse.Namespace) -> int:
     candidates = run_candidates(args.run, args.last)
     print(f"validation: {args.episodes} episodes per training scenario (seeds "
           f"{VALIDATION_SEED}..) of {args.run}")
-    print(f"{'checkpoint':26s} {'MPG':>6s} {'return':>8s} {'violations':>10s} {'collisions':>10s}")
+    print(f"{'checkpoint':26s} {'MPG':>6s} {'return':>8s} {'gap m':>6s} {'violations':>10s} "
+          f"{'collisions':>10s}")
     best, results = select(candidates, args.episodes, args.by, on_result=lambda r: print(
-        f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} {r.violations:10d} "
-        f"{r.collisions:10d}", flush=True))
+        f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} "
+        f"{r.mean_inrange_gap_m:6.1f} {r.violations:10d} {r.collisions:10d}", flush=True))
     print(f"pick: {best.checkpoint.name}")
     if args.json is not None:
         atomic_write_json(args.json, {"pick": best.checkpoint.name, "by": args.by,
