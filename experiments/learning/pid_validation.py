@@ -3,8 +3,10 @@ the same env block (reward, filter, scenarios with their random draws) and seeds
 
     python experiments/learning/pid_validation.py RUN_OR_CHECKPOINT [--episodes 3]
 
-Prints mean MPG and return over the episodes, as `safeacc select` does for a checkpoint, so a
-run's validation can be read against the baseline's without touching the eval scenarios.
+Prints mean MPG, return and in-range gap over the episodes, as `safeacc select` does for a
+checkpoint, so a run's validation can be read against the baseline's without touching the eval
+scenarios. The PID shifts itself (shift="agent") even for a run trained with the economy
+gearbox, as in Tables 2-3.
 """
 
 from __future__ import annotations
@@ -30,22 +32,26 @@ def main() -> None:
     a = p.parse_args()
     path = list_checkpoints(a.run)[-1] if a.run.is_dir() else a.run
     spec, scenarios = run_env_spec(load_checkpoint(path))
-    mpg, ret = [], []
+    kwargs = {**spec.env_kwargs(), "shift": "agent"}
+    mpg, ret, gap = [], [], []
     for sc in scenarios:
-        vec = TruckACCVecEnv(a.episodes, spec.scenario(sc), **spec.env_kwargs())
+        vec = TruckACCVecEnv(a.episodes, spec.scenario(sc), **kwargs)
         vec.reset(seed=VALIDATION_SEED)
         for i in range(a.episodes):
-            env = TruckACCEnv(spec.scenario(sc), **spec.env_kwargs())
+            env = TruckACCEnv(spec.scenario(sc), **kwargs)
             env.reset(seed=VALIDATION_SEED + i)
             for key in ("v", "mass", "lead_offset"):  # the same draws as select's row i
                 assert np.allclose(getattr(env.core, key)[0], getattr(vec.core, key)[i]), key
             s, _ = run_episode(env, PIDController(env), seed=VALIDATION_SEED + i)
             mpg.append(s["mpg"])
             ret.append(s["episode_return"])
+            if np.isfinite(s["mean_inrange_gap_m"]):
+                gap.append(s["mean_inrange_gap_m"])
             print(f"{sc} seed {VALIDATION_SEED + i}: MPG {s['mpg']:.2f}, return "
-                  f"{s['episode_return']:.1f}, violations {s['violations']}")
+                  f"{s['episode_return']:.1f}, gap {s['mean_inrange_gap_m']:.1f} m, "
+                  f"violations {s['violations']}")
     print(f"PID validation ({path.parent.name} env block): MPG {np.mean(mpg):.2f}, "
-          f"return {np.mean(ret):.1f}")
+          f"return {np.mean(ret):.1f}, in-range gap {np.mean(gap) if gap else np.nan:.1f} m")
 
 
 if __name__ == "__main__":
