@@ -275,17 +275,17 @@ class ACCBatch:
         filter must make it safe), a non-finite gear change means no change."""
         tm, sc, n = self.truck, self.scenario, self.n
         a = np.asarray(actions, dtype=float).reshape(n, 2)
-        gear0 = self.gear.copy()
+        gear0, grade0 = self.gear.copy(), self.grade_at(self.x_host)
         if self.shift == "economy":
-            a = economy_actions(self.torque_map, a, self.v, self.gear, self.mass,
-                                self.grade_at(self.x_host), self.since_shift_s, self.last_shift)
+            a = economy_actions(self.torque_map, a, self.v, self.gear, self.mass, grade0,
+                                self.since_shift_s, self.last_shift)
         change = self.gear_change_from_action(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
         dwelling = (change < 0) & self._dwelling()
         gear, overridden = tm.resolve_gear(self.v, self.gear + np.where(dwelling, 0, change))
         overridden |= dwelling
         self.gear = gear
         # the torque action maps in the state the step starts from, in the gear it runs in
-        start = (self.v.copy(), gear.copy(), self.mass.copy(), self.grade_at(self.x_host))
+        start = (self.v.copy(), gear.copy(), self.mass.copy(), grade0)
         finite = np.isfinite(a[:, 0])
         proposed = np.where(finite, self.torque_map.torque(np.where(finite, a[:, 0], 0.0),
                                                            *start), a[:, 0])
