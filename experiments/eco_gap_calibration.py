@@ -1,0 +1,66 @@
+"""How eco's gap term (its decay beyond the headway band, `z_excess_m`) ranks following
+distance against fuel: the PID baseline at several time headways on a run's validation
+episodes (training scenarios, seeds 10000+), scored by eco with several `z_excess_m`.
+
+    python experiments/eco_gap_calibration.py RUN_OR_CHECKPOINT [--headways 3.7,5,6.5,8]
+        [--z-excess 350,150,75] [--episodes 3]
+
+The shipped eco policies follow 1.4-2x further back than the PID (issue 16). If eco's return
+rises with the PID's headway for a `z_excess_m`, that reward pays for following far back; the
+value at which the return peaks near the PID's own headway (3.7 s) prices gap against fuel as
+the acceptance does (gap <= 1.1x the PID's). Validation episodes only, never the eval ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from safeacc.agents.checkpoint import load_checkpoint
+from safeacc.controllers.pid import PIDController, PIDGains
+from safeacc.envs.acc import TruckACCEnv
+from safeacc.rollout import run_episode
+from safeacc.selection import VALIDATION_SEED, run_env_spec
+from safeacc.training.progress import list_checkpoints
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run", type=Path)
+    p.add_argument("--headways", default="3.7,5,6.5,8")
+    p.add_argument("--z-excess", default="350,150,75")
+    p.add_argument("--episodes", type=int, default=3)
+    a = p.parse_args()
+    path = list_checkpoints(a.run)[-1] if a.run.is_dir() else a.run
+    spec, scenarios = run_env_spec(load_checkpoint(path))
+    headways = [float(x) for x in a.headways.split(",")]
+    zex = [float(x) for x in a.z_excess.split(",")]
+    w = spec.reward_weights
+    print(f"{'t_h s':>6}{'MPG':>7}{'gap m':>7}"
+          + "".join(f"{'R z_ex=' + format(z, 'g'):>12}" for z in zex))
+    for t_h in headways:
+        mpg, gap, ret = [], [], {z: [] for z in zex}
+        kwargs = {**spec.env_kwargs(), "shift": "agent"}
+        for sc in scenarios:
+            for i in range(a.episodes):
+                env = TruckACCEnv(spec.scenario(sc), **kwargs)
+                ctrl = PIDController(env, replace(PIDGains(), t_headway_s=t_h))
+                s, tr = run_episode(env, ctrl, seed=VALIDATION_SEED + i)
+                # only eco's in-range gap term depends on z_excess_m: swap it step by step
+                band = spec.z0_m + w["band_margin_m"] + w["t_h"] * tr["v_host"]
+                ex = np.maximum(tr["gap"] - band, 0.0)
+                inr = tr["in_range"] > 0.5
+                for z in zex:
+                    d = w["w_z"] * (0.1 ** (ex / z) - 0.1 ** (ex / w["z_excess_m"]))
+                    ret[z].append(s["episode_return"] + float(d[inr].sum()))
+                mpg.append(s["mpg"])
+                if np.isfinite(s["mean_inrange_gap_m"]):
+                    gap.append(s["mean_inrange_gap_m"])
+        print(f"{t_h:>6.1f}{np.mean(mpg):>7.2f}{np.mean(gap):>7.1f}"
+              + "".join(f"{np.mean(ret[z]):>12.1f}" for z in zex), flush=True)
+
+if __name__ == "__main__":
+    main()
