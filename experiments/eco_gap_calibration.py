@@ -27,6 +27,16 @@ from safeacc.selection import VALIDATION_SEED, run_env_spec
 from safeacc.training.progress import list_checkpoints
 
 
+def rescored_return(episode_return: float, trace: dict[str, np.ndarray],
+                    weights: dict[str, float], z0_m: float, z_excess_m: float) -> float:
+    """The episode's eco return had its gap term decayed over `z_excess_m` instead of the
+    run's: only eco's in-range gap term depends on it, so it is swapped step by step."""
+    band = z0_m + weights["band_margin_m"] + weights["t_h"] * trace["v_host"]
+    ex = np.maximum(trace["gap"] - band, 0.0)
+    d = weights["w_z"] * (0.1 ** (ex / z_excess_m) - 0.1 ** (ex / weights["z_excess_m"]))
+    return episode_return + float(d[trace["in_range"] > 0.5].sum())
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path)
@@ -49,13 +59,9 @@ def main() -> None:
                 env = TruckACCEnv(spec.scenario(sc), **kwargs)
                 ctrl = PIDController(env, replace(PIDGains(), t_headway_s=t_h))
                 s, tr = run_episode(env, ctrl, seed=VALIDATION_SEED + i)
-                # only eco's in-range gap term depends on z_excess_m: swap it step by step
-                band = spec.z0_m + w["band_margin_m"] + w["t_h"] * tr["v_host"]
-                ex = np.maximum(tr["gap"] - band, 0.0)
-                inr = tr["in_range"] > 0.5
                 for z in zex:
-                    d = w["w_z"] * (0.1 ** (ex / z) - 0.1 ** (ex / w["z_excess_m"]))
-                    ret[z].append(s["episode_return"] + float(d[inr].sum()))
+                    ret[z].append(rescored_return(s["episode_return"], tr, dict(w),
+                                                  spec.z0_m, z))
                 mpg.append(s["mpg"])
                 if np.isfinite(s["mean_inrange_gap_m"]):
                     gap.append(s["mean_inrange_gap_m"])

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import train_random_start  # experiments/train_random_start.py
+from eco_gap_calibration import rescored_return
 from energy_split import split_episode
 from gear_ablation import cruise_gear_probabilities
 from learning import (  # experiments/learning/
@@ -251,3 +252,18 @@ def test_ship_selection_is_reused_only_for_the_same_snapshots(tiny_checkpoint, m
     assert ship_multiseed.selection(run, 8, 1, "return") == (pick, rows)  # reused
     with pytest.raises(AssertionError, match="selected again"):  # other settings: not reused
         ship_multiseed.selection(run, 8, 2, "return")
+
+
+def test_eco_gap_rescoring_equals_running_with_the_other_decay(write_cycle) -> None:
+    lead = [15.0] * 150  # the lead pulls away from a standing start: gap beyond the band
+    runs = {}
+    for z in (350.0, 75.0):
+        env = TruckACCEnv("highway-eval", cycle=str(write_cycle(lead)), initial_gap_m=60.0,
+                          reward="eco", reward_weights={"z_excess_m": z})
+        runs[z] = run_episode(env, PIDController(env), seed=0)
+    (s350, tr), (s75, _) = runs[350.0], runs[75.0]
+    w = dict(env.core.reward.weights)
+    w["z_excess_m"] = 350.0
+    assert s75["episode_return"] < s350["episode_return"] - 1.0  # the swap has work to do
+    got = rescored_return(s350["episode_return"], tr, w, env.core.z0, 75.0)
+    assert got == pytest.approx(s75["episode_return"], rel=1e-9)
