@@ -233,10 +233,16 @@ def test_return_terms_add_up_to_the_return(write_cycle, reward) -> None:
     env = TruckACCEnv("urban-eval", cycle=str(write_cycle(lead)), initial_gap_m=12.0,
                       reward=reward)
     env.core.reward = rec = return_terms.TermRecorder(env.core.reward)
-    s, _ = run_episode(env, PIDController(env), seed=0)
+    s, tr = run_episode(env, PIDController(env), seed=0)
     assert sum(rec.sums.values()) == pytest.approx(s["episode_return"], rel=1e-9)
     assert all(rec.sums[k] > 0 for k in ("w_f", "w_T", "w_g", "w_z", "w_os"))
     assert (rec.sums["penalties"] < 0) == (reward == "shaping" and s["violations"] > 0)
+    short = rec.shortfalls()
+    assert all(v >= -1e-9 for v in short.values()) and short["w_T"] > 0  # it accelerates
+    n_in = int(np.sum(tr["in_range"] > 0.5))
+    assert n_in > 0
+    assert (rec.steps["w_z"], rec.steps["w_v"], rec.steps["w_f"]) == (
+        n_in, tr["gap"].size - n_in, tr["gap"].size)
 
 
 def test_ship_selection_is_reused_only_for_the_same_snapshots(tiny_checkpoint, monkeypatch
