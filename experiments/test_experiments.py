@@ -20,6 +20,7 @@ from learning import (  # experiments/learning/
     gear_branch,
     return_terms,
     ship_multiseed,
+    speed_shortfall,
 )
 from learning.gear_hunting import gear_excess, shift_stats
 
@@ -273,3 +274,17 @@ def test_eco_gap_rescoring_equals_running_with_the_other_decay(write_cycle) -> N
     assert s75["episode_return"] < s350["episode_return"] - 1.0  # the swap has work to do
     got = rescored_return(s350["episode_return"], tr, w, env.core.z0, 75.0)
     assert got == pytest.approx(s75["episode_return"], rel=1e-9)
+
+
+def test_speed_shortfall_splits_the_start_from_the_cruise() -> None:
+    v = np.array([0.0, 10.0, 20.0, 24.6, 25.0, 24.0, 21.0, 25.0, 25.0])
+    tr = {"v_host": v, "v_set": np.full(v.size, 25.0),
+          "in_range": np.array([0, 0, 0, 0, 0, 0, 0, 1, 0], dtype=float)}
+    r = speed_shortfall.split(tr, w_v=2.0)
+    assert (r["start_steps"], r["rest_steps"]) == (3, 5)  # v_set - 0.5 first reached at step 3
+    assert r["start_err"] == pytest.approx((25 + 15 + 5) / 3)
+    assert r["rest_bias"] == pytest.approx((-0.4 + 0 - 1 - 4 + 0) / 5)
+    assert (r["below_0.5"], r["below_2"]) == (1, 1)
+    assert r["below_2_short"] == pytest.approx(2.0 * (1 - 0.1 ** (4 / 25)))
+    assert r["rest_short"] == pytest.approx(sum(2.0 * (1 - 0.1 ** (e / 25))
+                                                for e in (0.4, 0, 1, 4, 0)))
