@@ -17,6 +17,7 @@ from learning import (  # experiments/learning/
     after_upshift,
     auto_shift,
     critic_fit,
+    cruise_offset,
     gear_branch,
     return_terms,
     ship_multiseed,
@@ -288,3 +289,17 @@ def test_speed_shortfall_splits_the_start_from_the_cruise() -> None:
     assert r["below_2_short"] == pytest.approx(2.0 * (1 - 0.1 ** (4 / 25)))
     assert r["rest_short"] == pytest.approx(sum(2.0 * (1 - 0.1 ** (e / 25))
                                                 for e in (0.4, 0, 1, 4, 0)))
+
+
+def test_cruise_offset_scans_the_speed_and_finds_the_equilibrium(tiny_checkpoint) -> None:
+    setup = gear_branch.load(tiny_checkpoint)
+    obs, mask = cruise_offset.cruise_state(setup, "highway-train")
+    assert obs[7] < 0.5 and abs(obs[0] - obs[6]) * 30.0 < 0.1  # out of range, at v_set
+    rows = cruise_offset.table(setup, obs, mask)
+    assert [r["delta"] for r in rows] == list(cruise_offset.DELTAS)
+    assert all(np.isfinite(list(r.values())).all() and r["best"] in cruise_offset.GRID
+               for r in rows)
+    # a P-controller a = -0.1 (v - v_set - 0.3) settles 0.3 m/s above v_set
+    eq = cruise_offset.equilibrium(lambda o: -0.1 * ((o[0] - o[6]) * 30.0 - 0.3), obs)
+    assert eq == pytest.approx(0.3, abs=1e-6)
+    assert np.isnan(cruise_offset.equilibrium(lambda o: 1.0, obs))

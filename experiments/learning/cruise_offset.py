@@ -1,0 +1,115 @@
+"""Why an eco policy cruises below v_set with no lead in range (LOG.md session 17): at a real
+out-of-range cruise state of the run's env, the host speed moved by delta, the actor's torque
+mean and the critic's best torque over a grid, with the critic's gain from it; and the
+critic's value at the policy's action across delta (does it see what 0.35 m/s costs?).
+
+    python experiments/learning/cruise_offset.py FULL_CHECKPOINT [--scenario highway-train]
+        [--policies POLICY...]
+
+`--policies` (policy files, e.g. RUN/policies/policy_*.pt or shipped ones) adds, at the same
+state, each actor's cruise equilibrium: the delta where its torque mean crosses 0 (a = 0
+holds the speed, SPEC 4), i.e. the speed offset it settles at.
+
+The state: the PID drives the run's env (seed 10000, a validation seed) to the first agent step
+after 50 that is out of range within 0.1 m/s of v_set; only the speed input is then changed.
+Critic values in env-reward units (divided by the run's reward_scale), gear change "hold".
+Prints only.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from safeacc.agents.policy import load_controller
+from safeacc.controllers.pid import PIDController
+from safeacc.envs.core import V_SCALE
+
+try:  # run as a script: experiments/learning is on sys.path
+    import gear_branch as gb
+except ModuleNotFoundError:  # imported as learning.cruise_offset (experiments/ on sys.path)
+    from learning import gear_branch as gb
+
+DELTAS = (-1.5, -1.0, -0.7, -0.5, -0.35, -0.2, -0.1, 0.0, 0.1, 0.2, 0.5)
+GRID = np.linspace(-0.3, 0.3, 121)
+
+
+def cruise_state(setup: gb.Setup, scenario: str) -> tuple[np.ndarray, np.ndarray]:
+    """An out-of-range cruise observation of the run's env (and its gear mask)."""
+    env = setup.spec.make(scenario)
+    obs, info = env.reset(seed=10000)
+    pid = PIDController(env.unwrapped)
+    pid.reset(obs, info)
+    for k in range(20_000):
+        obs, _, term, trunc, info = env.step(np.asarray(pid.act(obs, info), dtype=np.float32))
+        if k > 50 and obs[7] < 0.5 and abs(obs[0] - obs[6]) * V_SCALE < 0.1:
+            return np.asarray(obs, np.float32), np.asarray(info["gear_mask"], bool)
+        if term or trunc:
+            break
+    raise SystemExit(f"{scenario}: the PID never cruised out of range at v_set")
+
+
+def table(setup: gb.Setup, obs: np.ndarray, mask: np.ndarray) -> list[dict[str, float]]:
+    """Per delta: actor mean / std, the critic's argmax torque and Q gain, Q at the mean."""
+    rows = []
+    for d in DELTAS:
+        o = obs.copy()
+        o[0] = obs[6] + d / V_SCALE  # v_host = v_set + delta
+        ot = torch.as_tensor(o)[None]
+        with torch.no_grad():
+            mean, std, _ = setup.actor(ot, torch.as_tensor(mask)[None])
+            us = torch.as_tensor(np.append(GRID, float(mean)), dtype=torch.float32)
+            q = setup.critic.all_gears(ot.expand(us.numel(), -1), us)[:, gb.HOLD]
+        q = q.numpy() / setup.reward_scale
+        best = int(np.argmax(q[:-1]))
+        rows.append({"delta": d, "mean": float(mean), "std": float(std),
+                     "best": float(GRID[best]), "gain": float(q[best] - q[-1]),
+                     "q_mean": float(q[-1])})
+    return rows
+
+
+def equilibrium(act: Callable[[np.ndarray], float], obs: np.ndarray) -> float:
+    """The speed offset [m/s] where the torque mean act(obs) crosses 0, interpolated over
+    DELTAS (NaN if it does not cross there)."""
+    a = []
+    for d in DELTAS:
+        o = obs.copy()
+        o[0] = obs[6] + d / V_SCALE
+        a.append(act(o))
+    for k in range(len(DELTAS) - 1):
+        if a[k] >= 0.0 > a[k + 1]:
+            return DELTAS[k] + (DELTAS[k + 1] - DELTAS[k]) * a[k] / (a[k] - a[k + 1])
+    return float("nan")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--scenario", default="highway-train")
+    p.add_argument("--policies", nargs="*", default=[])
+    a = p.parse_args()
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    setup = gb.load(a.checkpoint)
+    obs, mask = cruise_state(setup, a.scenario)
+    print(f"{a.checkpoint}: {a.scenario}, v_set {obs[6] * V_SCALE:.2f} m/s, gear "
+          f"{setup.spec.make(a.scenario).unwrapped.decode_observation(obs)['gear']}, gamma "
+          f"{setup.gamma}; a persistent 0.35 m/s offset costs eco about 0.065 / step, "
+          f"{0.065 / (1 - setup.gamma):.1f} discounted")
+    print(f"{'delta m/s':>9} {'mean a':>8} {'std':>7} {'argmax_a Q':>10} {'Q gain':>7} "
+          f"{'Q(mean)':>9}")
+    for r in table(setup, obs, mask):
+        print(f"{r['delta']:>9.2f} {r['mean']:>8.4f} {r['std']:>7.4f} {r['best']:>10.4f} "
+              f"{r['gain']:>7.2f} {r['q_mean']:>9.2f}")
+    for path in a.policies:
+        act = load_controller(path, obs.shape[0]).act_batch
+        eq = equilibrium(lambda o, act=act: float(act(o[None], {"gear_mask": mask[None]})[0, 0]),
+                         obs)
+        print(f"{path}: cruise equilibrium v - v_set = {eq:+.2f} m/s")
+
+
+if __name__ == "__main__":
+    main()
