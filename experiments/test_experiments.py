@@ -303,3 +303,6 @@ def test_cruise_offset_scans_the_speed_and_finds_the_equilibrium(tiny_checkpoint
     eq = cruise_offset.equilibrium(lambda o: -0.1 * ((o[0] - o[6]) * 30.0 - 0.3), obs)
     assert eq == pytest.approx(0.3, abs=1e-6)
     assert np.isnan(cruise_offset.equilibrium(lambda o: 1.0, obs))
+    seen = cruise_offset.centred(lambda o, info=None: o, -0.3)(
+        np.array([obs, np.r_[obs[:7], 1.0]]), None)
+    assert seen[0, 0] == pytest.approx(obs[0] - 0.01) and seen[1, 0] == obs[0]  # out of range only

@@ -8,7 +8,10 @@ critic's value at the policy's action across delta (does it see what 0.35 m/s co
 
 `--policies` (policy files, e.g. RUN/policies/policy_*.pt or shipped ones) adds, at the same
 state, each actor's cruise equilibrium: the delta where its torque mean crosses 0 (a = 0
-holds the speed, SPEC 4), i.e. the speed offset it settles at.
+holds the speed, SPEC 4), i.e. the speed offset it settles at; and with `--what-if` what that
+offset costs on the highway-train validation episodes (`safeacc select`'s): each policy as it
+is and with its speed input shifted by the offset whenever the lead is out of range (so it
+settles at v_set there), eco return / MPG / gap (a measurement, never a controller to ship).
 
 The state: the PID drives the run's env (seed 10000, a validation seed) to the first agent step
 after 50 that is out of range within 0.1 m/s of v_set; only the speed input is then changed.
@@ -24,9 +27,13 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
 from safeacc.controllers.pid import PIDController
 from safeacc.envs.core import V_SCALE
+from safeacc.envs.vector import TruckACCVecEnv
+from safeacc.rollout import run_batch
+from safeacc.selection import VALIDATION_SEED, run_env_spec
 
 try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
@@ -85,11 +92,39 @@ def equilibrium(act: Callable[[np.ndarray], float], obs: np.ndarray) -> float:
     return float("nan")
 
 
+def centred(act: Callable[..., np.ndarray], offset_mps: float) -> Callable[..., np.ndarray]:
+    """`act` with the speed input shifted by offset_mps out of range: it settles at v_set."""
+    def shifted(obs: np.ndarray, info: dict | None = None) -> np.ndarray:
+        o = np.array(obs, dtype=np.float32)
+        out = o[:, 7] < 0.5
+        o[out, 0] += offset_mps / V_SCALE
+        return act(o, info)
+    return shifted
+
+
+def what_if(path: str, offset_mps: float, scenario: str = "highway-train",
+            episodes: int = 3) -> list[tuple[float, float, float]]:
+    """(eco return, MPG, in-range gap) means on the validation episodes of `scenario`: the
+    policy as it is, then centred on v_set out of range."""
+    spec, _ = run_env_spec(load_checkpoint(path))
+    act = load_controller(path, 8).act_batch
+    rows = []
+    for fn in (act, centred(act, offset_mps)):
+        vec = TruckACCVecEnv(episodes, spec.scenario(scenario), **spec.env_kwargs())
+        summ, _ = run_batch(vec, fn, seed=VALIDATION_SEED)
+        gaps = [s["mean_inrange_gap_m"] for s in summ if np.isfinite(s["mean_inrange_gap_m"])]
+        rows.append((float(np.mean([s["episode_return"] for s in summ])),
+                     float(np.mean([s["mpg"] for s in summ])),
+                     float(np.mean(gaps)) if gaps else float("nan")))
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint")
     p.add_argument("--scenario", default="highway-train")
     p.add_argument("--policies", nargs="*", default=[])
+    p.add_argument("--what-if", action="store_true")
     a = p.parse_args()
     torch.manual_seed(0)
     torch.set_num_threads(1)
@@ -108,7 +143,11 @@ def main() -> None:
         act = load_controller(path, obs.shape[0]).act_batch
         eq = equilibrium(lambda o, act=act: float(act(o[None], {"gear_mask": mask[None]})[0, 0]),
                          obs)
-        print(f"{path}: cruise equilibrium v - v_set = {eq:+.2f} m/s")
+        print(f"{path}: cruise equilibrium v - v_set = {eq:+.2f} m/s", flush=True)
+        if a.what_if and np.isfinite(eq):
+            (r0, m0, g0), (r1, m1, g1) = what_if(path, eq)
+            print(f"  validation highway-train: return {r0:.1f} / MPG {m0:.2f} / gap {g0:.0f} m"
+                  f" as is, {r1:.1f} / {m1:.2f} / {g1:.0f} m centred on v_set", flush=True)
 
 
 if __name__ == "__main__":
