@@ -30,7 +30,7 @@ import torch
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
 from safeacc.controllers.pid import PIDController
-from safeacc.envs.core import V_SCALE
+from safeacc.envs.core import OBSERVATION_SPACE, V_SCALE
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.rollout import run_batch
 from safeacc.selection import VALIDATION_SEED, run_env_spec
@@ -107,7 +107,7 @@ def what_if(path: str, offset_mps: float, scenario: str = "highway-train",
     """(eco return, MPG, in-range gap) means on the validation episodes of `scenario`: the
     policy as it is, then centred on v_set out of range."""
     spec, _ = run_env_spec(load_checkpoint(path))
-    act = load_controller(path, 8).act_batch
+    act = load_controller(path, OBSERVATION_SPACE.shape[0]).act_batch
     rows = []
     for fn in (act, centred(act, offset_mps)):
         vec = TruckACCVecEnv(episodes, spec.scenario(scenario), **spec.env_kwargs())

@@ -59,16 +59,22 @@ class TermRecorder:
         return self.reward.to_dict()
 
 
+def table2_setup(controller: str, scenario: str, reward: str = "paper") -> tuple[Any, Any]:
+    """(env, controller) as Table 2 runs them: "pid" unfiltered in the default env, a policy
+    checkpoint behind the ECBF with its own env settings; `reward` scores the episode."""
+    pid = controller == "pid"
+    env = make_env(scenario, filter=None if pid else "ecbf", reward=reward,
+                   **({} if pid else policy_env_kwargs(controller)))
+    return env, make_controller("pid" if pid else "rl", env, None if pid else Path(controller))
+
+
 def episode_terms(controller: str, scenario: str, reward: str = "paper", seed: int = 0
                   ) -> dict[str, float]:
     """The return of one episode and its terms, then each term's shortfall (keys
     "short_<term>"); `controller` is "pid" or a policy checkpoint."""
-    pid = controller == "pid"
-    kw = {} if pid else policy_env_kwargs(controller)
-    env = make_env(scenario, filter=None if pid else "ecbf", reward=reward, **kw)
+    env, ctrl = table2_setup(controller, scenario, reward)
     core = env.unwrapped.core
     core.reward = rec = TermRecorder(core.reward)
-    ctrl = make_controller("pid" if pid else "rl", env, None if pid else Path(controller))
     s, _ = run_episode(env, ctrl, seed=seed)
     return {"return": float(s["episode_return"]), "mpg": float(s["mpg"]),
             "gap": float(s["mean_inrange_gap_m"]), **rec.sums,

@@ -7,7 +7,8 @@ of their return to the PID there, `return_terms.py --seed 10000`).
     python experiments/learning/speed_shortfall.py pid CHECKPOINT... [--scenario highway-train]
         [--seed 10000]
 
-The PID unfiltered, policies behind the ECBF with their own env settings, as return_terms.py.
+The PID unfiltered, policies behind the ECBF with their own env settings (return_terms.py's
+`table2_setup`).
 Measures; never selects.
 """
 
@@ -20,8 +21,12 @@ import numpy as np
 import torch
 
 from safeacc.envs.reward import ECO_WEIGHTS
-from safeacc.evaluate import make_controller, make_env, policy_env_kwargs
 from safeacc.rollout import run_episode
+
+try:  # run as a script: experiments/learning is on sys.path
+    from return_terms import table2_setup
+except ModuleNotFoundError:  # imported as learning.speed_shortfall (experiments/ on sys.path)
+    from learning.return_terms import table2_setup
 
 
 def split(trace: dict[str, np.ndarray], w_v: float = ECO_WEIGHTS["w_v"]) -> dict[str, float]:
@@ -57,11 +62,7 @@ def main() -> None:
           "shortfall (after the start also the mean v - v_set); after the start, steps "
           "(shortfall) 0.5-2 and > 2 m/s below v_set")
     for c in a.controllers:
-        pid = c == "pid"
-        env = make_env(a.scenario, filter=None if pid else "ecbf", reward="eco",
-                       **({} if pid else policy_env_kwargs(c)))
-        ctrl = make_controller("pid" if pid else "rl", env, None if pid else Path(c))
-        _, tr = run_episode(env, ctrl, seed=a.seed)
+        _, tr = run_episode(*table2_setup(c, a.scenario, "eco"), seed=a.seed)
         r = split(tr)
         print(f"{Path(c).name[:24]:24s} start {r['start_steps']:5.0f} {r['start_err']:5.2f} "
               f"{r['start_short']:6.1f} | rest {r['rest_steps']:5.0f} {r['rest_err']:5.2f} "
