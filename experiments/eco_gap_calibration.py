@@ -18,12 +18,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from learning.pid_validation import pid_episodes  # experiments/learning/
 
 from safeacc.agents.checkpoint import load_checkpoint
-from safeacc.controllers.pid import PIDController, PIDGains
-from safeacc.envs.acc import TruckACCEnv
-from safeacc.rollout import run_episode
-from safeacc.selection import VALIDATION_SEED, run_env_spec
+from safeacc.controllers.pid import PIDGains
+from safeacc.selection import run_env_spec
 from safeacc.training.progress import list_checkpoints
 
 
@@ -45,28 +44,23 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=3)
     a = p.parse_args()
     path = list_checkpoints(a.run)[-1] if a.run.is_dir() else a.run
-    spec, scenarios = run_env_spec(load_checkpoint(path))
-    headways = [float(x) for x in a.headways.split(",")]
+    spec, _ = run_env_spec(load_checkpoint(path))
+    w = dict(spec.reward_weights)
     zex = [float(x) for x in a.z_excess.split(",")]
-    w = spec.reward_weights
     print(f"{'t_h s':>6}{'MPG':>7}{'gap m':>7}"
           + "".join(f"{'R z_ex=' + format(z, 'g'):>12}" for z in zex))
-    for t_h in headways:
+    for t_h in (float(x) for x in a.headways.split(",")):
         mpg, gap, ret = [], [], {z: [] for z in zex}
-        kwargs = {**spec.env_kwargs(), "shift": "agent"}
-        for sc in scenarios:
-            for i in range(a.episodes):
-                env = TruckACCEnv(spec.scenario(sc), **kwargs)
-                ctrl = PIDController(env, replace(PIDGains(), t_headway_s=t_h))
-                s, tr = run_episode(env, ctrl, seed=VALIDATION_SEED + i)
-                for z in zex:
-                    ret[z].append(rescored_return(s["episode_return"], tr, dict(w),
-                                                  spec.z0_m, z))
-                mpg.append(s["mpg"])
-                if np.isfinite(s["mean_inrange_gap_m"]):
-                    gap.append(s["mean_inrange_gap_m"])
+        gains = replace(PIDGains(), t_headway_s=t_h)
+        for _, _, s, tr in pid_episodes(path, a.episodes, gains):
+            for z in zex:
+                ret[z].append(rescored_return(s["episode_return"], tr, w, spec.z0_m, z))
+            mpg.append(s["mpg"])
+            if np.isfinite(s["mean_inrange_gap_m"]):
+                gap.append(s["mean_inrange_gap_m"])
         print(f"{t_h:>6.1f}{np.mean(mpg):>7.2f}{np.mean(gap):>7.1f}"
               + "".join(f"{np.mean(ret[z]):>12.1f}" for z in zex), flush=True)
+
 
 if __name__ == "__main__":
     main()
