@@ -21,6 +21,7 @@ from learning import (  # experiments/learning/
     gear_branch,
     return_terms,
     ship_multiseed,
+    snapshot_average,
     speed_shortfall,
 )
 from learning.gear_hunting import gear_excess, shift_stats
@@ -306,3 +307,12 @@ def test_cruise_offset_scans_the_speed_and_finds_the_equilibrium(tiny_checkpoint
     seen = cruise_offset.centred(lambda o, info=None: o, -0.3)(
         np.array([obs, np.r_[obs[:7], 1.0]]), None)
     assert seen[0, 0] == pytest.approx(obs[0] - 0.01) and seen[1, 0] == obs[0]  # out of range only
+
+
+def test_snapshot_average_means_the_torque_and_keeps_the_newest_gear() -> None:
+    def const(u: float, g: float):
+        return lambda obs, info=None: np.tile(np.float32([u, g]), (len(obs), 1))
+    act = snapshot_average.averaged([const(0.1, -1.0), const(0.4, 0.0), const(-0.2, 1.0)])
+    out = act(np.zeros((2, 8), np.float32), None)
+    assert out.shape == (2, 2)
+    assert np.allclose(out[:, 0], 0.1) and np.all(out[:, 1] == 1.0)

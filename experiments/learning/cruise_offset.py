@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,9 +32,7 @@ from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
 from safeacc.controllers.pid import PIDController
 from safeacc.envs.core import OBSERVATION_SPACE, V_SCALE
-from safeacc.envs.vector import TruckACCVecEnv
-from safeacc.rollout import run_batch
-from safeacc.selection import VALIDATION_SEED, run_env_spec
+from safeacc.selection import Validation, run_env_spec, validate_policy
 
 try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
@@ -103,20 +102,13 @@ def centred(act: Callable[..., np.ndarray], offset_mps: float) -> Callable[..., 
 
 
 def what_if(path: str, offset_mps: float, scenario: str = "highway-train",
-            episodes: int = 3) -> list[tuple[float, float, float]]:
-    """(eco return, MPG, in-range gap) means on the validation episodes of `scenario`: the
-    policy as it is, then centred on v_set out of range."""
+            episodes: int = 3) -> list[Validation]:
+    """The validation of `scenario`'s episodes: the policy as it is, then centred on v_set
+    out of range."""
     spec, _ = run_env_spec(load_checkpoint(path))
     act = load_controller(path, OBSERVATION_SPACE.shape[0]).act_batch
-    rows = []
-    for fn in (act, centred(act, offset_mps)):
-        vec = TruckACCVecEnv(episodes, spec.scenario(scenario), **spec.env_kwargs())
-        summ, _ = run_batch(vec, fn, seed=VALIDATION_SEED)
-        gaps = [s["mean_inrange_gap_m"] for s in summ if np.isfinite(s["mean_inrange_gap_m"])]
-        rows.append((float(np.mean([s["episode_return"] for s in summ])),
-                     float(np.mean([s["mpg"] for s in summ])),
-                     float(np.mean(gaps)) if gaps else float("nan")))
-    return rows
+    return [validate_policy(fn, spec, (scenario,), episodes, label=Path(path))
+            for fn in (act, centred(act, offset_mps))]
 
 
 def main() -> None:
@@ -145,9 +137,11 @@ def main() -> None:
                          obs)
         print(f"{path}: cruise equilibrium v - v_set = {eq:+.2f} m/s", flush=True)
         if a.what_if and np.isfinite(eq):
-            (r0, m0, g0), (r1, m1, g1) = what_if(path, eq)
-            print(f"  validation highway-train: return {r0:.1f} / MPG {m0:.2f} / gap {g0:.0f} m"
-                  f" as is, {r1:.1f} / {m1:.2f} / {g1:.0f} m centred on v_set", flush=True)
+            v0, v1 = what_if(path, eq, a.scenario)
+            print(f"  validation {a.scenario}: return / MPG / gap {v0.episode_return:.1f} / "
+                  f"{v0.mpg:.2f} / {v0.mean_inrange_gap_m:.0f} m as is, {v1.episode_return:.1f}"
+                  f" / {v1.mpg:.2f} / {v1.mean_inrange_gap_m:.0f} m centred on v_set",
+                  flush=True)
 
 
 if __name__ == "__main__":

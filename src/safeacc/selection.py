@@ -66,17 +66,26 @@ def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
     tests or `shift` for a probe)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
     policy = load_controller(path, OBSERVATION_SPACE.shape[0])
+    return validate_policy(policy.act_batch, spec, scenarios, episodes, seed, overrides, path)
+
+
+def validate_policy(act: Callable[[np.ndarray, dict[str, Any]], np.ndarray], spec: EnvSpec,
+                    scenarios: Sequence[str], episodes: int = 3, seed: int = VALIDATION_SEED,
+                    overrides: Mapping[str, Any] | None = None,
+                    label: Path = Path("policy")) -> Validation:
+    """`validate` for any batched policy `act(obs, info)` on `spec`'s envs (e.g. a probe's
+    wrapped or averaged policy), reported under `label`."""
     mpg, ret, gap, viol, coll = [], [], [], 0, 0
     for sc in scenarios:
         vec = TruckACCVecEnv(episodes, spec.scenario(sc),
                              **{**spec.env_kwargs(), **dict(overrides or {})})
-        summaries, _ = run_batch(vec, policy.act_batch, seed=seed)
+        summaries, _ = run_batch(vec, act, seed=seed)
         mpg += [s["mpg"] for s in summaries]
         ret += [s["episode_return"] for s in summaries]
         gap += [s["mean_inrange_gap_m"] for s in summaries if np.isfinite(s["mean_inrange_gap_m"])]
         viol += sum(int(s["violations"]) for s in summaries)
         coll += sum(int(s["collisions"]) for s in summaries)
-    return Validation(path, float(np.mean(mpg)), float(np.mean(ret)), viol, coll,
+    return Validation(label, float(np.mean(mpg)), float(np.mean(ret)), viol, coll,
                       float(np.mean(gap)) if gap else float("nan"))
 
 
