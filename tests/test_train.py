@@ -422,3 +422,23 @@ def test_critic_value_init_happens_once_and_resume_keeps_it(tmp_path: Path) -> N
         assert torch.equal(p, q)
     shifted, plain = (float(t.learner.critic.out.bias.detach().mean()) for t in (full, zero))
     assert shifted > plain + 1.0
+
+
+def test_validate_policy_is_validate_for_a_loaded_policy_and_takes_any_act(
+        tmp_path: Path, write_cycle) -> None:
+    """`validate` is `validate_policy` of the checkpoint's policy; another act changes it."""
+    from safeacc.selection import run_env_spec, validate, validate_policy
+
+    out = tmp_path / "v"
+    assert cli.main(["train", "--out", str(out), "--no-progress", "--steps", "30",
+                     *TINY_SET]) == 0
+    short = {"cycle": str(write_cycle([0.0] * 3 + [10.0] * 40 + [5.0] * 20))}
+    path = out / "policy.pt"
+    spec, scenarios = run_env_spec(load_checkpoint(path))
+    own = validate(path, episodes=2, overrides=short)
+    same = validate_policy(load_controller(path).act_batch, spec, scenarios, 2,
+                           overrides=short, label=path)
+    assert same == own
+    coast = validate_policy(lambda obs, info: np.zeros((len(obs), 2), np.float32), spec,
+                            scenarios, 2, overrides=short)
+    assert coast.checkpoint == Path("policy") and coast.mpg != own.mpg
