@@ -294,7 +294,7 @@ def test_speed_shortfall_splits_the_start_from_the_cruise() -> None:
 
 def test_cruise_offset_scans_the_speed_and_finds_the_equilibrium(tiny_checkpoint) -> None:
     setup = gear_branch.load(tiny_checkpoint)
-    obs, mask = cruise_offset.cruise_state(setup, "highway-train")
+    obs, mask = cruise_offset.cruise_state(setup.spec, "highway-train")
     assert obs[7] < 0.5 and abs(obs[0] - obs[6]) * 30.0 < 0.1  # out of range, at v_set
     rows = cruise_offset.table(setup, obs, mask)
     assert [r["delta"] for r in rows] == list(cruise_offset.DELTAS)

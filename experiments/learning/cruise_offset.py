@@ -33,6 +33,7 @@ from safeacc.agents.policy import load_controller
 from safeacc.controllers.pid import PIDController
 from safeacc.envs.core import OBSERVATION_SPACE, V_SCALE
 from safeacc.selection import Validation, run_env_spec, validate_policy
+from safeacc.training.envspec import EnvSpec
 
 try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
@@ -43,9 +44,9 @@ DELTAS = (-1.5, -1.0, -0.7, -0.5, -0.35, -0.2, -0.1, 0.0, 0.1, 0.2, 0.5)
 GRID = np.linspace(-0.3, 0.3, 121)
 
 
-def cruise_state(setup: gb.Setup, scenario: str) -> tuple[np.ndarray, np.ndarray]:
+def cruise_state(spec: EnvSpec, scenario: str) -> tuple[np.ndarray, np.ndarray]:
     """An out-of-range cruise observation of the run's env (and its gear mask)."""
-    env = setup.spec.make(scenario)
+    env = spec.make(scenario)
     obs, info = env.reset(seed=10000)
     pid = PIDController(env.unwrapped)
     pid.reset(obs, info)
@@ -58,13 +59,24 @@ def cruise_state(setup: gb.Setup, scenario: str) -> tuple[np.ndarray, np.ndarray
     raise SystemExit(f"{scenario}: the PID never cruised out of range at v_set")
 
 
+def at_offset(obs: np.ndarray, delta_mps: float) -> np.ndarray:
+    """`obs` with the host speed input at v_set + delta_mps (nothing else changed)."""
+    o = obs.copy()
+    o[0] = obs[6] + delta_mps / V_SCALE
+    return o
+
+
+def torque_mean(act: Callable[..., np.ndarray], mask: np.ndarray) -> Callable[[np.ndarray],
+                                                                               float]:
+    """One observation -> the batched policy `act`'s torque action there (gear mask `mask`)."""
+    return lambda o: float(act(o[None], {"gear_mask": mask[None]})[0, 0])
+
+
 def table(setup: gb.Setup, obs: np.ndarray, mask: np.ndarray) -> list[dict[str, float]]:
     """Per delta: actor mean / std, the critic's argmax torque and Q gain, Q at the mean."""
     rows = []
     for d in DELTAS:
-        o = obs.copy()
-        o[0] = obs[6] + d / V_SCALE  # v_host = v_set + delta
-        ot = torch.as_tensor(o)[None]
+        ot = torch.as_tensor(at_offset(obs, d))[None]
         with torch.no_grad():
             mean, std, _ = setup.actor(ot, torch.as_tensor(mask)[None])
             us = torch.as_tensor(np.append(GRID, float(mean)), dtype=torch.float32)
@@ -80,11 +92,7 @@ def table(setup: gb.Setup, obs: np.ndarray, mask: np.ndarray) -> list[dict[str, 
 def equilibrium(act: Callable[[np.ndarray], float], obs: np.ndarray) -> float:
     """The speed offset [m/s] where the torque mean act(obs) crosses 0, interpolated over
     DELTAS (NaN if it does not cross there)."""
-    a = []
-    for d in DELTAS:
-        o = obs.copy()
-        o[0] = obs[6] + d / V_SCALE
-        a.append(act(o))
+    a = [act(at_offset(obs, d)) for d in DELTAS]
     for k in range(len(DELTAS) - 1):
         if a[k] >= 0.0 > a[k + 1]:
             return DELTAS[k] + (DELTAS[k + 1] - DELTAS[k]) * a[k] / (a[k] - a[k + 1])
@@ -121,7 +129,7 @@ def main() -> None:
     torch.manual_seed(0)
     torch.set_num_threads(1)
     setup = gb.load(a.checkpoint)
-    obs, mask = cruise_state(setup, a.scenario)
+    obs, mask = cruise_state(setup.spec, a.scenario)
     print(f"{a.checkpoint}: {a.scenario}, v_set {obs[6] * V_SCALE:.2f} m/s, gear "
           f"{setup.spec.make(a.scenario).unwrapped.decode_observation(obs)['gear']}, gamma "
           f"{setup.gamma}; a persistent 0.35 m/s offset costs eco about 0.065 / step, "
@@ -132,9 +140,7 @@ def main() -> None:
         print(f"{r['delta']:>9.2f} {r['mean']:>8.4f} {r['std']:>7.4f} {r['best']:>10.4f} "
               f"{r['gain']:>7.2f} {r['q_mean']:>9.2f}")
     for path in a.policies:
-        act = load_controller(path, obs.shape[0]).act_batch
-        eq = equilibrium(lambda o, act=act: float(act(o[None], {"gear_mask": mask[None]})[0, 0]),
-                         obs)
+        eq = equilibrium(torque_mean(load_controller(path, obs.shape[0]).act_batch, mask), obs)
         print(f"{path}: cruise equilibrium v - v_set = {eq:+.2f} m/s", flush=True)
         if a.what_if and np.isfinite(eq):
             v0, v1 = what_if(path, eq, a.scenario)

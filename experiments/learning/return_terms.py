@@ -41,12 +41,13 @@ class TermRecorder:
 
     def __call__(self, q: StepQuantities) -> np.ndarray:
         w = dict(self.reward.weights)
+        n_all = float(q.in_range.size)
+        n_in = float(np.sum(q.in_range))
+        applies = {"w_v": n_all - n_in, "w_z": n_in, "w_os": n_in}  # the rest: every step
         for k in self.keys:
             alone = {**w, **{j: 0.0 for j in self.keys if j != k}}
             self.sums[k] += float(np.sum(self.fn(q, alone)))
-            n_in = float(np.sum(q.in_range))
-            self.steps[k] += {"w_v": q.in_range.size - n_in, "w_z": n_in,
-                              "w_os": n_in}.get(k, float(q.in_range.size))
+            self.steps[k] += applies.get(k, n_all)
         r = self.reward(q)
         self.sums["penalties"] += float(np.sum(r - self.fn(q, w)))
         return r

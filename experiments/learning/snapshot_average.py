@@ -16,7 +16,6 @@ import argparse
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -65,20 +64,19 @@ def main() -> None:
     paths = list_policies(a.run)[-a.last:]
     spec, scenarios = run_env_spec(load_checkpoint(paths[-1]))
     acts = [load_controller(q, OBSERVATION_SPACE.shape[0]).act_batch for q in paths]
-    obs, mask = co.cruise_state(SimpleNamespace(spec=spec), "highway-train")
-    info = {"gear_mask": mask[None]}
+    obs, mask = co.cruise_state(spec, "highway-train")
     print(f"{a.run}: validation (return / MPG / in-range gap m) and cruise equilibrium "
           "(v - v_set m/s, highway-train)")
     own = own_validation(a.run, paths)
     for q, f, r in zip(paths, acts, own, strict=True):
-        eq = co.equilibrium(lambda o, f=f: float(f(o[None], info)[0, 0]), obs)
+        eq = co.equilibrium(co.torque_mean(f, mask), obs)
         print(f"  {q.name}: {r['episode_return']:.1f} / {r['mpg']:.2f} / "
               f"{r['mean_inrange_gap_m'] or float('nan'):.0f}, {eq:+.2f}", flush=True)
     print(f"  mean of the {len(paths)}: {np.mean([r['episode_return'] for r in own]):.1f} / "
           f"{np.mean([r['mpg'] for r in own]):.2f}")
     avg = averaged(acts)
     v = validate_policy(avg, spec, scenarios, label=Path("average"))
-    eq = co.equilibrium(lambda o: float(avg(o[None], info)[0, 0]), obs)
+    eq = co.equilibrium(co.torque_mean(avg, mask), obs)
     print(f"  averaged torque: {v.episode_return:.1f} / {v.mpg:.2f} / "
           f"{v.mean_inrange_gap_m:.0f}, {eq:+.2f}; violations {v.violations}, collisions "
           f"{v.collisions}")
