@@ -165,6 +165,29 @@ def test_auto_shift_compares_the_own_gear_head_with_the_economy_gearbox(tiny_che
     assert np.isfinite([own.mpg, auto.mpg, own.episode_return, auto.episode_return]).all()
 
 
+def test_headway_zero_drives_like_the_law(tiny_checkpoint, write_cycle) -> None:
+    """headway_zero.py: the zero action under "headway" (economy gearbox) follows the lead
+    from standstill near the law's reference gap (under the run's own "truck" map the same
+    action holds the truck still), safely and the same every time; the law itself is tested
+    in tests/test_env.py."""
+    from learning import headway_zero
+
+    from safeacc.selection import validate_policy
+
+    lead = [0.0] * 3 + [min(1.0 * k, 15.0) for k in range(150)] + [10.0, 5.0, 0.0, 0.0]
+    short = {"cycle": str(write_cycle(lead)), "initial_gap_m": 30.0}
+    r = headway_zero.headway_zero(Path(tiny_checkpoint), 2, "economy", short)
+    assert r == headway_zero.headway_zero(Path(tiny_checkpoint), 2, "economy", short)
+    assert r.violations == 0 and r.collisions == 0 and 0.5 < r.mpg < 50.0
+    assert 10.0 < r.mean_inrange_gap_m < 80.0
+    from safeacc.agents.checkpoint import load_checkpoint
+    from safeacc.selection import run_env_spec
+
+    spec, scenarios = run_env_spec(load_checkpoint(tiny_checkpoint))
+    still = validate_policy(headway_zero.zero_action, spec, scenarios, 2, overrides=short)
+    assert not still.mpg > 0.5  # the truck map's a = 0 holds the standstill: no distance
+
+
 def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:
     capsys.readouterr()
     assert after_upshift.main([tiny_checkpoint, "--rows-per-scenario", "4"]) == 0

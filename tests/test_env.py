@@ -441,12 +441,83 @@ def test_pid_is_the_same_under_either_action_map():
     from safeacc.rollout import run_episode
 
     out = {}
-    for kind in ("fixed", "truck"):
+    for kind in ("fixed", "truck", "headway"):
         env = TruckACCEnv("urban-eval", cycle="artemis_urban", action_map=kind)
         out[kind], _ = run_episode(env, PIDController(env), seed=0)
-    assert out["truck"]["mpg"] == pytest.approx(out["fixed"]["mpg"], rel=1e-7)
-    assert out["truck"]["episode_return"] == pytest.approx(out["fixed"]["episode_return"],
+    for kind in ("truck", "headway"):
+        assert out[kind]["mpg"] == pytest.approx(out["fixed"]["mpg"], rel=1e-7)
+        assert out[kind]["episode_return"] == pytest.approx(out["fixed"]["episode_return"],
                                                             rel=1e-7)
+
+
+@pytest.mark.parametrize("v,gear,mass,grade", [(25.0, 10, 9000.0, 0.0), (15.0, 7, 5000.0, 0.02),
+                                                (3.0, 2, 10000.0, -0.03)])
+def test_action_mapping_headway(v, gear, mass, grade):
+    """"headway": a = 0 is the torque of the headway law's acceleration (the road load at
+    v_set out of range, more below it), +1 / -1 the gear's T_max / T_min, monotone and
+    inverted by torque_to_action."""
+    from safeacc.envs.actions import headway_accel
+
+    env = TruckACCEnv("highway-eval", mass_kg=mass, grade=grade, action_map="headway")
+    env.reset(seed=0)
+    env.v, env.gear = v, gear
+    tm, core = env.truck, env.core
+    assert core.gap()[0] > core.z_sr  # the lead starts out of range
+    ref = float(core.map_state()[-1][0])
+    v_set = core.scenario.v_set_mps
+    assert ref == pytest.approx(min(max(0.4 * (v_set - v), -3.5), 1.0))
+    assert ref == pytest.approx(float(headway_accel(v, 0.0, 1e4, False, v_set, core.z0)))
+    t_min, t_max = (float(x) for x in tm.traction_limits(v, gear, mass))
+    want = tm.r_w * float(tm.equivalent_mass(v, gear, mass) * ref + tm.resistance(v, mass, grade))
+    assert env.action_to_torque(0.0) == pytest.approx(min(max(want, t_min), t_max))
+    assert env.action_to_torque(1.0) == pytest.approx(t_max)
+    assert env.action_to_torque(-1.0) == pytest.approx(t_min)
+    grid = np.linspace(-1, 1, 41)
+    torques = [env.action_to_torque(a) for a in grid]
+    assert all(b >= a for a, b in zip(torques, torques[1:], strict=False))
+    for a in grid[1:-1]:
+        assert env.torque_to_action(env.action_to_torque(a)) == pytest.approx(a, abs=1e-9)
+    env.v = v_set  # at v_set out of range: the road load, as the truck map's a = 0
+    truck = TruckACCEnv("highway-eval", mass_kg=mass, grade=grade)
+    truck.reset(seed=0)
+    truck.v, truck.gear = v_set, gear
+    assert env.action_to_torque(0.0) == pytest.approx(truck.action_to_torque(0.0))
+
+
+def test_headway_law_follows_and_cruises():
+    """The law's acceleration: cruise out of range; in range never above the cruise demand,
+    braking for a close or closing lead, holding behind a stopped one, and zero on the
+    reference gap at the lead's speed."""
+    from safeacc.envs.actions import HEADWAY_LAW, headway_accel
+
+    k, z0 = HEADWAY_LAW, 5.0
+    v = np.array([10.0, 20.0, 25.0])
+    assert np.allclose(headway_accel(v, 0.0, 1e4, False, 25.0, z0),
+                       np.clip(0.4 * (25.0 - v), -3.5, 1.0))
+    ref_gap = z0 + k["margin_m"] + k["t_headway_s"] * v
+    on_ref = headway_accel(v, 0.0, ref_gap, True, 30.0, z0)
+    assert np.allclose(on_ref, 0.0)
+    assert np.all(headway_accel(v, 0.0, ref_gap - 20.0, True, 30.0, z0) < 0)  # too close
+    assert np.all(headway_accel(v, -3.0, ref_gap, True, 30.0, z0) < 0)  # closing in
+    assert np.all(headway_accel(v, 0.0, ref_gap + 500.0, True, 25.0, z0)
+                  == headway_accel(v, 0.0, 1e4, False, 25.0, z0))  # far: the cruise wins
+    held = headway_accel(np.array([0.5]), np.array([-0.5]), np.array([z0 + 10.0]), True, 25.0, z0)
+    assert float(held[0]) <= -k["hold_decel"]
+
+
+def test_zero_action_of_the_headway_map_cruises_at_v_set():
+    """A policy that outputs 0 under "headway" drives to v_set and holds it while the lead is
+    out of range (with the truck map the same policy would hold its start speed)."""
+    env = TruckACCEnv("highway-train", action_map="headway", shift="economy", mass_kg=9000.0,
+                      initial_gap_m=3000.0, initial_speed_mps=15.0)
+    env.reset(seed=0)
+    errors = []
+    for _ in range(240):
+        _, _, term, trunc, info = env.step(np.zeros(2, dtype=np.float32))
+        assert not (term or trunc)
+        if not info["in_range"]:
+            errors.append(info["v_set"] - info["v_host"])
+    assert len(errors) > 100 and abs(np.mean(errors[-40:])) < 0.05
 
 
 def test_gear_mask_says_which_changes_the_gearbox_takes():

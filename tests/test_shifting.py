@@ -137,9 +137,10 @@ def test_bad_settings_are_refused_and_only_a_set_one_is_recorded() -> None:
         make_grid({"shift": "auto"})
 
 
-def test_shift_is_recorded_resumed_evaluated_and_swept_with(tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture
-                                                              ) -> None:
+@pytest.mark.parametrize("key,value,other", [("shift", "economy", "agent"),
+                                               ("action_map", "headway", "truck")])
+def test_shift_and_action_map_are_recorded_resumed_evaluated_and_swept_with(
+        tmp_path: Path, capsys: pytest.CaptureFixture, key: str, value: str, other: str) -> None:
     from safeacc.agents.checkpoint import load_checkpoint
     from safeacc.evaluate import policy_env_kwargs
     from safeacc.selection import run_env_spec
@@ -148,22 +149,24 @@ def test_shift_is_recorded_resumed_evaluated_and_swept_with(tmp_path: Path,
             "--set=retrace_steps=5", "--set=num_envs=2", "--set=replay_capacity=500",
             "--set=min_replay=20", "--set=steps_per_iteration=10", "--set=max_episode_steps=40",
             "--set=torch_threads=1"]
-    out = tmp_path / "eco"
+    out, option = tmp_path / "run", "--" + key.replace("_", "-")
     base = ["train", "--out", str(out), "--no-progress", *tiny]
-    assert cli.main([*base, "--steps", "30", "--shift", "economy"]) == 0
-    assert json.loads((out / "config.json").read_text())["env"]["shift"] == "economy"
-    assert policy_env_kwargs(out / "policy.pt")["shift"] == "economy"
-    assert run_env_spec(load_checkpoint(out / "policy.pt"))[0].shift == "economy"
+    assert cli.main([*base, "--steps", "30", option, value]) == 0
+    assert json.loads((out / "config.json").read_text())["env"][key] == value
+    assert policy_env_kwargs(out / "policy.pt")[key] == value
+    assert getattr(run_env_spec(load_checkpoint(out / "policy.pt"))[0], key) == value
     resume = ["train", "--out", str(out), "--no-progress", "--resume"]
     assert cli.main([*resume, "--steps", "60"]) == 0
     capsys.readouterr()
-    assert cli.main([*resume, "--steps", "90", "--shift", "agent"]) == 2
-    assert "--shift agent differs from the run's economy" in capsys.readouterr().err
-    trials = make_grid({"seeds": [0, 1], "shift": "economy"}).trials()
-    assert {t.shift for t in trials} == {"economy"} and trials[0].to_dict()["shift"] == "economy"
-    assert "shift" not in make_grid({}).trials()[0].to_dict()  # older records unchanged
+    assert cli.main([*resume, "--steps", "90", option, other]) == 2
+    assert f"{option} {other} differs from the run's {value}" in capsys.readouterr().err
+    trials = make_grid({"seeds": [0, 1], key: value}).trials()
+    assert {getattr(t, key) for t in trials} == {value} and trials[0].to_dict()[key] == value
+    assert key not in make_grid({}).trials()[0].to_dict()  # older records unchanged
     plan = trial_plan(trials[0], tmp_path / "trials" / trials[0].name)
-    assert plan.env.shift == "economy" and plan.env.block()["shift"] == "economy"
+    assert getattr(plan.env, key) == value and plan.env.block()[key] == value
+    with pytest.raises(ConfigError, match=f"{key} must be one of"):
+        make_grid({key: "bogus"})
 
 
 def test_evaluate_shift_and_dwell_options(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -13,6 +13,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from safeacc.envs.actions import ACTION_MAPS
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.reproduce import training_trials
 from safeacc.sweep.runner import run_trials
@@ -33,12 +34,15 @@ def main() -> None:
                     help="train with EnvSpec.gear_dwell_s = S (default 0: the recipe's)")
     ap.add_argument("--shift", choices=SHIFT_MODES, default=None,
                     help="train with EnvSpec.shift (default: the recipe's)")
+    ap.add_argument("--action-map", choices=ACTION_MAPS, default=None,
+                    help="train with EnvSpec.action_map (default: the recipe's)")
     ap.add_argument("--reward-set", action="append", default=[], metavar="KEY=VALUE",
                     help="replace a weight of the recipe's reward (repeatable), as "
                          "`safeacc train --reward-set`")
     a = ap.parse_args()
     planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))
     trials = [(replace(spec, gear_dwell_s=a.gear_dwell, shift=a.shift or spec.shift,
+                      action_map=a.action_map or spec.action_map,
                       reward_sets=tuple(a.reward_set)), run)
               for _, spec, run in planned if a.only_seed is None or spec.seed == a.only_seed]
     for rec in run_trials(trials, evaluate=False, show_progress=False,

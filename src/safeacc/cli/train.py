@@ -6,6 +6,7 @@ import argparse
 import json
 
 from safeacc.cli.types import finite_float, non_negative_int, positive_int
+from safeacc.envs.actions import ACTION_MAPS
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.io import check_output_dir
 from safeacc.training.config import PROFILES, SAFETY_MODES
@@ -32,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks the gear: the agent (default, as in the paper) or an "
                    "economy gearbox for the agent's torque (docs/physics.md)")
+    p.add_argument("--action-map", choices=ACTION_MAPS, default=None,
+                   help="the torque action's map: truck (default; 0 holds the speed), headway "
+                   "(0 follows the PID's headway law), fixed (docs/agent.md)")
     p.add_argument("--scenario", metavar="A,B", default=None,
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
@@ -60,7 +64,8 @@ def main(args: argparse.Namespace) -> int:
                     scenarios=args.scenario.split(",") if args.scenario is not None else None,
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
                     reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set,
-                    gear_dwell_s=args.gear_dwell, shift=args.shift)
+                    gear_dwell_s=args.gear_dwell, shift=args.shift,
+                    action_map=args.action_map)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,
                       resume=plan.resume, show_progress=not args.no_progress)
     result = trainer.run()

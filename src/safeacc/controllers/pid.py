@@ -122,5 +122,8 @@ class PIDController:
             tm = self.truck
             torque = float(tm.r_w * (tm.equivalent_mass(s["v_host"], gear, s["mass"]) * accel
                                      + tm.resistance(s["v_host"], s["mass"], s["grade"])))
-        a = self.env.torque_map.action(torque, s["v_host"], gear, s["mass"], s["grade"])
+        tmap = self.env.torque_map  # the torque in the env's action map (docs/agent.md)
+        ref = tmap.reference(s["v_host"], s["v_rel"], s["gap"], s["in_range"], s["v_set"],
+                             self.z0)
+        a = tmap.action(torque, s["v_host"], gear, s["mass"], s["grade"], ref)
         return np.array([float(a), float(step)], dtype=np.float32)

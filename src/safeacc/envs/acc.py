@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from safeacc.cycles import DriveCycle
+from safeacc.envs.actions import gear_change
 from safeacc.envs.core import (
     ACTION_SPACE,
     CORE_KEYS,
@@ -124,7 +125,7 @@ class TruckACCEnv(gym.Env):
     @staticmethod
     def gear_change_from_action(a: float) -> int:
         """Thirds of [-1, 1] -> -1, 0, +1."""
-        return int(ACCBatch.gear_change_from_action(a))
+        return int(gear_change(a))
 
     def gap(self) -> float:
         return float(self.core.gap()[0])

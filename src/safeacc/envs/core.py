@@ -147,15 +147,20 @@ class ACCBatch:
                 **({"shift": self.shift} if self.shift != "agent" else {})}
 
     # ------------------------------------------------------------------ action mapping
+    def map_state(self) -> tuple[np.ndarray, ...]:
+        """(v, gear, mass, grade, accel_ref): the state the torque action maps in, per row."""
+        z = self.gap()
+        ref = self.torque_map.reference(self.v, self.lead.speed(self.t) - self.v, z,
+                                        z <= self.z_sr, self.scenario.v_set_mps, self.z0)
+        return self.v, self.gear, self.mass, self.grade_at(self.x_host), ref
+
     def action_to_torque(self, a: float | np.ndarray) -> np.ndarray:
-        """Normalised torque action -> wheel torque [N m] in every row's current state
-        (`torque_map`; a controller acting on one row calls `torque_map.torque` itself)."""
-        return self.torque_map.torque(a, self.v, self.gear, self.mass, self.grade_at(self.x_host))
+        """Normalised torque action -> wheel torque [N m] in every row's current state."""
+        return self.torque_map.torque(a, *self.map_state())
 
     def torque_to_action(self, torque: float | np.ndarray) -> np.ndarray:
         """Inverse of `action_to_torque`, clipped to [-1, 1]."""
-        return self.torque_map.action(torque, self.v, self.gear, self.mass,
-                                      self.grade_at(self.x_host))
+        return self.torque_map.action(torque, *self.map_state())
 
     def gear_mask(self) -> np.ndarray:
         """(n, 3) bools: which gear changes (down, hold, up) the gearbox would carry out now;
@@ -172,8 +177,6 @@ class ACCBatch:
         """Rows whose last upshift is less than gear_dwell_s ago: a downshift is refused."""
         return self.since_upshift_s < self.gear_dwell - 1e-9
 
-    gear_change_from_action = staticmethod(gear_change)
-
     def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
         """Physical values behind one observation (what a model-based controller reads)."""
         o = np.asarray(obs, dtype=float)
@@ -189,10 +192,9 @@ class ACCBatch:
             out = np.array([float(g(float(xi))) for xi in np.atleast_1d(x)])
             bad = ~(np.abs(out) <= GRADE_MAX)  # NaN too
             if bad.any():
-                k = int(np.argmax(bad))
-                raise ConfigError(f"the grade callable gave {out[k]:g} at x = "
-                                  f"{float(np.atleast_1d(x)[k]):g} m: |grade| must be <= "
-                                  f"{GRADE_MAX:g}")
+                k, xs = int(np.argmax(bad)), np.atleast_1d(x)
+                raise ConfigError(f"the grade callable gave {out[k]:g} at x = {float(xs[k]):g} "
+                                  f"m: |grade| must be <= {GRADE_MAX:g}")
             return out
         return np.full(np.shape(x), float(g))
 
@@ -222,8 +224,7 @@ class ACCBatch:
                   "since_upshift_s", "since_shift_s", "last_shift")
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """Every row's state (and its lead trace, noise included) as arrays: what a resumed
-        training run needs to continue its episodes exactly."""
+        """Every row's state and lead trace (noise included): what a resumed run continues."""
         out = {k: getattr(self, k).copy() for k in self.STATE_KEYS}
         out.update(lead_speed=self.lead.speed_mps.copy(), lead_dist=self.lead._dist.copy(),
                    lead_slope=self.lead._slope.copy())
@@ -275,17 +276,18 @@ class ACCBatch:
         filter must make it safe), a non-finite gear change means no change."""
         tm, sc, n = self.truck, self.scenario, self.n
         a = np.asarray(actions, dtype=float).reshape(n, 2)
-        gear0, grade0 = self.gear.copy(), self.grade_at(self.x_host)
+        gear0 = self.gear.copy()
+        *_, grade0, ref = self.map_state()
         if self.shift == "economy":
             a = economy_actions(self.torque_map, a, self.v, self.gear, self.mass, grade0,
-                                self.since_shift_s, self.last_shift)
-        change = self.gear_change_from_action(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
+                                self.since_shift_s, self.last_shift, ref)
+        change = gear_change(np.where(np.isfinite(a[:, 1]), a[:, 1], 0.0))
         dwelling = (change < 0) & self._dwelling()
         gear, overridden = tm.resolve_gear(self.v, self.gear + np.where(dwelling, 0, change))
         overridden |= dwelling
         self.gear = gear
         # the torque action maps in the state the step starts from, in the gear it runs in
-        start = (self.v.copy(), gear.copy(), self.mass.copy(), grade0)
+        start = (self.v.copy(), gear.copy(), self.mass.copy(), grade0, ref)
         finite = np.isfinite(a[:, 0])
         proposed = np.where(finite, self.torque_map.torque(np.where(finite, a[:, 0], 0.0),
                                                            *start), a[:, 0])
@@ -344,13 +346,12 @@ class ACCBatch:
         self.since_shift_s = np.where(shifted != 0, 0.0, self.since_shift_s + period)
         self.last_shift = np.where(shifted != 0, shifted, self.last_shift)
 
-        # mass varies within episodes in training scenarios (paper section IV)
-        if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):
-            lo, hi = sc.mass_kg
+        if sc.mass_change_interval_s > 0 and isinstance(sc.mass_kg, tuple):  # paper section IV
             p = self.n_sub * self.dt / sc.mass_change_interval_s
             for r in range(n):
                 if rngs[r].random() < p:
-                    self.mass[r] = float(np.clip(self.mass[r] * rngs[r].uniform(0.9, 1.1), lo, hi))
+                    self.mass[r] = float(np.clip(self.mass[r] * rngs[r].uniform(0.9, 1.1),
+                                                 *sc.mass_kg))
 
         z = self.gap()
         v_l = self.lead.speed(self.t)

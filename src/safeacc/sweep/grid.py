@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from safeacc.envs.actions import ACTION_MAPS
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.errors import ConfigError
 from safeacc.training.config import PROFILES, SAFETY_MODES
@@ -19,7 +20,7 @@ MAX_TRIALS = 10_000
 # TOML keys: the four axes (a value or a list) and the settings every trial shares
 AXIS_KEYS = ("seeds", "safety", "reward", "mass_kg")
 SHARED_KEYS = ("profile", "steps", "checkpoint_every", "scenario", "set", "reward_set",
-               "filter_set", "gear_dwell_s", "shift")
+               "filter_set", "gear_dwell_s", "shift", "action_map")
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class TrialSpec:
     dirname: str | None = None  # a run directory name other than `name` (reproduce's layout)
     gear_dwell_s: float = 0.0  # EnvSpec.gear_dwell_s of the run
     shift: str = "agent"  # EnvSpec.shift of the run
+    action_map: str = "truck"  # EnvSpec.action_map of the run
 
     @property
     def name(self) -> str:
@@ -63,7 +65,8 @@ class TrialSpec:
                 "sets": list(self.sets), "reward_sets": list(self.reward_sets),
                 "filter_sets": list(self.filter_sets),
                 **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {}),
-                **({"shift": self.shift} if self.shift != "agent" else {})}
+                **({"shift": self.shift} if self.shift != "agent" else {}),
+                **({"action_map": self.action_map} if self.action_map != "truck" else {})}
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,7 @@ class Grid:
     extra: Mapping[str, Any] = field(default_factory=dict)
     gear_dwell_s: float = 0.0
     shift: str = "agent"
+    action_map: str = "truck"
 
     def trials(self) -> list[TrialSpec]:
         """Every combination of the axes, in a fixed order (safety, reward, mass, seed)."""
@@ -92,7 +96,8 @@ class Grid:
             raise ConfigError(f"the grid has {n} trials, more than {MAX_TRIALS}")
         out = [TrialSpec(s, effective_reward(s, r), m, k, self.profile, self.steps,
                          self.checkpoint_every, self.scenario, self.sets, self.reward_sets,
-                         self.filter_sets, gear_dwell_s=self.gear_dwell_s, shift=self.shift)
+                         self.filter_sets, gear_dwell_s=self.gear_dwell_s, shift=self.shift,
+                         action_map=self.action_map)
                for s, r, m, k in itertools.product(self.safety, self.reward, self.mass_kg,
                                                    self.seeds)]
         names = [t.name for t in out]
@@ -203,13 +208,17 @@ def make_grid(raw: Mapping[str, Any], source: str = "the grid") -> Grid:
     if shift not in SHIFT_MODES:
         raise ConfigError(f"{source}: shift must be one of {', '.join(SHIFT_MODES)}, got "
                           f"{shift!r}")
+    action_map = raw.get("action_map", "truck")
+    if action_map not in ACTION_MAPS:
+        raise ConfigError(f"{source}: action_map must be one of {', '.join(ACTION_MAPS)}, got "
+                          f"{action_map!r}")
     return Grid(
         seeds, safety, reward, mass, profile,
         None if steps is None else _int(steps, f"{source}: steps", 1),
         None if every is None else _int(every, f"{source}: checkpoint_every", 1),
         None if scenario is None else _strs(scenario, f"{source}: scenario"),
         sets["set"], sets["reward_set"], sets["filter_set"], gear_dwell_s=float(dwell),
-        shift=shift)
+        shift=shift, action_map=action_map)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -76,7 +76,8 @@ def trial_plan(spec: TrialSpec, run: Path, threads: int | None = None) -> RunPla
                     seed=spec.seed, scenarios=spec.scenarios, steps=target_steps(spec),
                     checkpoint_every=spec.checkpoint_every, sets=sets, reward=spec.reward,
                     reward_sets=spec.reward_sets, filter_sets=spec.filter_sets,
-                    gear_dwell_s=spec.gear_dwell_s, shift=spec.shift)
+                    gear_dwell_s=spec.gear_dwell_s, shift=spec.shift,
+                    action_map=spec.action_map)
     if spec.mass_kg is None:
         return plan
     if not resume:
