@@ -188,6 +188,28 @@ def test_headway_zero_drives_like_the_law(tiny_checkpoint, write_cycle) -> None:
     assert not still.mpg > 0.5  # the truck map's a = 0 holds the standstill: no distance
 
 
+def test_residual_actions_reads_the_policys_torque_action(tiny_checkpoint, write_cycle) -> None:
+    """residual_actions.py: per scenario, the action statistics of each phase are consistent
+    (|a| >= |mean a|, shares in [0, 1]) and the return and MPG are `validate`'s own."""
+    from learning import residual_actions
+
+    from safeacc.selection import validate
+
+    lead = [0.0] * 3 + [min(1.0 * k, 15.0) for k in range(150)] + [10.0, 5.0, 0.0, 0.0]
+    short = {"cycle": str(write_cycle(lead)), "initial_gap_m": 30.0}
+    stats = residual_actions.action_stats(Path(tiny_checkpoint), 2, short)
+    assert set(stats) == {"urban-train", "highway-train"}
+    for r in stats.values():
+        for phase in ("in", "out"):
+            if np.isfinite(r[f"{phase}_mean"]):
+                assert r[f"{phase}_abs"] >= abs(r[f"{phase}_mean"]) - 1e-12
+                assert 0.0 <= r[f"{phase}_share"] <= 1.0
+        assert np.isfinite(r["in_mean"])  # the lead starts 30 m ahead
+    v = validate(Path(tiny_checkpoint), 2, overrides=short)
+    assert np.mean([r["return"] for r in stats.values()]) == pytest.approx(v.episode_return)
+    assert np.mean([r["mpg"] for r in stats.values()]) == pytest.approx(v.mpg)
+
+
 def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:
     capsys.readouterr()
     assert after_upshift.main([tiny_checkpoint, "--rows-per-scenario", "4"]) == 0

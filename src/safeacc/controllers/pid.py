@@ -16,26 +16,29 @@ from typing import Any
 import numpy as np
 
 from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.actions import HEADWAY_LAW as LAW
 from safeacc.envs.core import ACCBatch
 
 
 @dataclass(frozen=True)
 class PIDGains:
     """Documented choices (docs/pid.md): t_h 3.7 s plus a 5 m margin gives the paper's
-    ~95 m at 25 m/s."""
+    ~95 m at 25 m/s. The gains without an integrator are the "headway" action map's law
+    (`HEADWAY_LAW`), defined there so that the two stay one law."""
 
-    kp_speed: float = 0.4  # (m/s^2) per (m/s) of speed error
+    kp_speed: float = LAW["kp_speed"]  # (m/s^2) per (m/s) of speed error (0.4)
     ki_speed: float = 0.02  # (m/s^2) per (m s^-1 s)
-    t_headway_s: float = 3.7
-    kp_gap: float = 0.04  # (m/s^2) per m of spacing error
+    t_headway_s: float = LAW["t_headway_s"]  # 3.7 s
+    kp_gap: float = LAW["kp_gap"]  # (m/s^2) per m of spacing error (0.04)
     ki_gap: float = 0.0005  # (m/s^2) per (m s)
-    kd_gap: float = 0.6  # (m/s^2) per (m/s) of relative speed
-    accel_max: float = 1.0  # comfort limits of the demand [m/s^2]
-    decel_max: float = 3.5
+    kd_gap: float = LAW["kd_gap"]  # (m/s^2) per (m/s) of relative speed (0.6)
+    accel_max: float = LAW["accel_max"]  # comfort limits of the demand [m/s^2] (1.0, 3.5)
+    decel_max: float = LAW["decel_max"]
     integral_limit: float = 0.3  # anti-windup: |integral term| <= this [m/s^2]
-    integrate_within_m: float = 20.0  # gap integral runs only this close to the reference
-    standstill_margin_m: float = 5.0  # extra gap kept to a stopped lead, beyond z0
-    hold_decel: float = 0.5  # demand that stops and holds the truck behind a stopped lead
+    # gap integral and stopped-lead hold only this close to the reference (20 m)
+    integrate_within_m: float = LAW["hold_within_m"]
+    standstill_margin_m: float = LAW["margin_m"]  # extra gap beyond z0 (5 m)
+    hold_decel: float = LAW["hold_decel"]  # demand that holds behind a stopped lead (0.5)
     shift_penalty: float = 0.03  # a shift must save this fraction of the fuel rate
     min_dwell_s: float = 3.0  # time before shifting back against the last shift
 
@@ -122,7 +125,7 @@ class PIDController:
             tm = self.truck
             torque = float(tm.r_w * (tm.equivalent_mass(s["v_host"], gear, s["mass"]) * accel
                                      + tm.resistance(s["v_host"], s["mass"], s["grade"])))
-        tmap = self.env.torque_map  # the torque in the env's action map (docs/agent.md)
+        tmap = self.env.torque_map  # the torque in the env's action map (docs/physics.md)
         ref = tmap.reference(s["v_host"], s["v_rel"], s["gap"], s["in_range"], s["v_set"],
                              self.z0)
         a = tmap.action(torque, s["v_host"], gear, s["mass"], s["grade"], ref)

@@ -51,9 +51,9 @@ def fixed_ranges(truck: TruckModel, mass_kg: float) -> tuple[float, float]:
             float(np.ceil(-t_min[valid].min() / 1000.0) * 1000.0))
 
 
-# "headway"'s law: the PID baseline's gains and reference gap (docs/pid.md), integrators left out
-# (the road load is known exactly, so P plus this feed-forward holds v_set and the reference gap
-# without a steady error)
+# "headway"'s law: the PID baseline's gains and reference gap (docs/pid.md; `PIDGains` takes its
+# defaults from here), integrators left out (the road load is known exactly, so P plus this
+# feed-forward holds v_set and the reference gap without a steady error)
 HEADWAY_LAW = {"kp_speed": 0.4, "t_headway_s": 3.7, "margin_m": 5.0, "kp_gap": 0.04,
                "kd_gap": 0.6, "accel_max": 1.0, "decel_max": 3.5, "hold_decel": 0.5,
                "hold_within_m": 20.0}
