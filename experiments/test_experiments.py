@@ -172,7 +172,8 @@ def test_headway_zero_drives_like_the_law(tiny_checkpoint, write_cycle) -> None:
     in tests/test_env.py."""
     from learning import headway_zero
 
-    from safeacc.selection import validate_policy
+    from safeacc.agents.checkpoint import load_checkpoint
+    from safeacc.selection import run_env_spec, validate_policy
 
     lead = [0.0] * 3 + [min(1.0 * k, 15.0) for k in range(150)] + [10.0, 5.0, 0.0, 0.0]
     short = {"cycle": str(write_cycle(lead)), "initial_gap_m": 30.0}
@@ -180,9 +181,6 @@ def test_headway_zero_drives_like_the_law(tiny_checkpoint, write_cycle) -> None:
     assert r == headway_zero.headway_zero(Path(tiny_checkpoint), 2, "economy", short)
     assert r.violations == 0 and r.collisions == 0 and 0.5 < r.mpg < 50.0
     assert 10.0 < r.mean_inrange_gap_m < 80.0
-    from safeacc.agents.checkpoint import load_checkpoint
-    from safeacc.selection import run_env_spec
-
     spec, scenarios = run_env_spec(load_checkpoint(tiny_checkpoint))
     still = validate_policy(headway_zero.zero_action, spec, scenarios, 2, overrides=short)
     assert not still.mpg > 0.5  # the truck map's a = 0 holds the standstill: no distance

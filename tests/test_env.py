@@ -412,6 +412,19 @@ def test_action_mapping_fixed():
         assert np.all(t_max <= env.traction_range_nm) and np.all(-t_min <= env.brake_range_nm)
 
 
+def _check_gear_anchored_map(env: TruckACCEnv, inverted: np.ndarray) -> tuple[float, float]:
+    """+1 / -1 are the current gear's T_max / T_min, the torque is monotone in a on [-1, 1],
+    and torque_to_action inverts it at the actions `inverted`; returns (T_min, T_max)."""
+    t_min, t_max = (float(x) for x in env.truck.traction_limits(env.v, env.gear, env.mass))
+    assert env.action_to_torque(1.0) == pytest.approx(t_max)
+    assert env.action_to_torque(-1.0) == pytest.approx(t_min)
+    torques = [env.action_to_torque(a) for a in np.linspace(-1, 1, 41)]
+    assert all(b >= a for a, b in zip(torques, torques[1:], strict=False))
+    for a in inverted:
+        assert env.torque_to_action(env.action_to_torque(a)) == pytest.approx(a, abs=1e-9)
+    return t_min, t_max
+
+
 @pytest.mark.parametrize("v,gear,mass,grade", [(25.0, 10, 9000.0, 0.0), (15.0, 7, 5000.0, 0.02),
                                                 (3.0, 2, 10000.0, -0.03), (0.0, 1, 9000.0, 0.0)])
 def test_action_mapping_truck(v, gear, mass, grade):
@@ -422,17 +435,10 @@ def test_action_mapping_truck(v, gear, mass, grade):
     env.reset(seed=0)
     env.v, env.gear = v, gear
     tm = env.truck
-    t_min, t_max = (float(x) for x in tm.traction_limits(v, gear, mass))
-    assert env.action_to_torque(1.0) == pytest.approx(t_max)
-    assert env.action_to_torque(-1.0) == pytest.approx(t_min)
+    t_min, t_max = _check_gear_anchored_map(env, np.linspace(-1, 1, 41))
     t0 = env.action_to_torque(0.0)
     if t_min < tm.r_w * float(tm.resistance(v, mass, grade)) < t_max:
         assert float(tm.acceleration(v, gear, mass, grade, t0)) == pytest.approx(0.0, abs=1e-12)
-    grid = np.linspace(-1, 1, 41)
-    torques = [env.action_to_torque(a) for a in grid]
-    assert all(b >= a for a, b in zip(torques, torques[1:], strict=False))
-    for a in grid:
-        assert env.torque_to_action(env.action_to_torque(a)) == pytest.approx(a, abs=1e-9)
     assert env.torque_to_action(1e9) == 1.0 and env.torque_to_action(-1e9) == -1.0
 
 
@@ -467,16 +473,9 @@ def test_action_mapping_headway(v, gear, mass, grade):
     v_set = core.scenario.v_set_mps
     assert ref == pytest.approx(min(max(0.4 * (v_set - v), -3.5), 1.0))
     assert ref == pytest.approx(float(headway_accel(v, 0.0, 1e4, False, v_set, core.z0)))
-    t_min, t_max = (float(x) for x in tm.traction_limits(v, gear, mass))
+    t_min, t_max = _check_gear_anchored_map(env, np.linspace(-1, 1, 41)[1:-1])
     want = tm.r_w * float(tm.equivalent_mass(v, gear, mass) * ref + tm.resistance(v, mass, grade))
     assert env.action_to_torque(0.0) == pytest.approx(min(max(want, t_min), t_max))
-    assert env.action_to_torque(1.0) == pytest.approx(t_max)
-    assert env.action_to_torque(-1.0) == pytest.approx(t_min)
-    grid = np.linspace(-1, 1, 41)
-    torques = [env.action_to_torque(a) for a in grid]
-    assert all(b >= a for a, b in zip(torques, torques[1:], strict=False))
-    for a in grid[1:-1]:
-        assert env.torque_to_action(env.action_to_torque(a)) == pytest.approx(a, abs=1e-9)
     env.v = v_set  # at v_set out of range: the road load, as the truck map's a = 0
     truck = TruckACCEnv("highway-eval", mass_kg=mass, grade=grade)
     truck.reset(seed=0)

@@ -18,43 +18,40 @@ import numpy as np
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
-from safeacc.envs.core import OBSERVATION_SPACE
-from safeacc.envs.vector import TruckACCVecEnv
-from safeacc.rollout import run_batch
-from safeacc.selection import VALIDATION_SEED, run_env_spec
+from safeacc.envs.core import OBS_KEYS, OBSERVATION_SPACE
+from safeacc.selection import run_env_spec, validate_policy
 
 SMALL = 0.05  # |a| above this counts as a correction
+IN_RANGE = OBS_KEYS.index("in_range")
 
 
 def action_stats(path: Path, episodes: int = 3,
                  overrides: dict[str, Any] | None = None) -> dict[str, dict[str, float]]:
     """{scenario: {"in_mean", "in_abs", "in_share", "out_...", "return", "mpg"}} of the policy
-    at `path` on its run's validation episodes (NaN where a phase has no steps)."""
+    at `path` on its run's validation episodes (`validate_policy`), the phase being the
+    in-range flag of the observation the action answers (NaN where a phase has no steps)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
     policy = load_controller(path, OBSERVATION_SPACE.shape[0])
     out = {}
     for sc in scenarios:
-        taken: list[np.ndarray] = []
+        actions: list[np.ndarray] = []
+        flags: list[np.ndarray] = []
 
-        def act(obs: np.ndarray, info: dict[str, Any],
-                taken: list[np.ndarray] = taken) -> np.ndarray:
+        def act(obs: np.ndarray, info: dict[str, Any], actions: list[np.ndarray] = actions,
+                flags: list[np.ndarray] = flags) -> np.ndarray:
             a = policy.act_batch(obs, info)
-            taken.append(np.asarray(a)[:, 0].copy())
+            actions.append(np.asarray(a)[:, 0].copy())
+            flags.append(obs[:, IN_RANGE] > 0.5)
             return a
 
-        vec = TruckACCVecEnv(episodes, spec.scenario(sc), **{**spec.env_kwargs(),
-                                                             **(overrides or {})})
-        summaries, traces = run_batch(vec, act, seed=VALIDATION_SEED)
-        a_all = np.stack(taken, axis=1)  # (rows, steps)
-        row: dict[str, float] = {}
+        v = validate_policy(act, spec, [sc], episodes, overrides=overrides, label=path)
+        a_all, in_range = np.concatenate(actions), np.concatenate(flags)
+        row: dict[str, float] = {"return": v.episode_return, "mpg": v.mpg}
         for phase, want in (("in", True), ("out", False)):
-            a = np.concatenate([a_all[i, : len(tr["in_range"])][(tr["in_range"] > 0.5) == want]
-                                for i, tr in enumerate(traces)])
+            a = a_all[in_range == want]
             row[f"{phase}_mean"] = float(a.mean()) if a.size else float("nan")
             row[f"{phase}_abs"] = float(np.abs(a).mean()) if a.size else float("nan")
             row[f"{phase}_share"] = float((np.abs(a) > SMALL).mean()) if a.size else float("nan")
-        row["return"] = float(np.mean([s["episode_return"] for s in summaries]))
-        row["mpg"] = float(np.mean([s["mpg"] for s in summaries]))
         out[sc] = row
     return out
 
