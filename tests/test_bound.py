@@ -156,15 +156,40 @@ def test_solve_is_deterministic(snippet_scenario) -> None:
     assert np.array_equal(a.d_m, b.d_m) and np.array_equal(a.gear, b.gear)
 
 
-def test_ecbf_bound_passes_the_filter(snippet_scenario) -> None:
+@pytest.fixture(scope="module")
+def ecbf_results(snippet_scenario) -> dict[tuple[float, float], dict]:
+    """The ECBF bound on the snippet under the paper's gains and a faster certified pair."""
+    return {k: compute_bound(snippet_scenario, grid=COARSE, filter_name="ecbf",
+                             ecbf_gains=k).as_json() for k in ((0.2, 5.0), (0.5, 5.0))}
+
+
+@pytest.mark.parametrize("gains", [(0.2, 5.0), (0.5, 5.0)])
+def test_ecbf_bound_passes_the_filter(ecbf_results, gains: tuple[float, float]) -> None:
     """With the reference behind the ECBF, the DP honours the filter's condition: the
-    re-simulation behind the filter stays within 1 % of it."""
-    res = compute_bound(snippet_scenario, grid=COARSE, filter_name="ecbf")
-    out = res.as_json()
+    re-simulation behind the same filter stays within 1 % of it, for any gains."""
+    out = ecbf_results[gains]
     assert out["filter"] == "ecbf" and out["ecbf_constraint"]
+    assert out["ecbf_gains"] == list(gains)
     assert out["resimulated_violations"] == 0
     assert abs(out["resimulated_vs_dp"]) < 0.01
     assert out["mpg"] >= out["reference_mpg"] * (1 - 0.005)
+
+
+def test_ecbf_gains_reach_the_reference_and_the_dp(ecbf_results) -> None:
+    """Other gains change the filtered reference's run and the optimum behind the filter (a
+    gain that stopped at the CLI would leave both equal)."""
+    a, b = ecbf_results[(0.2, 5.0)], ecbf_results[(0.5, 5.0)]
+    assert a["reference_mpg"] != b["reference_mpg"]
+    assert a["mpg"] != b["mpg"]
+
+
+def test_bad_ecbf_gains_are_refused(snippet_scenario, urban_snippet: str,
+                                    capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(ConfigError, match="ECBF gains"):
+        compute_bound(snippet_scenario, grid=COARSE, ecbf_gains=(0.0, 5.0))
+    assert cli_main(["bound", "--cycle", urban_snippet, "--k2", "-1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ECBF gains" in err[0]
 
 
 # ------------------------------------------------------------------ bad input, CLI

@@ -17,6 +17,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from safeacc.constants import K1, K2
 from safeacc.controllers import Controller
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.scenarios import Scenario
@@ -24,6 +25,13 @@ from safeacc.errors import ConfigError
 from safeacc.rollout import run_episode
 
 RL_NAMES = ("rl-ecbf",)
+
+
+def env_filter(filt: str, ecbf_gains: tuple[float, float] = (K1, K2)) -> Any:
+    """The env's `filter` argument for a filter name: None, or the ECBF with `ecbf_gains`."""
+    if filt == "none":
+        return None
+    return {"barrier": "ecbf", "k1": float(ecbf_gains[0]), "k2": float(ecbf_gains[1])}
 
 
 @dataclass(frozen=True)
@@ -68,12 +76,15 @@ class ReferenceRun:
 
 
 def reference_controller(reference: str | Path, scenario: Scenario,
-                         filter_name: str | None = None) -> tuple[Any, Controller, str]:
+                         filter_name: str | None = None,
+                         ecbf_gains: tuple[float, float] = (K1, K2)
+                         ) -> tuple[Any, Controller, str]:
     """(env to drive, controller, filter name) for a reference given by name or checkpoint.
 
     By default `pid` runs unfiltered (its standard evaluation), `rl-ecbf` and a checkpoint path
     behind the ECBF filter, as `safeacc evaluate` runs them; `filter_name` ('ecbf' or 'none')
-    overrides that. An RL reference's env has the action map its policy was trained with."""
+    overrides that, `ecbf_gains` (k1, k2) are the filter's. An RL reference's env has the action
+    map its policy was trained with."""
     name = str(reference)
     if filter_name not in (None, "none", "ecbf"):
         raise ConfigError(f"reference filter must be 'none' or 'ecbf', got '{filter_name}'")
@@ -81,7 +92,7 @@ def reference_controller(reference: str | Path, scenario: Scenario,
         from safeacc.controllers.pid import PIDController
 
         filt = filter_name or "none"
-        env = TruckACCEnv(scenario, filter=None if filt == "none" else filt)
+        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains))
         return env, PIDController(env), filt
     if name not in RL_NAMES and not Path(name).is_file():
         raise ConfigError(f"unknown reference '{name}': pid, rl-ecbf or a checkpoint file")
@@ -90,25 +101,25 @@ def reference_controller(reference: str | Path, scenario: Scenario,
     path = resolve_checkpoint(name if name in RL_NAMES else "rl",
                               None if name in RL_NAMES else name)
     filt = filter_name or "ecbf"
-    env = TruckACCEnv(scenario, filter=None if filt == "none" else filt,
-                      **policy_env_kwargs(path))
+    env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains), **policy_env_kwargs(path))
     return env, make_controller("rl", env, path), filt
 
 
 def run_reference(scenario: Scenario, reference: str | Path | Controller = "pid",
-                  filter_name: str | None = None) -> ReferenceRun:
+                  filter_name: str | None = None,
+                  ecbf_gains: tuple[float, float] = (K1, K2)) -> ReferenceRun:
     """Run the reference on `scenario` (deterministic: no lead noise) and sample its corridor.
 
     `filter_name` ('none' or 'ecbf') puts the reference behind the ECBF filter or not; None
     is the reference's usual setting (see `reference_controller`; a `Controller` object
-    runs unfiltered)."""
+    runs unfiltered); `ecbf_gains` (k1, k2) are the filter's."""
     base = TruckACCEnv(scenario)
     if isinstance(reference, (str, Path)):
-        env, ctrl, filt = reference_controller(reference, scenario, filter_name)
+        env, ctrl, filt = reference_controller(reference, scenario, filter_name, ecbf_gains)
         name = str(reference)
     else:
         filt = filter_name or "none"
-        env = TruckACCEnv(scenario, filter=None if filt == "none" else filt)
+        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains))
         ctrl, name = reference, type(reference).__name__
     rows: list[tuple[float, float, float]] = []
     summary, trace = run_episode(env, ctrl, seed=0,

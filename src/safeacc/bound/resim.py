@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from safeacc.bound.dp import BoundSolution
+from safeacc.bound.reference import env_filter
+from safeacc.constants import K1, K2
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.scenarios import Scenario
 from safeacc.rollout import run_episode
@@ -81,8 +83,9 @@ class TrajectoryTracker:
 
 
 def resimulate(scenario: Scenario, plan: BoundSolution, omega: float = 0.5,
-               ecbf: bool = True) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Run the tracker through `TruckACCEnv` (behind the ECBF filter unless `ecbf=False`);
-    returns the env's episode summary and trace (as `run_episode`)."""
-    env = TruckACCEnv(scenario, filter="ecbf" if ecbf else None)
+               ecbf: bool = True, ecbf_gains: tuple[float, float] = (K1, K2)
+               ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Run the tracker through `TruckACCEnv` (behind the ECBF filter with `ecbf_gains` unless
+    `ecbf=False`); returns the env's episode summary and trace (as `run_episode`)."""
+    env = TruckACCEnv(scenario, filter=env_filter("ecbf" if ecbf else "none", ecbf_gains))
     return run_episode(env, TrajectoryTracker(env, plan, omega), seed=0)

@@ -14,6 +14,7 @@ from safeacc.bound.dp import BoundProblem, BoundSolution, Grid, Progress, solve
 from safeacc.bound.model import price_trajectory
 from safeacc.bound.reference import ReferenceRun, run_reference
 from safeacc.bound.resim import resimulate
+from safeacc.constants import K1, K2
 from safeacc.controllers import Controller
 from safeacc.cycles import DriveCycle, load_cycle
 from safeacc.envs.acc import TruckACCEnv
@@ -40,11 +41,12 @@ def check_scenario(scenario: Scenario) -> None:
 def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
                   margin_z0_m: float = 1.0, margin_ref_m: float = 0.0,
                   ecbf: bool | None = None, z0_m: float = 5.0, dt_sim_s: float = 0.1,
-                  truck: TruckModel | None = None) -> BoundProblem:
+                  truck: TruckModel | None = None,
+                  ecbf_gains: tuple[float, float] = (K1, K2)) -> BoundProblem:
     """Sample the reference's corridor and the lead at the grid's stage times.
 
-    `ecbf` adds the ECBF filter's condition to the DP; None follows the reference's env
-    (on when the reference ran behind the filter)."""
+    `ecbf` adds the ECBF filter's condition with `ecbf_gains` (k1, k2) to the DP; None follows
+    the reference's env (on when the reference ran behind the filter)."""
     if ecbf is None:
         ecbf = ref.filter == "ecbf"
     check_scenario(scenario)
@@ -69,7 +71,7 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
         margin_z0_m=margin_z0_m, margin_ref_m=margin_ref_m, gear_every=gear_every,
         v_end_min_mps=float(ref.v_mps[-1]),
         v_ref_mps=ref.sample_speed(t),
-        ecbf_gains=(0.2, 5.0) if ecbf else None)
+        ecbf_gains=(float(ecbf_gains[0]), float(ecbf_gains[1])) if ecbf else None)
 
 
 
@@ -94,6 +96,7 @@ class BoundResult:
     resim_behind_ecbf: dict[str, Any] | None = None
     wall: dict[str, float] = field(default_factory=dict)
     cycle: DriveCycle | None = None  # the lead's trace (loaded once)
+    ecbf_gains: tuple[float, float] = (K1, K2)  # the filter's wherever it ran
 
     def plan_metrics(self) -> dict[str, float]:
         """The DP's own figures: MPG, fuel, distance, gaps (at the 0.1 s physics steps)."""
@@ -127,7 +130,7 @@ class BoundResult:
             "dp_model_bias": self.model_reference["mpg"] / ref["mpg"] - 1.0,
             "value_g": sol.value_g,
             "max_corridor_violation_m": sol.max_corridor_violation_m,
-            "filter": self.reference.filter,
+            "filter": self.reference.filter, "ecbf_gains": list(self.ecbf_gains),
             "ecbf_constraint": self.problem.ecbf_gains is not None,
             "max_ecbf_violation_mps2": sol.max_ecbf_violation_mps2 if
             self.problem.ecbf_gains is not None else None,
@@ -217,7 +220,8 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
                   grid: Grid | None = None, *, filter_name: str | None = None,
                   margin_z0_m: float = 1.0, margin_ref_m: float = 0.0, resim: bool = True,
                   omega: float = 0.5, progress: Progress | None = None,
-                  scenario_name: str | None = None) -> BoundResult:
+                  scenario_name: str | None = None,
+                  ecbf_gains: tuple[float, float] = (K1, K2)) -> BoundResult:
     """The fuel-optimal bound on one scenario: run the reference, solve the DP on its
     corridor, price the reference in the DP's model, re-simulate the optimum in the env.
 
@@ -225,19 +229,23 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     reference's usual setting (PID unfiltered, RL behind the ECBF); with 'ecbf' the DP also
     honours the filter's condition and the re-simulation runs behind the filter. A plant bound
     (no filter) is also re-simulated behind the ECBF filter, as a diagnostic of what the
-    filter leaves of it (`ecbf_resimulated_*`)."""
+    filter leaves of it (`ecbf_resimulated_*`). `ecbf_gains` (k1, k2) are the filter's
+    wherever it runs: the reference's env, the DP's condition, the re-simulations."""
     t0 = time.perf_counter()
     if isinstance(scenario, str):
         scenario_name = scenario_name or scenario
         scenario = get_scenario(scenario)
     check_scenario(scenario)
+    if not all(math.isfinite(k) and k > 0 for k in ecbf_gains):
+        raise ConfigError(f"ECBF gains must be finite and > 0, got k1={ecbf_gains[0]}, "
+                          f"k2={ecbf_gains[1]}")
     grid = grid or Grid()
     wall: dict[str, float] = {}
-    ref = run_reference(scenario, reference, filter_name)
+    ref = run_reference(scenario, reference, filter_name, ecbf_gains)
     wall["reference"] = time.perf_counter() - t0
     ecbf = ref.filter == "ecbf"
     problem = build_problem(scenario, ref, grid, margin_z0_m=margin_z0_m,
-                            margin_ref_m=margin_ref_m)
+                            margin_ref_m=margin_ref_m, ecbf_gains=ecbf_gains)
     t1 = time.perf_counter()
     sol = solve(problem, grid, progress)
     wall["dp"] = time.perf_counter() - t1
@@ -247,12 +255,15 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     summary = trace = behind_filter = None
     if resim:
         t2 = time.perf_counter()
-        summary, trace = resimulate(scenario, sol, omega=omega, ecbf=ecbf)
+        summary, trace = resimulate(scenario, sol, omega=omega, ecbf=ecbf,
+                                    ecbf_gains=ecbf_gains)
         wall["resim"] = time.perf_counter() - t2
         if not ecbf:
             t3 = time.perf_counter()
-            behind_filter, _ = resimulate(scenario, sol, omega=omega, ecbf=True)
+            behind_filter, _ = resimulate(scenario, sol, omega=omega, ecbf=True,
+                                          ecbf_gains=ecbf_gains)
             wall["resim_ecbf"] = time.perf_counter() - t3
     wall["total"] = time.perf_counter() - t0
     return BoundResult(scenario_name or "custom", scenario, ref, problem, sol, model_ref,
-                       summary, trace, behind_filter, wall, load_cycle(scenario.cycle))
+                       summary, trace, behind_filter, wall, load_cycle(scenario.cycle),
+                       (float(ecbf_gains[0]), float(ecbf_gains[1])))

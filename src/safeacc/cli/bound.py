@@ -12,6 +12,7 @@ from safeacc.bound.dp import Grid
 from safeacc.bound.run import BoundResult, compute_bound
 from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
 from safeacc.console import progress_bar
+from safeacc.constants import K1, K2
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 
@@ -34,6 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=("none", "ecbf"), default=None,
                    help="env of the reference and the bound (default: the reference's usual "
                    "one, none for pid, ecbf for RL); with ecbf the DP honours the filter")
+    p.add_argument("--k1", type=finite_float, default=K1, metavar="K1",
+                   help=f"ECBF gain on h wherever the filter runs (default {K1:g})")
+    p.add_argument("--k2", type=finite_float, default=K2, metavar="K2",
+                   help=f"ECBF gain on h' (default {K2:g}); other gains: certify them first "
+                   "(safeacc certify)")
     g = Grid()
     p.add_argument("--dt", type=finite_float, default=g.dt_s, metavar="S", help="stage length")
     p.add_argument("--dv", type=finite_float, default=g.dv_mps, metavar="M_S", help="speed step")
@@ -75,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
     scenario, name = scenario_from_args(args)
     grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
     kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,
-              margin_ref_m=args.margin_ref, resim=not args.no_resim, scenario_name=name)
+              margin_ref_m=args.margin_ref, resim=not args.no_resim, scenario_name=name,
+              ecbf_gains=(args.k1, args.k2))
     if args.quiet:
         result = compute_bound(scenario, args.reference, grid, **kw)
     else:
