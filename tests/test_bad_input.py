@@ -132,6 +132,9 @@ def cases(f: dict[str, Path]) -> list[tuple[str, list[str], Path | None]]:
         ("eval-json-is-dir", [*ev, "--json", str(f["a_dir"])], None),
         ("eval-plot-suffix", [*ev, "--plot", str(d / "trace.xyz")], d / "trace.xyz"),
         ("eval-plot-unwritable", [*ev, "--plot", f"{UNWRITABLE}/x.png"], None),
+        # evaluate: filter gains
+        ("eval-k1-without-ecbf", [*ev, "--k1", "0.5"], None),
+        ("eval-k2-negative", [*ev, "--filter", "ecbf", "--k2", "-1"], None),
         # certify
         ("certify-horizon-1e9", [*cert, "--horizon", "1e9"], None),
         ("certify-gap-step-1e-9", [*cert, "--gap-step", "1e-9"], None),
@@ -166,6 +169,7 @@ def cases(f: dict[str, Path]) -> list[tuple[str, list[str], Path | None]]:
         ("train-resume-nothing", [*tr, "--resume", "--out", str(f["empty_run"])], None),
         # bound
         ("bound-no-scenario", ["bound", "--quiet"], None),
+        ("bound-k1-zero", ["bound", "--scenario", "urban-eval", "--k1", "0", "--quiet"], None),
         ("bound-training-scenario", ["bound", "--scenario", "urban-train", "--quiet"], None),
         ("bound-mass-1e9", ["bound", "--scenario", "urban-eval", "--mass", "1e9", "--quiet"],
          None),

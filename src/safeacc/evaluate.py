@@ -108,6 +108,7 @@ def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = 
     filt = base.core.barrier
     row = {"scenario": base.scenario_name, "controller": controller,
            "filter": filt.name if filt is not None else "none",
+           "filter_settings": filt.settings() if filt is not None else {},
            "shift": base.core.shift, "gear_dwell_s": base.core.gear_dwell,
            "mass_kg": sc.mass_kg if not isinstance(sc.mass_kg, tuple) else list(sc.mass_kg),
            "seed": seed, **summary}

@@ -8,6 +8,7 @@ from typing import Any, cast
 from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import SHIFT_MODES
+from safeacc.errors import ConfigError
 from safeacc.evaluate import (
     CONTROLLER_NAMES,
     default_filter,
@@ -33,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
                    help="safety filter at every physics step (default: ecbf for rl "
                    "controllers trained with it, none for pid and reward shaping)")
+    p.add_argument("--k1", type=finite_float, default=None,
+                   help="ECBF gain on h (default 0.2; certify other gains first: safeacc certify)")
+    p.add_argument("--k2", type=finite_float, default=None, help="ECBF gain on h' (default 5)")
     p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks the gear: the controller or the economy gearbox for its "
                    "torque (default: the checkpoint's own setting; agent for the PID)")
@@ -67,7 +71,13 @@ def main(args: argparse.Namespace) -> int:
         from safeacc.plots import check_plot_path
 
         check_plot_path(args.plot)
-    filt = args.filter if args.filter is not None else default_filter(args.controller)
+    filt: Any = args.filter if args.filter is not None else default_filter(args.controller)
+    if args.k1 is not None or args.k2 is not None:
+        if filt != "ecbf":
+            raise ConfigError(f"--k1 / --k2 are the ECBF filter's gains; the filter here is "
+                              f"{filt or 'none'} (give --filter ecbf)")
+        filt = {"barrier": "ecbf", **({"k1": args.k1} if args.k1 is not None else {}),
+                **({"k2": args.k2} if args.k2 is not None else {})}
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
     gearbox = policy_env_kwargs(checkpoint)  # the policy's own, unless the options say
     if args.shift is not None:
