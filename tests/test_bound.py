@@ -247,4 +247,4 @@ def test_shipped_bound_rows_are_current() -> None:
 
     rows = load(shipped_path())
     assert rows is not None, "the shipped bound is stale: run python tools/ship_bound.py"
-    assert [(r["scenario"], r["mass_kg"]) for r in rows] == list(CASES)
+    assert [(r["scenario"], r["mass_kg"], r["filter"]) for r in rows] == list(CASES)

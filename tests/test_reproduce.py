@@ -91,6 +91,20 @@ def test_evaluate_rl_ecbf_defaults_to_the_shipped_policy(tmp_path: Path, short_l
     assert cli(["evaluate", "--controller", "rl", "--scenario", "urban-eval"]) == 2  # needs a path
 
 
+def test_evaluate_takes_the_ecbf_gains(tmp_path: Path, short_lead) -> None:
+    """--k1 / --k2 reach the filter the episode runs behind and its JSON row (and change the
+    episode: the PID closes in on the lead the filter brakes it against)."""
+    out = tmp_path / "e.json"
+    args = ["evaluate", "--cycle", short_lead["cycle"], "--initial-gap", "40", "--filter", "ecbf"]
+    assert cli([*args, "--json", str(out)]) == 0
+    paper = json.loads(out.read_text())
+    assert cli([*args, "--k1", "0.5", "--json", str(out)]) == 0
+    fast = json.loads(out.read_text())
+    assert paper["filter_settings"]["k1"] == 0.2 and fast["filter_settings"]["k1"] == 0.5
+    assert fast["filter_settings"]["k2"] == paper["filter_settings"]["k2"] == 5.0
+    assert fast["interventions"] != paper["interventions"]
+
+
 def test_batched_units_equal_scalar_episodes(short_lead) -> None:
     """A reproduce unit (all masses in one filtered vector env, one batched forward) gives
     the metrics of separate `evaluate`-style episodes."""
@@ -201,3 +215,38 @@ def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path
         assert load_checkpoint(s.checkpoint)["trainer"]["env_steps"] >= 200
     with pytest.raises(ConfigError, match="profile"):
         train_sources(out, "paper", seeds=1, steps=300, show_progress=False)
+
+
+def test_bound_rows_give_the_plant_and_the_filtered_headroom(tmp_path: Path,
+                                                             monkeypatch) -> None:
+    """The bound file's plant rows become `dp-bound` in Tables 2 and 3, its ECBF rows
+    `dp-bound-ecbf` in Table 2 only, whose share of the plant's headroom the report states."""
+    import safeacc.boundtable as bt
+    from safeacc.report import report
+    from safeacc.reproduce import bound_result_rows
+
+    mpg = {("highway-eval", "none"): 9.0, ("urban-eval", "none"): 10.0,
+           ("highway-eval", "ecbf"): 8.5, ("urban-eval", "ecbf"): 8.0}
+    found = [{"scenario": sc, "mass_kg": m, "filter": f, "mpg": mpg.get((sc, f), 9.0),
+              "mean_inrange_gap_m": 50.0, "violations": 0, "collisions": 0, "min_gap_m": 6.0,
+              "fuel_kg": 1.0, "distance_m": 1e4, "resimulated_mpg": 9.0}
+             for sc, m, f in bt.CASES]
+    monkeypatch.setattr(bt, "bound_rows", lambda *a, **k: (found, "shipped"))
+    rows = bound_result_rows(tmp_path)
+    assert {(r["table"], r["controller"], r["filter"]) for r in rows} == {
+        ("2", "dp-bound", "none"), ("3", "dp-bound", "none"), ("2", "dp-bound-ecbf", "ecbf")}
+    assert len([r for r in rows if r["table"] == "3"]) == len(MASSES_KG)
+    pid = [{"table": t, "scenario": sc, "controller": "pid", "mass_kg": 9000.0, "seed": None,
+            "mpg": 7.0, "mean_inrange_gap_m": 60.0, "violations": 0, "collisions": 0,
+            "episode_return": 100.0, "out_of_range_agent_steps": 10, "agent_steps": 100,
+            "mpg_out_of_range": 7.0, "mpg_in_range": 7.0, "reward_per_step_out_of_range": 1.0,
+            "reward_per_step_in_range": 1.0, "traction_energy_mj": 1.0,
+            "braking_energy_mj": 1.0} for t in ("2", "3") for sc in ("highway-eval", "urban-eval")]
+    text = report(rows + pid, [], {}, ["shipped"], {})
+    table2 = text.split("## Table 2")[1].split("## Where")[0]
+    table3 = text.split("## Table 3")[1].split("## Safety")[0]
+    assert "| dp-bound-ecbf | ecbf | 8.50 |" in table2 and "| 75 % |" in table2
+    assert "dp-bound-ecbf" not in table3
+    # highway (8.5 - 7) / (9 - 7) = 75 %, urban (8 - 7) / (10 - 7) = 33 %
+    assert "Behind the ECBF filter the bound on highway-eval is 8.50 MPG, 75 %" in text
+    assert "Behind the ECBF filter the bound on urban-eval is 8.00 MPG, 33 %" in text

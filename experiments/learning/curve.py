@@ -40,7 +40,8 @@ def bound_mpg() -> dict[str, float]:
     rows = load(shipped_path())
     if rows is None:
         raise SystemExit("the shipped bound is stale: python tools/ship_bound.py")
-    return {r["scenario"]: float(r["mpg"]) for r in rows if r["mass_kg"] == EVAL_MASS_KG}
+    return {r["scenario"]: float(r["mpg"]) for r in rows
+            if r["mass_kg"] == EVAL_MASS_KG and r["filter"] == "none"}
 
 
 def wall_at(run: Path, step: int) -> float | None:

@@ -1,5 +1,7 @@
 """The `dp-bound` rows of `safeacc reproduce`: the fuel-optimal bound with perfect preview
-(`safeacc.bound`, reference the unfiltered PID) on the Table 2 / Table 3 episodes.
+(`safeacc.bound`, reference the unfiltered PID) on the Table 2 / Table 3 episodes, and the
+`dp-bound-ecbf` rows of Table 2: the same behind the paper's ECBF filter (reference the PID
+behind it), what any controller behind that filter could win.
 
 Computing them takes minutes, so their results ship as package data
 (`data/bound/dp_bound.json`) with a fingerprint of the code and inputs that produced them; a
@@ -28,8 +30,11 @@ INPUTS = ("bound", "truck.py", "cycles.py", "constants.py", "envs/core.py", "env
           "envs/actions.py", "envs/scenarios.py", "shifting.py", "controllers", "rollout.py",
           "metrics.py", "safety/barriers.py", "safety/admissible.py", "data/cycles",
           "data/trucks")
-# (scenario, mass) of Table 2 (both scenarios at 9 t) and Table 3 (highway-eval, 5-10 t)
-CASES = tuple(("highway-eval", m) for m in EVAL_MASSES_KG) + (("urban-eval", EVAL_MASS_KG),)
+# (scenario, mass, filter) of Table 2 (both scenarios at 9 t, plant and behind the ECBF) and
+# Table 3 (highway-eval, 5-10 t, plant)
+CASES = (tuple(("highway-eval", m, "none") for m in EVAL_MASSES_KG)
+         + (("urban-eval", EVAL_MASS_KG, "none"), ("highway-eval", EVAL_MASS_KG, "ecbf"),
+            ("urban-eval", EVAL_MASS_KG, "ecbf")))
 
 
 @functools.lru_cache(maxsize=1)
@@ -47,17 +52,17 @@ def fingerprint() -> str:
 
 
 def compute_rows(progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
-    """Solve the bound on every case (a few minutes on 2 cores)."""
+    """Solve the bound on every case (about ten minutes on 2 cores)."""
     from safeacc.bound import compute_bound
     from safeacc.envs.scenarios import get_scenario
 
     rows = []
-    for scenario, mass in CASES:
+    for scenario, mass, filt in CASES:
         if progress is not None:
-            progress(f"{scenario} {mass:g} kg")
+            progress(f"{scenario} {mass:g} kg" + (" behind the ECBF" if filt == "ecbf" else ""))
         res = compute_bound(replace(get_scenario(scenario), mass_kg=mass), "pid",
-                            scenario_name=scenario).as_json()
-        rows.append({"scenario": scenario, "mass_kg": mass, "mpg": res["mpg"],
+                            filter_name=filt, scenario_name=scenario).as_json()
+        rows.append({"scenario": scenario, "mass_kg": mass, "filter": filt, "mpg": res["mpg"],
                      "mean_inrange_gap_m": res["mean_inrange_gap_m"],
                      "fuel_kg": res["fuel_kg"], "distance_m": res["distance_m"],
                      "violations": res["resimulated_violations"],
@@ -77,7 +82,10 @@ def load(path: Path) -> list[dict[str, Any]] | None:
     if saved.get("fingerprint") != fingerprint():
         return None
     rows = saved.get("rows")
-    return rows if isinstance(rows, list) and len(rows) == len(CASES) else None
+    if not isinstance(rows, list) or [(r.get("scenario"), r.get("mass_kg"), r.get("filter"))
+                                      for r in rows] != [tuple(c) for c in CASES]:
+        return None
+    return rows
 
 
 def shipped_path() -> Path:

@@ -17,10 +17,12 @@ from safeacc.pretrained import RL_CONTROLLERS as TRAINING_SAFETY
 
 RL_CONTROLLERS = tuple(TRAINING_SAFETY)
 BOUND = "dp-bound"  # the fuel-optimal bound with perfect preview (safeacc.bound)
-CONTROLLERS = ("pid", *RL_CONTROLLERS, BOUND)
+BOUND_ECBF = "dp-bound-ecbf"  # the same behind the paper's ECBF filter (Table 2 only)
+BOUNDS = (BOUND, BOUND_ECBF)
+CONTROLLERS = ("pid", *RL_CONTROLLERS, *BOUNDS)
 # evaluation safety layer per controller, as in the paper's Table 2 ("Safety layer" row): the
 # filter it was trained with
-EVAL_FILTER: dict[str, str | None] = {"pid": None, BOUND: None, **{
+EVAL_FILTER: dict[str, str | None] = {"pid": None, BOUND: None, BOUND_ECBF: "ecbf", **{
     c: "ecbf" if mode == "ecbf" else None for c, mode in TRAINING_SAFETY.items()}}
 SCENARIOS = ("highway-eval", "urban-eval")
 TABLE2_MASS_KG = EVAL_MASS_KG
@@ -128,7 +130,9 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
     lines += ["", "## Table 2: 9 t truck", "",
               f"`{BOUND}` is the fuel-optimal bound with perfect preview, never further behind "
               "the lead than the PID (docs/bound.md); headroom = (MPG - PID) / (bound - PID), "
-              "the share of what any controller could win that a controller captures.", "",
+              "the share of what any controller could win that a controller captures. "
+              f"`{BOUND_ECBF}` is the same optimum behind the ECBF filter (never further behind "
+              "than the PID behind it): what any controller behind that filter could win.", "",
               "| controller | safety layer | highway MPG | gain vs PID | headroom | "
               "highway Z_ir [m] | urban MPG | gain vs PID | headroom | urban Z_ir [m] | "
               "return highway / urban | violations | collisions |",
@@ -171,7 +175,7 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
     for c in present:
         for sc in SCENARIOS:
             sel = _pick(rows, "2", c, sc, TABLE2_MASS_KG)
-            if not sel or c == BOUND:
+            if not sel or c in BOUNDS:
                 continue
             frac = _stats(100 * r["out_of_range_agent_steps"] / max(r["agent_steps"], 1)
                           for r in sel)
@@ -187,6 +191,8 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
               "| controller | | " + " | ".join(f"{m / 1000:g} t" for m in MASSES_KG) + " |",
               "|---|---|" + "---|" * len(MASSES_KG)]
     for c in present:
+        if c == BOUND_ECBF:  # Table 2 only
+            continue
         paper = PAPER_TABLE3.get(c, {})
         mpg_cells, z_cells = [], []
         for m in MASSES_KG:
@@ -241,6 +247,13 @@ def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]
             out.append(f"- The bound with perfect preview on {sc}: {bound[0]['mpg']:.2f} MPG, "
                        f"{g2.get((BOUND, sc, TABLE2_MASS_KG), float('nan')):+.1f} % over the "
                        "PID: what any controller could win there.")
+        behind = _pick(rows, "2", BOUND_ECBF, sc, TABLE2_MASS_KG)
+        share = h2.get((BOUND_ECBF, sc, TABLE2_MASS_KG))
+        if behind and share is not None:
+            out.append(f"- Behind the ECBF filter the bound on {sc} is {behind[0]['mpg']:.2f} "
+                       f"MPG, {100 * share:.0f} % of that headroom: the most a controller "
+                       "behind the filter captures without following further back than the PID "
+                       "does behind it (docs/bound.md).")
         for c in RL_CONTROLLERS:
             g = g2.get((c, sc, TABLE2_MASS_KG))
             if g is None:

@@ -25,7 +25,16 @@ from safeacc.errors import ConfigError
 from safeacc.io import atomic_savez, atomic_write_json, atomic_write_text
 from safeacc.plots import plot_trace, plot_training
 from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, RL_SHIFTS, sha256_of, shipped_policies
-from safeacc.report import EVAL_FILTER, MASSES_KG, SCENARIOS, SWEEP_SCENARIO, TABLE2_MASS_KG, report
+from safeacc.report import (
+    BOUND,
+    BOUND_ECBF,
+    EVAL_FILTER,
+    MASSES_KG,
+    SCENARIOS,
+    SWEEP_SCENARIO,
+    TABLE2_MASS_KG,
+    report,
+)
 from safeacc.rollout import TRACE_KEYS, run_batch
 from safeacc.training.progress import read_progress
 
@@ -283,7 +292,8 @@ def training_summary(source: PolicySource) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- sources
 def bound_result_rows(out: Path, recompute: bool = False, show_progress: bool = False
                       ) -> list[dict[str, Any]]:
-    """The dp-bound rows of Tables 2 and 3 (`safeacc.boundtable`: shipped when current)."""
+    """The dp-bound rows of Tables 2 and 3 and the dp-bound-ecbf rows of Table 2
+    (`safeacc.boundtable`: shipped when current)."""
     from safeacc.boundtable import bound_rows
 
     def say(case: str) -> None:
@@ -293,12 +303,13 @@ def bound_result_rows(out: Path, recompute: bool = False, show_progress: bool = 
     found, _ = bound_rows(out / "cache" / "dp_bound.json", recompute, say)
     rows = []
     for b in found:
-        base = {"scenario": b["scenario"], "controller": "dp-bound", "mass_kg": b["mass_kg"],
-                "seed": None, "filter": "none",
+        ecbf = b["filter"] == "ecbf"
+        base = {"scenario": b["scenario"], "controller": BOUND_ECBF if ecbf else BOUND,
+                "mass_kg": b["mass_kg"], "seed": None, "filter": b["filter"],
                 **{k: b[k] for k in ("mpg", "mean_inrange_gap_m", "violations", "collisions",
                                      "min_gap_m", "fuel_kg", "distance_m", "resimulated_mpg")},
                 "checkpoint": None}
-        if b["scenario"] == SWEEP_SCENARIO:
+        if b["scenario"] == SWEEP_SCENARIO and not ecbf:
             rows.append({"table": "3", **base})
         if b["mass_kg"] == TABLE2_MASS_KG:
             rows.append({"table": "2", **base})
