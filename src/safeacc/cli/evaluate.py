@@ -6,6 +6,7 @@ import argparse
 from typing import Any, cast
 
 from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
+from safeacc.constants import K1, K2
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.errors import ConfigError
@@ -35,8 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="safety filter at every physics step (default: ecbf for rl "
                    "controllers trained with it, none for pid and reward shaping)")
     p.add_argument("--k1", type=finite_float, default=None,
-                   help="ECBF gain on h (default 0.2; certify other gains first: safeacc certify)")
-    p.add_argument("--k2", type=finite_float, default=None, help="ECBF gain on h' (default 5)")
+                   help=f"ECBF gain on h (default {K1:g}; certify others first: safeacc certify)")
+    p.add_argument("--k2", type=finite_float, default=None,
+                   help=f"ECBF gain on h' (default {K2:g})")
     p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks the gear: the controller or the economy gearbox for its "
                    "torque (default: the checkpoint's own setting; agent for the PID)")
