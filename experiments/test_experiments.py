@@ -359,3 +359,22 @@ def test_snapshot_average_means_the_torque_and_keeps_the_newest_gear() -> None:
     out = act(np.zeros((2, 8), np.float32), None)
     assert out.shape == (2, 2)
     assert np.allclose(out[:, 0], 0.1) and np.all(out[:, 1] == 1.0)
+
+
+def test_looser_corridor_runs_the_pid_further_back_behind_the_filter(write_cycle) -> None:
+    """looser_corridor.py: a longer PID headway widens the ECBF bound's corridor (the
+    reference follows further back) and the optimum still re-simulates behind the filter."""
+    from bound.looser_corridor import looser_bound
+
+    from safeacc.bound import Grid, make_scenario
+
+    lead = [0.0] * 3 + [min(1.0 * k, 12.0) for k in range(60)] + [12.0] * 40 + [
+        max(12.0 - 1.5 * k, 0.0) for k in range(12)] + [0.0] * 5
+    sc, _ = make_scenario(cycle=str(write_cycle(lead)), v_set_mps=15.0, mass_kg=9000.0,
+                          initial_gap_m=40.0)
+    coarse = Grid(dt_s=1.0, dv_mps=0.2, dd_m=1.0)
+    base, loose = (looser_bound(sc, s, grid=coarse) for s in (1.0, 1.3))
+    assert loose["reference_mean_inrange_gap_m"] > base["reference_mean_inrange_gap_m"] + 1.0
+    for out in (base, loose):
+        assert out["filter"] == "ecbf" and out["resimulated_violations"] == 0
+        assert out["mpg"] >= out["reference_mpg"] * (1 - 0.005)
