@@ -23,6 +23,7 @@ from learning import (  # experiments/learning/
     ship_multiseed,
     snapshot_average,
     speed_shortfall,
+    torque_branch,
 )
 from learning.gear_hunting import gear_excess, shift_stats
 
@@ -87,6 +88,27 @@ def tiny_checkpoint(tmp_path_factory) -> str:
                      "--scenario", "urban-train,highway-train", "--out", str(run),
                      "--no-progress", *[f"--set={s}" for s in sets]]) == 0
     return str(run / "checkpoint_000000040.pt")
+
+
+def test_torque_branch_pairs_are_finite_exact_and_the_branches_differ(tiny_checkpoint,
+                                                                       tmp_path) -> None:
+    args = [tiny_checkpoint, "--rows-per-scenario", "3", "--horizon", "10",
+            "--snapshots", "20", "40", "--reference", "-0.3"]
+
+    def rows(name: str) -> list[dict[str, str]]:
+        assert torque_branch.main([*args, "--save", str(tmp_path / name)]) == 0
+        with open(tmp_path / name, newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    first = rows("a.csv")
+    assert first == rows("b.csv")  # common random numbers from a fixed seed: a rerun is exact
+    assert 0 < len(first) <= 2 * 2 * 3  # live rows of 2 scenarios x 2 snapshots x 3 rows
+    assert list(first[0]) == [f.name for f in fields(torque_branch.TorquePair)]
+    num = {k: np.array([float(r[k]) for r in first])
+           for k in ("mu", "ref", "d_boot", "d_r0", "q_online", "q_target")}
+    assert all(np.isfinite(x).all() for x in num.values())
+    assert (num["ref"] == -0.3).all() and (np.abs(num["mu"]) <= 1).all()
+    assert (num["d_boot"] != 0).any() and (num["q_online"] != 0).any()
 
 
 def test_gear_branch_pairs_are_finite_and_the_branches_differ(tiny_checkpoint, tmp_path,

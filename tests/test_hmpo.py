@@ -12,7 +12,7 @@ from torch.distributions import Categorical, Normal, kl_divergence
 from safeacc.agents import losses as L
 from safeacc.agents.config import HMPOConfig
 from safeacc.agents.hmpo import Duals, HMPOLearner
-from safeacc.agents.networks import Actor, Critic
+from safeacc.agents.networks import Actor, Critic, TwinCritic
 from safeacc.agents.policy import HMPOController
 from safeacc.agents.replay import SequenceReplay
 from safeacc.errors import ConfigError
@@ -517,11 +517,52 @@ def test_dueling_critic_is_value_plus_centred_advantages() -> None:
         _tiny_config(critic="duel")
 
 
+@pytest.mark.parametrize("kind", ["per_gear", "onehot"])
+def test_twin_critic_is_the_minimum_of_two_independent_members(kind: str) -> None:
+    torch.manual_seed(0)
+    twin = TwinCritic(8, (16, 16), kind=kind)
+    a, b = twin.members
+    assert not torch.equal(a.body[0].weight, b.body[0].weight)  # two initialisations
+    obs, u, g = torch.randn(5, 8), torch.randn(5), torch.tensor([0, 1, 2, 1, 0])
+    assert torch.equal(twin.all_gears(obs, u), torch.minimum(a.all_gears(obs, u),
+                                                             b.all_gears(obs, u)))
+    assert torch.equal(twin(obs, u, g), torch.minimum(a(obs, u, g), b(obs, u, g)))
+    assert [q.tolist() for q in twin.each(obs, u, g)] == [a(obs, u, g).tolist(),
+                                                          b(obs, u, g).tolist()]
+    us = torch.randn(3, 5)
+    assert torch.equal(twin.enumerate_gears(obs, us),
+                       torch.minimum(a.enumerate_gears(obs, us), b.enumerate_gears(obs, us)))
+
+
+def test_twin_critic_learner_trains_both_members_and_resumes_exactly() -> None:
+    cfg = _tiny_config(twin_critic=True)
+    learner = HMPOLearner(8, cfg, seed=3)
+    assert isinstance(learner.critic, TwinCritic)
+    assert isinstance(learner.target_critic, TwinCritic)
+    replay = _filled_replay(learner, cfg)
+    before = [p.detach().clone() for p in learner.critic.parameters()]
+    for _ in range(2):
+        learner.update(replay.sample(cfg.batch_size))
+    moved = [not torch.equal(p, q) for p, q in zip(before, learner.critic.parameters(),
+                                                   strict=True)]
+    half = len(moved) // 2
+    assert any(moved[:half]) and any(moved[half:])  # the loss reaches both members
+    copy = HMPOLearner(8, cfg, seed=99)
+    copy.load_state_dict(learner.state_dict())
+    batch = replay.sample(cfg.batch_size)
+    sa, sb = learner.update(batch), copy.update(batch)
+    assert all(float(sa[k]) == float(sb[k]) for k in sa)
+    # the default is the paper's one critic, with the same parameters as before
+    assert isinstance(HMPOLearner(8, _tiny_config(), seed=3).critic, Critic)
+
+
+@pytest.mark.parametrize("twin", [False, True])
 @pytest.mark.parametrize("kind", ["per_gear", "dueling"])
-def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: str) -> None:
+def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: str,
+                                                                        twin: bool) -> None:
     """init_critic_value(r) adds r * reward_scale / (1 - gamma) to Q at every input, in the
     critic and its target alike (the learning starts at the returns' scale)."""
-    cfg = _tiny_config(gamma=0.9, reward_scale=2.0, critic=kind)
+    cfg = _tiny_config(gamma=0.9, reward_scale=2.0, critic=kind, twin_critic=twin)
     learner = HMPOLearner(8, cfg, seed=1)
     obs, u = torch.randn(6, 8), torch.randn(6)
     before = learner.critic.all_gears(obs, u).detach()

@@ -42,11 +42,15 @@ def main() -> None:
     ap.add_argument("--filter-set", action="append", default=[], metavar="KEY=VALUE",
                     help="replace a setting of the recipe's filter (repeatable), as "
                          "`safeacc train --filter-set` (e.g. k1=0.5)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="add a setting to the recipe's `safeacc train --set` (repeatable), "
+                         "e.g. twin_critic=true")
     a = ap.parse_args()
     planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))
     trials = [(replace(spec, gear_dwell_s=a.gear_dwell, shift=a.shift or spec.shift,
                       action_map=a.action_map or spec.action_map,
-                      reward_sets=tuple(a.reward_set), filter_sets=tuple(a.filter_set)), run)
+                      reward_sets=tuple(a.reward_set), filter_sets=tuple(a.filter_set),
+                      sets=(*spec.sets, *a.set)), run)
               for _, spec, run in planned if a.only_seed is None or spec.seed == a.only_seed]
     for rec in run_trials(trials, evaluate=False, show_progress=False,
                           use_ray=a.only_seed is None):

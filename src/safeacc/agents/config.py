@@ -44,6 +44,10 @@ class HMPOConfig(Settings):
     # three; SPEC 6 allows it), "dueling" the same as V(s, T) + centred gear advantages (a
     # probe, docs/agent.md) or "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes)
     critic: str = "per_gear"
+    # two critics of that layout, valued by their minimum in the targets and the E-step
+    # (clipped double Q, Fujimoto et al. 2018; not in the paper): against an actor that climbs
+    # its one critic's error (a probe, experiments/LOG.md session 20)
+    twin_critic: bool = False
     # mask the gear changes the gearbox would refuse (info["gear_mask"]) in the behaviour,
     # target and online policies and the E-step; policies trained before masks had none
     gear_mask: bool = True

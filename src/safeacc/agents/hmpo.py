@@ -21,7 +21,7 @@ from torch.nn import functional as F
 
 from safeacc.agents import losses as L
 from safeacc.agents.config import HMPOConfig
-from safeacc.agents.networks import NUM_GEARS, Actor, Critic, apply_mask
+from safeacc.agents.networks import NUM_GEARS, Actor, Critic, TwinCritic, apply_mask
 
 
 def _inv_softplus(y: float) -> float:
@@ -87,7 +87,8 @@ class HMPOLearner:
         torch.manual_seed(seed)
         self.actor = Actor(obs_dim, c.hidden_sizes, c.activation, c.init_std, c.min_std,
                            c.min_gear_prob)
-        self.critic = Critic(obs_dim, c.hidden_sizes, c.activation, c.critic)
+        self.critic = (TwinCritic if c.twin_critic else Critic)(
+            obs_dim, c.hidden_sizes, c.activation, c.critic)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.duals = Duals(c)
@@ -160,8 +161,10 @@ class HMPOLearner:
                 valid, c.retrace_lambda)
 
         # ---- critic: regress Q(s_t, a_t) on the Retrace targets
-        q = self.critic(step_states, torque, gear)
-        critic_loss = 0.5 * L.masked_mean((q - targets) ** 2, valid)
+        qs = self.critic.each(step_states, torque, gear)
+        critic_loss = torch.stack([0.5 * L.masked_mean((q - targets) ** 2, valid)
+                                   for q in qs]).sum()
+        q = torch.stack(qs).min(0).values
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.critic.parameters(), c.grad_clip)
@@ -229,7 +232,7 @@ class HMPOLearner:
         """Shift the critic (and its target) by mean_reward * reward_scale / (1 - gamma): the
         value of earning the mean reward forever, so the first targets are at the right scale."""
         c = self.config
-        self.critic.out.bias.add_(mean_reward * c.reward_scale / (1.0 - c.gamma))
+        self.critic.shift_(mean_reward * c.reward_scale / (1.0 - c.gamma))
         self.target_critic.load_state_dict(self.critic.state_dict())
 
     def sync_targets(self) -> None:

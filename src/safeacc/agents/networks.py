@@ -135,3 +135,55 @@ class Critic(nn.Module):
         N, S = torques.shape
         q = self.all_gears(obs.unsqueeze(0).expand(N, S, obs.shape[-1]), torques)  # [N, S, 3]
         return q.permute(0, 2, 1)
+
+    def each(self, obs: torch.Tensor, torque: torch.Tensor, gear: torch.Tensor
+             ) -> list[torch.Tensor]:
+        """Every member's Q at (s, u, g): the values the critic loss regresses."""
+        return [self(obs, torque, gear)]
+
+    @torch.no_grad()
+    def shift_(self, value: float) -> None:
+        """Add `value` to every output (the initial value of the returns' scale)."""
+        self.out.bias.add_(value)
+
+
+class TwinCritic(nn.Module):
+    """Two critics of one layout, valued by their minimum (clipped double Q, Fujimoto et al.
+    2018): an actor that climbs one critic's error is held back by the other's."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
+                 kind: str = "per_gear") -> None:
+        super().__init__()
+        self.obs_dim, self.kind = obs_dim, kind
+        self.first = Critic(obs_dim, hidden, activation, kind)
+        self.second = Critic(obs_dim, hidden, activation, kind)
+
+    @property
+    def members(self) -> tuple[Critic, Critic]:
+        return self.first, self.second
+
+    def all_gears(self, obs: torch.Tensor, torque: torch.Tensor) -> torch.Tensor:
+        """obs [..., D], torque [...] -> min over members of Q [..., 3]."""
+        a, b = (m.all_gears(obs, torque) for m in self.members)
+        return torch.minimum(a, b)
+
+    def forward(self, obs: torch.Tensor, torque: torch.Tensor, gear: torch.Tensor
+                ) -> torch.Tensor:
+        """obs [..., D], torque [...], gear index [...] (long) -> min over members of Q."""
+        a, b = self.each(obs, torque, gear)
+        return torch.minimum(a, b)
+
+    def enumerate_gears(self, obs: torch.Tensor, torques: torch.Tensor) -> torch.Tensor:
+        """obs [S, D], torques [N, S] -> min over members of Q [N, 3, S]."""
+        a, b = (m.enumerate_gears(obs, torques) for m in self.members)
+        return torch.minimum(a, b)
+
+    def each(self, obs: torch.Tensor, torque: torch.Tensor, gear: torch.Tensor
+             ) -> list[torch.Tensor]:
+        """Both members' Q at (s, u, g): each is regressed on the same targets."""
+        return [m(obs, torque, gear) for m in self.members]
+
+    def shift_(self, value: float) -> None:
+        """Add `value` to both members' outputs."""
+        for m in self.members:
+            m.shift_(value)
