@@ -35,6 +35,7 @@ import argparse
 import copy
 import csv
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -180,6 +181,37 @@ def branch_env(setup: Setup, scenario: str, snap: Snapshot, rows: np.ndarray
     return env
 
 
+def follow(setup: Setup, env: TruckACCVecEnv, act: np.ndarray, horizon: int,
+           gen: torch.Generator, track: Callable[[int, np.ndarray, np.ndarray], None] | None = None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step the 2P branch rows (first action `act`, then the target actor with the same noise
+    in both halves) for `horizon` steps: discounted return, first-step reward, rows alive at
+    the end, and the bootstrap gamma^H V_target there (in the critic's unit); `track(k, obs,
+    live)` sees every step's observation before the rows that ended are dropped."""
+    P = len(act) // 2
+    ret = np.zeros(2 * P)
+    r_first = np.zeros(2 * P)
+    disc = 1.0
+    live = np.ones(2 * P, bool)
+    ob, mk = env.core.observe(), env.core.gear_mask()
+    for k in range(horizon):
+        ob, r, term, trunc, info = env.step(act)
+        if track is not None:
+            track(k, ob, live)
+        r = r * setup.reward_scale  # in the critic's unit (an exact no-op at 1.0)
+        ret += disc * np.where(live, r, 0.0)
+        if k == 0:
+            r_first = r.copy()
+        live &= ~(term | trunc)
+        disc *= setup.gamma
+        mk = info["gear_mask"]
+        z, uu = torch.randn(P, generator=gen), torch.rand(P, generator=gen)
+        u, g = policy(setup.actor, ob, mk, torch.cat([z, z]), torch.cat([uu, uu]))
+        act = env_action(u, g)
+    boot = np.where(live, disc * v_target(setup, ob, mk, gen), 0.0)
+    return ret, r_first, live, boot
+
+
 def branch(setup: Setup, scenario: str, snap: Snapshot, samples: int, horizon: int,
            gen: torch.Generator, change: int = DOWN) -> list[Pair]:
     """The (u, change) and (u, hold) branches of every live snapshot row where the change is
@@ -202,31 +234,19 @@ def branch(setup: Setup, scenario: str, snap: Snapshot, samples: int, horizon: i
         q_tg = setup.target_critic.all_gears(o, ut).numpy()
     act = env_action(np.concatenate([u0, u0]), np.repeat([change, HOLD], P))
 
-    ret = np.zeros(2 * P)
-    disc = 1.0
-    live = np.ones(2 * P, bool)
-    r_first = np.zeros(2 * P)
     apart = np.zeros(P, int)
     start_gear = ob[:P, 3].copy()
     rejoin = np.full(P, "never", dtype=object)
-    for k in range(horizon):
-        ob, r, term, trunc, info = env.step(act)
+
+    def track(k: int, ob: np.ndarray, live: np.ndarray) -> None:
+        nonlocal apart
         both = live[:P] & live[P:]
         apart += both & (ob[:P, 3] != ob[P:, 3])
         met = both & (rejoin == "never") & (ob[:P, 3] == ob[P:, 3]) & (k > 0)
         rejoin[met & (ob[:P, 3] == start_gear)] = "undone"
         rejoin[met & (ob[:P, 3] != start_gear) & (ob[P:, 3] != start_gear)] = "followed"
-        r = r * setup.reward_scale  # in the critic's unit (an exact no-op at 1.0)
-        ret += disc * np.where(live, r, 0.0)
-        if k == 0:
-            r_first = r.copy()
-        live &= ~(term | trunc)
-        disc *= setup.gamma
-        mk = info["gear_mask"]
-        z, uu = torch.randn(P, generator=gen), torch.rand(P, generator=gen)
-        u, g = policy(setup.actor, ob, mk, torch.cat([z, z]), torch.cat([uu, uu]))
-        act = env_action(u, g)
-    boot = np.where(live, disc * v_target(setup, ob, mk, gen), 0.0)
+
+    ret, r_first, live, boot = follow(setup, env, act, horizon, gen, track)
 
     o0 = snap.obs[pair_src]
     gears = np.rint(o0[:, 3] * env.core.gear_scale + env.core.gear_centre).astype(int)

@@ -73,23 +73,8 @@ def branch(setup: gb.Setup, scenario: str, snap: gb.Snapshot, ref: float, horizo
                 - setup.target_critic.all_gears(o, r_t).gather(1, gi))[:, 0].numpy()
     act = env_action(np.concatenate([mu.numpy(), np.full(P, ref, np.float32)]),
                      np.concatenate([g0, g0]))
-    ret = np.zeros(2 * P)
-    r_first = np.zeros(2 * P)
-    disc = 1.0
-    live = np.ones(2 * P, bool)
-    for k in range(horizon):
-        ob, r, term, trunc, info = env.step(act)
-        r = r * setup.reward_scale
-        ret += disc * np.where(live, r, 0.0)
-        if k == 0:
-            r_first = r.copy()
-        live &= ~(term | trunc)
-        disc *= setup.gamma
-        mk = info["gear_mask"]
-        z, uu = torch.randn(P, generator=gen), torch.rand(P, generator=gen)
-        u, g = gb.policy(setup.actor, ob, mk, torch.cat([z, z]), torch.cat([uu, uu]))
-        act = env_action(u, g)
-    ret += np.where(live, disc * gb.v_target(setup, ob, mk, gen), 0.0)
+    ret, r_first, _, boot = gb.follow(setup, env, act, horizon, gen)
+    ret = ret + boot
     o0 = snap.obs[src]
     return [TorquePair(setup.path, scenario, snap.step, float(o0[p, 0] * V_SCALE),
                        bool(o0[p, 7] > 0.5), float(mu[p]), ref, float(ret[p] - ret[P + p]),
