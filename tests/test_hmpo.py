@@ -242,7 +242,7 @@ def test_retrace_importance_weights_are_truncated_in_log_space() -> None:
 
 
 # ---------------------------------------------------------------------------- networks, learner
-@pytest.mark.parametrize("kind", ["per_gear", "dueling", "onehot"])
+@pytest.mark.parametrize("kind", ["per_gear", "dueling", "onehot", "quadratic"])
 def test_critic_enumeration_matches_forward(kind: str) -> None:
     torch.manual_seed(0)
     critic = Critic(8, (16, 16, 16), kind=kind)
@@ -337,7 +337,7 @@ def test_gear_prior_decides_whether_a_collapsed_gear_head_can_move(prior: str,
         HMPOConfig(gear_prior="flat")
 
 
-@pytest.mark.parametrize("critic", ["per_gear", "dueling", "onehot"])
+@pytest.mark.parametrize("critic", ["per_gear", "dueling", "onehot", "quadratic"])
 def test_update_is_finite_deterministic_and_moves_targets_periodically(critic: str) -> None:
     cfg = _tiny_config(critic=critic)
     runs = []
@@ -517,6 +517,46 @@ def test_dueling_critic_is_value_plus_centred_advantages() -> None:
         _tiny_config(critic="duel")
 
 
+def test_quadratic_critic_is_concave_in_torque_around_a_per_state_peak() -> None:
+    """critic="quadratic": Q_g(s, u) <= V_g(s) for every u, equal at the peak m_g(s), and
+    the torque enters only through (clip(u) - m)^2: no torque input to the body."""
+    torch.manual_seed(0)
+    critic = Critic(8, (16, 16), kind="quadratic")
+    obs = torch.randn(6, 8)
+    h = critic.body(obs)
+    v, peak = critic.out(h), 3.0 * torch.tanh(critic.peak(h))
+    us = torch.linspace(-1.5, 1.5, 31).unsqueeze(-1).expand(31, 6)
+    q = critic.enumerate_gears(obs, us)  # [31, 3, 6]
+    assert (q <= v.T.unsqueeze(0) + 1e-6).all()
+    at_peak = critic.all_gears(obs, peak[:, 0].clamp(-1, 1))[:, 0]
+    assert torch.allclose(at_peak[peak[:, 0].abs() <= 1], v[peak[:, 0].abs() <= 1, 0])
+    assert torch.equal(q[0], critic.enumerate_gears(obs, torch.full((1, 6), -1.0))[0])
+
+
+def test_quadratic_critic_learns_a_torque_slope_that_changes_sign_across_states() -> None:
+    """A torque slope whose sign is set by the state is within the quadratic layout's reach
+    (V, P and m are functions of the state alone): regressed on Q = s_0 u, its Q(s, 0.5) -
+    Q(s, -0.5) has the sign of s_0 at held-out states."""
+    gen = torch.Generator().manual_seed(1)
+    critic = Critic(4, (32, 32), kind="quadratic")
+    opt = torch.optim.Adam(critic.parameters(), lr=3e-3)
+    for _ in range(400):
+        obs = torch.randn(128, 4, generator=gen)
+        u = torch.rand(128, generator=gen) * 2.0 - 1.0
+        gear = torch.randint(0, 3, (128,), generator=gen)
+        loss = ((critic(obs, u, gear) - obs[:, 0] * u) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    obs = torch.randn(200, 4, generator=gen)
+    obs = obs[obs[:, 0].abs() > 0.3]
+    with torch.no_grad():
+        dq = (critic.all_gears(obs, torch.full((len(obs),), 0.5))
+              - critic.all_gears(obs, torch.full((len(obs),), -0.5)))
+    agree = (torch.sign(dq) == torch.sign(obs[:, :1])).float().mean()
+    assert agree > 0.95, agree
+
+
 @pytest.mark.parametrize("kind", ["per_gear", "onehot"])
 def test_twin_critic_is_the_minimum_of_two_independent_members(kind: str) -> None:
     torch.manual_seed(0)
@@ -557,7 +597,7 @@ def test_twin_critic_learner_trains_both_members_and_resumes_exactly() -> None:
 
 
 @pytest.mark.parametrize("twin", [False, True])
-@pytest.mark.parametrize("kind", ["per_gear", "dueling"])
+@pytest.mark.parametrize("kind", ["per_gear", "dueling", "quadratic"])
 def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: str,
                                                                         twin: bool) -> None:
     """init_critic_value(r) adds r * reward_scale / (1 - gamma) to Q at every input, in the

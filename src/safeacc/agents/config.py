@@ -42,7 +42,8 @@ class HMPOConfig(Settings):
     gear_uniform_updates: int = 0
     # critic layout: "per_gear" Q(s, T) with one output per gear change (one pass values all
     # three; SPEC 6 allows it), "dueling" the same as V(s, T) + centred gear advantages (a
-    # probe, docs/agent.md) or "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes)
+    # probe, docs/agent.md), "onehot" Q(s, T, onehot(g)) (the paper's, 3 passes) or
+    # "quadratic" V_g(s) - P_g(s) (T - m_g(s))^2 / 2 (NAF's: a torque slope per state; a probe)
     critic: str = "per_gear"
     # two critics of that layout, valued by their minimum in the targets and the E-step
     # (clipped double Q, Fujimoto et al. 2018; not in the paper): against an actor that climbs
@@ -113,8 +114,9 @@ class HMPOConfig(Settings):
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         _need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
-        _need(self.critic in ("per_gear", "dueling", "onehot"),
-              f"critic must be 'per_gear', 'dueling' or 'onehot', got '{self.critic}'")
+        _need(self.critic in ("per_gear", "dueling", "onehot", "quadratic"),
+              f"critic must be 'per_gear', 'dueling', 'onehot' or 'quadratic', "
+              f"got '{self.critic}'")
         _need(self.critic_init in ("zero", "mean_reward"),
               f"critic_init must be 'zero' or 'mean_reward', got '{self.critic_init}'")
         _need(self.retrace_correction in ("retrace", "none"),

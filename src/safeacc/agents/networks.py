@@ -16,7 +16,8 @@ from torch.nn import functional as F
 
 NUM_GEARS = 3  # gear change {-1, 0, +1}, index g = change + 1
 MASKED = -1e9  # logit of a refused gear change (finite: 0 x MASKED = 0 in KLs and losses)
-CRITICS = ("per_gear", "onehot", "dueling")
+CRITICS = ("per_gear", "onehot", "dueling", "quadratic")
+PEAK_RANGE = 3.0  # |m_g(s)| bound of the quadratic critic's peak (beyond [-1, 1]: a slope)
 
 
 def _activation(name: str) -> nn.Module:
@@ -88,10 +89,13 @@ class Critic(nn.Module):
     """Q(s, torque) for every gear change at once (`critic="per_gear"`: one output per gear
     change, one pass values all three), the same split as V + A (`"dueling"`: Q_g = V(s, u) +
     A_g - mean_g A, so a change of the value level moves all three gears together and the
-    gear differences are their own output) or Q(s, torque, onehot(gear)) (`"onehot"`: the
-    paper's layout, one pass per gear). The torque is clipped to [-1, 1] on the way in: the
-    env applies clip(u), so Q of an unbounded Gaussian sample is Q of what is proposed.
-    `out` is the value output (its bias is where `critic_init` puts the returns' scale)."""
+    gear differences are their own output), Q(s, torque, onehot(gear)) (`"onehot"`: the
+    paper's layout, one pass per gear) or NAF's quadratic (`"quadratic"`: Q_g = V_g(s) -
+    P_g(s) (u - m_g(s))^2 / 2 with V, P >= 0 and the peak m from the state alone, so each
+    state has its own torque slope and a flat truth is P = 0). The torque is clipped to
+    [-1, 1] on the way in: the env applies clip(u), so Q of an unbounded Gaussian sample is Q
+    of what is proposed. `out` is the value output (its bias is where `critic_init` puts the
+    returns' scale)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
                  kind: str = "per_gear") -> None:
@@ -99,15 +103,26 @@ class Critic(nn.Module):
         if kind not in CRITICS:
             raise ValueError(f"critic must be one of {CRITICS}, got '{kind}'")
         self.obs_dim, self.kind = obs_dim, kind
-        n_in = obs_dim + 1 + (NUM_GEARS if kind == "onehot" else 0)
+        n_in = obs_dim + {"onehot": 1 + NUM_GEARS, "quadratic": 0}.get(kind, 1)
         self.body = LayerNormMLP(n_in, hidden, activation)
-        self.out = nn.Linear(hidden[-1], NUM_GEARS if kind == "per_gear" else 1)
+        self.out = nn.Linear(hidden[-1], 1 if kind in ("onehot", "dueling") else NUM_GEARS)
         if kind == "dueling":  # the gear advantages, centred in all_gears
             self.adv = nn.Linear(hidden[-1], NUM_GEARS)
+        if kind == "quadratic":  # the peak m_g(s) and curvature P_g(s) of the torque
+            self.peak = nn.Linear(hidden[-1], NUM_GEARS)
+            self.curvature = nn.Linear(hidden[-1], NUM_GEARS)
+
+    def _quadratic(self, h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Q [..., 3] of the quadratic layout from the state features h [..., H] and the
+        clipped torque u [..., 1]."""
+        peak = PEAK_RANGE * torch.tanh(self.peak(h))
+        return self.out(h) - 0.5 * F.softplus(self.curvature(h)) * (u - peak) ** 2
 
     def all_gears(self, obs: torch.Tensor, torque: torch.Tensor) -> torch.Tensor:
         """obs [..., D], torque [...] -> Q [..., 3], one value per gear change."""
         u = torque.clamp(-1.0, 1.0).unsqueeze(-1)
+        if self.kind == "quadratic":
+            return self._quadratic(self.body(obs), u)
         if self.kind != "onehot":
             h = self.body(torch.cat([obs, u], dim=-1))
             if self.kind == "per_gear":
@@ -133,6 +148,9 @@ class Critic(nn.Module):
         """Q for N torque samples at every state, each with all three gears:
         obs [S, D], torques [N, S] -> Q [N, 3, S]."""
         N, S = torques.shape
+        if self.kind == "quadratic":  # the state features once, broadcast over the samples
+            u = torques.clamp(-1.0, 1.0).unsqueeze(-1)  # [N, S, 1]
+            return self._quadratic(self.body(obs), u).permute(0, 2, 1)
         q = self.all_gears(obs.unsqueeze(0).expand(N, S, obs.shape[-1]), torques)  # [N, S, 3]
         return q.permute(0, 2, 1)
 
