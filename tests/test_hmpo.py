@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from torch.distributions import Categorical, Normal, kl_divergence
+from torch.nn import functional as F
 
 from safeacc.agents import losses as L
 from safeacc.agents.config import HMPOConfig
@@ -160,6 +161,25 @@ def test_duals_stay_positive() -> None:
             assert float(duals.value(name)) > 0.0
         assert float(duals.value("alpha_gear")) == pytest.approx(1e-8)
     assert float(Duals(HMPOConfig()).value("alpha_mean").detach()) == pytest.approx(10.0, rel=1e-6)
+
+
+def test_temperature_floor_holds_eta_while_its_dual_falls() -> None:
+    """min_temperature adds a floor under eta alone: the dual may drive softplus(raw) to 0,
+    eta stays at the floor; 0 (the default) is the paper's free dual to the bit."""
+    duals = Duals(HMPOConfig(min_temperature=0.25))
+    with torch.no_grad():
+        duals.temperature.fill_(-1e4)
+    assert float(duals.value("temperature").detach()) == pytest.approx(0.25)
+    assert float(duals.value("alpha_mean").detach()) == pytest.approx(10.0, rel=1e-6)
+    free = Duals(HMPOConfig())
+    assert torch.equal(free.value("temperature"), F.softplus(free.temperature) + 1e-8)
+    cfg = _tiny_config(min_temperature=0.5, dual_lr=1.0)
+    learner = HMPOLearner(8, cfg, seed=2)
+    replay = _filled_replay(learner, cfg)
+    etas = [float(learner.update(replay.sample(cfg.batch_size))["dual/eta"]) for _ in range(8)]
+    assert min(etas) >= 0.5 and float(learner.duals.value("temperature").detach()) < 1.5
+    with pytest.raises(ConfigError, match="min_temperature"):
+        HMPOConfig(min_temperature=-0.1)
 
 
 # ---------------------------------------------------------------------------- Retrace

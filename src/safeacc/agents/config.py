@@ -67,6 +67,11 @@ class HMPOConfig(Settings):
     epsilon_std: float = 0.001
     epsilon_gear: float = 0.1
     init_temperature: float = 1.0
+    # floor under the temperature eta (0: the paper's free dual). The E-step weighs samples by
+    # exp(Q / eta) whatever the size of Q's differences, so a critic whose torque differences
+    # err by more than eta steers the actor by its error; a floor at that error makes smaller
+    # differences weigh little (not in the paper; a probe, experiments/LOG.md session 21)
+    min_temperature: float = 0.0
     init_alpha_mean: float = 10.0  # Table 1: alpha_c = 10
     init_alpha_std: float = 10.0  # alpha_c again (continuous head)
     init_alpha_gear: float = 10.0  # Table 1: alpha_d = 10
@@ -106,6 +111,9 @@ class HMPOConfig(Settings):
             v = getattr(self, name)
             _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0,
                   f"{name} must be a finite number > 0, got {v}")
+        _need(isinstance(self.min_temperature, (int, float))
+              and math.isfinite(self.min_temperature) and self.min_temperature >= 0,
+              f"min_temperature must be a finite number >= 0, got {self.min_temperature}")
         for name in ("num_samples", "target_update_period", "retrace_steps", "batch_size"):
             v = getattr(self, name)
             _need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v}")

@@ -31,7 +31,8 @@ def _inv_softplus(y: float) -> float:
 class Duals(torch.nn.Module):
     """Temperature eta and the KL multipliers alpha_mean, alpha_std, alpha_gear.
 
-    Each is softplus(raw) + 1e-8: positive whatever the optimiser does to `raw`."""
+    Each is softplus(raw) + 1e-8: positive whatever the optimiser does to `raw`; the
+    temperature adds `config.min_temperature` (its floor)."""
 
     NAMES = ("temperature", "alpha_mean", "alpha_std", "alpha_gear")
 
@@ -42,9 +43,10 @@ class Duals(torch.nn.Module):
         for name, value in zip(self.NAMES, init, strict=True):
             self.register_parameter(name, torch.nn.Parameter(
                 torch.tensor(_inv_softplus(value), dtype=torch.float32)))
+        self.floor = {"temperature": float(config.min_temperature)}
 
     def value(self, name: str) -> torch.Tensor:
-        return F.softplus(getattr(self, name)) + 1e-8
+        return F.softplus(getattr(self, name)) + 1e-8 + self.floor.get(name, 0.0)
 
 
 def env_action(torque: np.ndarray, gear: np.ndarray) -> np.ndarray:
