@@ -148,6 +148,23 @@ def test_gear_branch_pairs_are_finite_and_the_branches_differ(tiny_checkpoint, t
         assert all(np.isfinite(float(r["d_boot"])) for r in rows)
 
 
+def test_critic_fit_scores_the_torque_with_torque_branchs_truth(tiny_checkpoint,
+                                                                 capsys) -> None:
+    """critic_fit.py --truth torque: before any update the warm critic's score is
+    torque_branch.py's for the checkpoint's own critic (same states, same truth)."""
+    args = ["--rows-per-scenario", "3", "--horizon", "5", "--snapshots", "20"]
+    capsys.readouterr()
+    assert critic_fit.main([tiny_checkpoint, "--layouts", "per_gear", "--updates", "2",
+                            "--eval-every", "2", "--truth", "torque", "--reference", "0.2",
+                            *args]) == 0
+    out = capsys.readouterr().out
+    first = re.findall(r"^per_gear \(warm\) after 0 updates \[\d+ s\]: (.*)$", out, re.M)
+    assert len(first) == 1 and re.findall(r"^per_gear \(warm\) after 2 updates", out, re.M)
+    setup = torque_branch.gb.load(tiny_checkpoint)
+    pairs = torque_branch.run(setup, 3, [20], 5, 0.2)
+    assert pairs and first[0] == critic_fit.score(pairs)
+
+
 def test_critic_fit_warm_start_is_the_trained_critic_in_every_layout(tiny_checkpoint,
                                                                       capsys) -> None:
     """critic_fit.py: a dueling critic converted from the trained per-gear one is the same

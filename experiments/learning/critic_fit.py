@@ -1,8 +1,10 @@
-"""Can a critic layout resolve the gear differences of a fixed policy? (issue 16, session 14)
+"""Can a critic layout resolve the gear (or torque) differences of a fixed policy? (issue 16,
+sessions 14 and 21)
 
     python experiments/learning/critic_fit.py CHECKPOINT --layouts per_gear dueling \
         [--updates 20000] [--eval-every 5000] [--start warm|fresh] [--critic-lr LR]
         [--change up] [--snapshots 100 300 600] [--horizon 150] [--seed 0]
+        [--truth gear|torque] [--reference 0.0]
 
 Policy evaluation only, one mechanism: the checkpoint's target actor pi is frozen (the actor
 never steps: `policy_warmup_updates` past the end), and a critic is fitted to Q^pi on the
@@ -17,7 +19,10 @@ The truth is `gear_branch.py`'s: Q^pi(s, u, change) - Q^pi(s, u, hold) by branch
 gears from the same on-policy states (fixed seeds, so every layout and evaluation sees the
 same pairs, bootstrapped with the checkpoint's target critic). Printed at every evaluation:
 the fitted critic's mean difference against the truth's, their correlation, and the RMSE of
-the difference, in sensor range and out of it. Training scenarios only; prints only.
+the difference, in sensor range and out of it. `--truth torque` scores the torque instead:
+torque_branch.py's Q^pi(s, mu(s)) - Q^pi(s, reference) (session 21: is the critic's price of
+the actor's lean a bias of policy evaluation itself, with the actor frozen?). Training
+scenarios only; prints only.
 """
 
 from __future__ import annotations
@@ -39,6 +44,10 @@ try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
 except ModuleNotFoundError:  # imported as learning.critic_fit (experiments/ on sys.path)
     from learning import gear_branch as gb
+try:
+    import torque_branch as tb
+except ModuleNotFoundError:
+    from learning import torque_branch as tb
 
 
 def from_per_gear(trained: Critic, layout: str, config: HMPOConfig) -> Critic:
@@ -84,7 +93,7 @@ def replay_of(d: dict) -> SequenceReplay:
     return replay
 
 
-def score(pairs: list[gb.Pair]) -> str:
+def score(pairs: list[gb.Pair] | list[tb.TorquePair]) -> str:
     """Fitted (q_online) against true difference, in range and out of it."""
     out = []
     for label, part in (("in range", [p for p in pairs if p.in_range]),
@@ -111,6 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rows-per-scenario", type=int, default=16)
     p.add_argument("--horizon", type=int, default=150, help="branch steps before the bootstrap")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--truth", choices=["gear", "torque"], default="gear",
+                   help="score the gear change against hold, or the actor's mean torque "
+                        "against --reference")
+    p.add_argument("--reference", type=float, default=0.0,
+                   help="the reference torque action of --truth torque")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     d = load_checkpoint(a.checkpoint)
@@ -124,8 +138,11 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         for k in range(a.updates + 1):
             if k % a.eval_every == 0:
-                pairs = gb.run(replace(setup, critic=learner.critic), a.rows_per_scenario, 4,
-                               a.horizon, a.snapshots, a.change)
+                fitted = replace(setup, critic=learner.critic)
+                pairs = (gb.run(fitted, a.rows_per_scenario, 4, a.horizon, a.snapshots,
+                                a.change) if a.truth == "gear" else
+                         tb.run(fitted, a.rows_per_scenario, a.snapshots, a.horizon,
+                                a.reference))
                 print(f"{layout} ({a.start}) after {k} updates "
                       f"[{time.perf_counter() - t0:.0f} s]: {score(pairs)}", flush=True)
             if k < a.updates:

@@ -82,6 +82,18 @@ def branch(setup: gb.Setup, scenario: str, snap: gb.Snapshot, ref: float, horizo
             for p in range(P)]
 
 
+def run(setup: gb.Setup, rows: int, snapshots: list[int], horizon: int, ref: float
+        ) -> list[TorquePair]:
+    """Every training scenario's pairs at the given agent steps (fixed seeds: the same states
+    for any critic put into `setup`)."""
+    gen = torch.Generator().manual_seed(gb.SEED)
+    pairs: list[TorquePair] = []
+    for name in setup.spec.scenarios:
+        for snap in gb.on_policy_snapshots(setup, name, rows, snapshots, gen):
+            pairs += branch(setup, name, snap, ref, horizon, gen)
+    return pairs
+
+
 def summary(label: str, pairs: list[TorquePair]) -> str:
     """One line: the truth (mean, standard error) against both critics."""
     col = {f.name: np.array([getattr(p, f.name) for p in pairs]) for f in fields(TorquePair)}
@@ -112,12 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         for path in a.checkpoints:
             t0 = time.perf_counter()
             setup = gb.load(path)
-            gen = torch.Generator().manual_seed(gb.SEED)
-            pairs: list[TorquePair] = []
-            for name in setup.spec.scenarios:
-                for snap in gb.on_policy_snapshots(setup, name, a.rows_per_scenario,
-                                                   a.snapshots, gen):
-                    pairs += branch(setup, name, snap, a.reference, a.horizon, gen)
+            pairs = run(setup, a.rows_per_scenario, a.snapshots, a.horizon, a.reference)
             print(f"{path}: {len(pairs)} states, H={a.horizon}, reference {a.reference:+.2f}, "
                   f"{time.perf_counter() - t0:.0f} s")
             print(summary("all", pairs))
