@@ -108,6 +108,13 @@ def test_torque_branch_pairs_are_finite_exact_and_the_branches_differ(tiny_check
            for k in ("mu", "ref", "d_boot", "d_r0", "q_online", "q_target")}
     assert all(np.isfinite(x).all() for x in num.values())
     assert (num["ref"] == -0.3).all() and (np.abs(num["mu"]) <= 1).all()
+    # --relative: each state's reference is its own mean torque + the offset
+    assert torque_branch.main([*args[:-1], "-0.05", "--relative", "--save",
+                               str(tmp_path / "rel.csv")]) == 0
+    with open(tmp_path / "rel.csv", newline="") as fh:
+        rel = list(csv.DictReader(fh))
+    mu, ref = (np.array([float(r[k]) for r in rel]) for k in ("mu", "ref"))
+    assert len(rel) == len(first) and np.allclose(ref, np.clip(mu - 0.05, -1, 1), atol=1e-6)
     assert (num["d_boot"] != 0).any() and (num["q_online"] != 0).any()
 
 

@@ -1,7 +1,7 @@
 """Does the critic rank the actor's torque against a reference torque as the truth does?
 (issue 16, session 20)
 
-    python experiments/learning/torque_branch.py CHECKPOINT [...] [--reference 0.0]
+    python experiments/learning/torque_branch.py CHECKPOINT [...] [--reference 0.0] [--relative]
         [--rows-per-scenario 16] [--horizon 150] [--snapshots 100 300 600] [--save CSV]
 
 gear_branch.py's method for the torque instead of the gear: at the same on-policy states of
@@ -11,8 +11,11 @@ a residual learner starts), both with the same gear draw; then both follow the t
 `--horizon` steps with common random numbers and close with gamma^H V_target. Their discounted
 difference is Q^pi(s, mu) - Q^pi(s, ref) up to the bootstrap's error, set against the online
 and target critics' Q(s, mu, g) - Q(s, ref, g). A positive truth says the actor's lean away from
-the reference pays; a critic whose sign disagrees, or whose difference is uncorrelated with
-the truth's, cannot steer the actor by one step's torque. Training scenarios only; prints only.
+the reference pays. With `--relative` the reference is mu(s) + `--reference` in every state
+(a step within the policy's own samples: the local slope the E-step acts on, where a fixed
+reference far from the replay's torques asks the critic to extrapolate). A critic whose sign
+disagrees, or whose difference is uncorrelated with the truth's, cannot steer the actor by
+one step's torque. Training scenarios only; prints only.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ class TorquePair:
     v: float  # host speed, m/s
     in_range: bool
     mu: float  # the actor's mean torque action
-    ref: float  # the reference torque action
+    ref: float  # the reference torque action (this state's, with --relative)
     d_boot: float  # Q^pi(s, mu) - Q^pi(s, ref): H-step return difference + bootstrap
     d_r0: float  # first-step reward difference
     q_online: float
@@ -52,7 +55,7 @@ class TorquePair:
 
 
 def branch(setup: gb.Setup, scenario: str, snap: gb.Snapshot, ref: float, horizon: int,
-           gen: torch.Generator) -> list[TorquePair]:
+           gen: torch.Generator, relative: bool = False) -> list[TorquePair]:
     """The (mu, g) and (ref, g) branches of every live row of the snapshot."""
     src = np.flatnonzero(snap.alive)
     if not len(src):
@@ -65,32 +68,33 @@ def branch(setup: gb.Setup, scenario: str, snap: gb.Snapshot, ref: float, horizo
     with torch.no_grad():
         o = torch.as_tensor(ob[:P])
         mu = setup.actor(o, torch.as_tensor(mk[:P]))[0]
-        r_t = torch.full_like(mu, ref)
+        r_t = (mu + ref).clamp(-1.0, 1.0) if relative else torch.full_like(mu, ref)
         gi = torch.as_tensor(g0)[:, None]
         q_on = (setup.critic.all_gears(o, mu).gather(1, gi)
                 - setup.critic.all_gears(o, r_t).gather(1, gi))[:, 0].numpy()
         q_tg = (setup.target_critic.all_gears(o, mu).gather(1, gi)
                 - setup.target_critic.all_gears(o, r_t).gather(1, gi))[:, 0].numpy()
-    act = env_action(np.concatenate([mu.numpy(), np.full(P, ref, np.float32)]),
+    act = env_action(np.concatenate([mu.numpy(), r_t.numpy()]),
                      np.concatenate([g0, g0]))
     ret, r_first, _, boot = gb.follow(setup, env, act, horizon, gen)
     ret = ret + boot
     o0 = snap.obs[src]
     return [TorquePair(setup.path, scenario, snap.step, float(o0[p, 0] * V_SCALE),
-                       bool(o0[p, 7] > 0.5), float(mu[p]), ref, float(ret[p] - ret[P + p]),
+                       bool(o0[p, 7] > 0.5), float(mu[p]), float(r_t[p]) if relative else ref,
+                       float(ret[p] - ret[P + p]),
                        float(r_first[p] - r_first[P + p]), float(q_on[p]), float(q_tg[p]))
             for p in range(P)]
 
 
-def run(setup: gb.Setup, rows: int, snapshots: list[int], horizon: int, ref: float
-        ) -> list[TorquePair]:
+def run(setup: gb.Setup, rows: int, snapshots: list[int], horizon: int, ref: float,
+        relative: bool = False) -> list[TorquePair]:
     """Every training scenario's pairs at the given agent steps (fixed seeds: the same states
     for any critic put into `setup`)."""
     gen = torch.Generator().manual_seed(gb.SEED)
     pairs: list[TorquePair] = []
     for name in setup.spec.scenarios:
         for snap in gb.on_policy_snapshots(setup, name, rows, snapshots, gen):
-            pairs += branch(setup, name, snap, ref, horizon, gen)
+            pairs += branch(setup, name, snap, ref, horizon, gen, relative)
     return pairs
 
 
@@ -112,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--reference", type=float, default=0.0, help="the reference torque action")
+    p.add_argument("--relative", action="store_true",
+                   help="the reference is mu(s) + --reference in every state")
     p.add_argument("--rows-per-scenario", type=int, default=16)
     p.add_argument("--horizon", type=int, default=150)
     p.add_argument("--snapshots", type=int, nargs="+", default=[100, 300, 600], metavar="STEP")
@@ -124,9 +130,11 @@ def main(argv: list[str] | None = None) -> int:
         for path in a.checkpoints:
             t0 = time.perf_counter()
             setup = gb.load(path)
-            pairs = run(setup, a.rows_per_scenario, a.snapshots, a.horizon, a.reference)
-            print(f"{path}: {len(pairs)} states, H={a.horizon}, reference {a.reference:+.2f}, "
-                  f"{time.perf_counter() - t0:.0f} s")
+            pairs = run(setup, a.rows_per_scenario, a.snapshots, a.horizon, a.reference,
+                        a.relative)
+            where = "mu(s) + " if a.relative else ""
+            print(f"{path}: {len(pairs)} states, H={a.horizon}, reference {where}"
+                  f"{a.reference:+.2f}, {time.perf_counter() - t0:.0f} s")
             print(summary("all", pairs))
             for name in setup.spec.scenarios:
                 for inr in (False, True):
