@@ -91,11 +91,11 @@ class Critic(nn.Module):
     A_g - mean_g A, so a change of the value level moves all three gears together and the
     gear differences are their own output), Q(s, torque, onehot(gear)) (`"onehot"`: the
     paper's layout, one pass per gear) or NAF's quadratic (`"quadratic"`: Q_g = V_g(s) -
-    P_g(s) (u - m_g(s))^2 / 2 with V, P >= 0 and the peak m from the state alone, so each
-    state has its own torque slope and a flat truth is P = 0). The torque is clipped to
-    [-1, 1] on the way in: the env applies clip(u), so Q of an unbounded Gaussian sample is Q
-    of what is proposed. `out` is the value output (its bias is where `critic_init` puts the
-    returns' scale)."""
+    P_g(s) (u - m_g(s))^2 / 2, the curvature P >= 0, and V, P and the peak m all from the
+    state alone, so each state has its own torque slope and a flat truth is P = 0). The
+    torque is clipped to [-1, 1] on the way in: the env applies clip(u), so Q of an unbounded
+    Gaussian sample is Q of what is proposed. `out` is the value output (its bias is where
+    `critic_init` puts the returns' scale)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
                  kind: str = "per_gear") -> None:
