@@ -296,6 +296,37 @@ def _filled_replay(learner: HMPOLearner, cfg: HMPOConfig, steps: int = 60) -> Se
     return replay
 
 
+def test_uniform_torque_steps_are_drawn_and_priced_as_the_mixture_they_are() -> None:
+    """uniform_torque_prob = p: about p of the torques are U(-1, 1) draws, the stored density
+    is (1 - p) N + p U and integrates to one, and p = 0 leaves the behaviour's stream as it
+    was."""
+    from dataclasses import replace
+
+    obs = np.random.default_rng(0).uniform(-1, 1, (4000, 8)).astype(np.float32)
+    plain = HMPOLearner(8, _tiny_config(), seed=3).act(obs)
+    cfg = replace(_tiny_config(), uniform_torque_prob=0.25)
+    out = HMPOLearner(8, cfg, seed=3).act(obs)
+    assert np.array_equal(out.mean, plain.mean) and np.array_equal(out.gear, plain.gear)
+    moved = out.torque != plain.torque
+    assert 0.22 < moved.mean() < 0.28 and np.all(np.abs(out.torque[moved]) <= 1.0)
+    assert np.array_equal(HMPOLearner(8, replace(cfg, uniform_torque_prob=0.0), seed=3)
+                          .act(obs).torque, plain.torque)
+    grid = np.linspace(-3.0, 3.0, 600001)
+    one = replace(out, mean=np.full_like(grid, float(out.mean[0])),
+                  std=np.full_like(grid, float(out.std[0])),
+                  logits=np.zeros((len(grid), 3), np.float32),
+                  gear=np.ones(len(grid), np.int8))
+    density = np.exp(one.log_prob(grid.astype(np.float32)) + np.log(3.0))  # gear marginal
+    assert np.trapezoid(density, grid) == pytest.approx(1.0, abs=2e-3)
+    z = (grid - out.mean[0]) / out.std[0]
+    gauss = np.exp(-0.5 * z * z) / (out.std[0] * np.sqrt(2 * np.pi))
+    inside = np.abs(grid) <= 1.0
+    assert np.allclose(density[inside], 0.75 * gauss[inside] + 0.125, rtol=1e-4, atol=1e-6)
+    assert np.allclose(density[~inside], 0.75 * gauss[~inside], rtol=1e-4, atol=1e-9)
+    with pytest.raises(ConfigError, match="uniform_torque_prob"):
+        HMPOConfig(uniform_torque_prob=1.0)
+
+
 def test_act_log_prob_matches_torch_distributions() -> None:
     cfg = _tiny_config()
     learner = HMPOLearner(8, cfg, seed=3)

@@ -29,6 +29,11 @@ class HMPOConfig(Settings):
     # cruise in gear 10 one std is +0.11 / -0.72 m/s^2 (docs/agent.md)
     init_std: float = 0.2
     min_std: float = 1e-3
+    # probability that a behaviour step's torque is drawn uniformly from [-1, 1] instead of
+    # from the Gaussian (the stored log-probability is the mixture's, so Retrace stays exact):
+    # one-step torque contrasts far wider than the std, against a critic whose torque slope is
+    # otherwise read off the policy's own narrow samples (a probe, experiments/LOG.md s. 22)
+    uniform_torque_prob: float = 0.0
     # floor on each gear change's probability (min_std's analogue; 0 = plain softmax): keeps
     # shifts sampled after the gear head collapses to "hold" (experiments/LOG.md, session 3)
     min_gear_prob: float = 0.0
@@ -120,6 +125,9 @@ class HMPOConfig(Settings):
         for name in ("policy_warmup_updates", "gear_uniform_updates"):
             v = getattr(self, name)
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
+        _need(isinstance(self.uniform_torque_prob, (int, float))
+              and 0.0 <= self.uniform_torque_prob < 1.0,
+              f"uniform_torque_prob must be in [0, 1), got {self.uniform_torque_prob}")
         _need(isinstance(self.min_gear_prob, (int, float)) and 0.0 <= self.min_gear_prob < 1 / 3,
               f"min_gear_prob must be in [0, 1/3), got {self.min_gear_prob}")
         _need(self.critic in ("per_gear", "dueling", "onehot", "quadratic"),

@@ -64,6 +64,7 @@ class ActOutput:
     mean: np.ndarray
     std: np.ndarray
     logits: np.ndarray
+    uniform_prob: float = 0.0  # weight of the U(-1, 1) torque component in the behaviour
 
     def env_action(self) -> np.ndarray:
         """[E, 2] Box action: clipped torque, gear index mapped to -1, 0, +1."""
@@ -71,9 +72,16 @@ class ActOutput:
 
     def log_prob(self, torque: np.ndarray) -> np.ndarray:
         """log mu(torque, gear) = log N(torque; mean, std) + log Cat(gear), per env: the exact
-        density of the sample the policy drew (refused gear changes masked out of Cat)."""
+        density of the sample the policy drew (refused gear changes masked out of Cat); with
+        a uniform component p, the torque's density is (1 - p) N + p U(-1, 1)."""
         z = (torque - self.mean) / self.std
         lp_u = -0.5 * z * z - np.log(self.std) - 0.5 * L.LOG_2PI
+        p = self.uniform_prob
+        if p > 0.0:
+            inside = np.abs(torque) <= 1.0
+            with np.errstate(divide="ignore"):
+                lp_uni = np.where(inside, np.log(p / 2.0), -np.inf)
+            lp_u = np.logaddexp(np.log1p(-p) + lp_u, lp_uni)
         logits = self.logits - self.logits.max(-1, keepdims=True)
         lp_g = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
         return (lp_u + np.take_along_axis(lp_g, self.gear[:, None].astype(np.int64), 1)[:, 0]
@@ -117,8 +125,12 @@ class HMPOLearner:
         mean, std, logits = self.actor(torch.as_tensor(obs, dtype=torch.float32), m)
         u = mean + std * torch.randn(mean.shape, generator=self.act_gen)
         gear = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
+        p = self.config.uniform_torque_prob
+        if p > 0.0:  # drawn after the Gaussian so that p = 0 keeps the random stream
+            pick = torch.rand(mean.shape, generator=self.act_gen) < p
+            u = torch.where(pick, 2.0 * torch.rand(mean.shape, generator=self.act_gen) - 1.0, u)
         return ActOutput(u.numpy(), gear.numpy().astype(np.int8), mean.numpy(), std.numpy(),
-                         logits.numpy())
+                         logits.numpy(), p)
 
     # ------------------------------------------------------------------ learning
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
