@@ -172,6 +172,63 @@ def test_critic_fit_scores_the_torque_with_torque_branchs_truth(tiny_checkpoint,
     assert pairs and first[0] == critic_fit.score(pairs)
 
 
+def test_critic_fit_mc_targets_fit_the_newest_rows_returns(tiny_checkpoint, capsys) -> None:
+    """critic_fit.py --targets mc --recent: the kept rows are the newest ones, their targets
+    the replay's discounted returns, and an MC step moves Q towards them."""
+    import torch
+
+    from safeacc.agents.checkpoint import load_checkpoint
+
+    d = load_checkpoint(tiny_checkpoint)
+    full = critic_fit.replay_of(d)
+    half = critic_fit.recent(full, 0.5)
+    assert half.size == round(full.size / 2)
+    assert np.array_equal(half.rows()["obs"], full.rows()["obs"][:, -half.size:])
+    cfg = critic_fit.HMPOConfig.from_dict(d["agent"])
+    rows = critic_fit.mc_rows(half, cfg.gamma, 5)
+    ret, ok = half.discounted_returns(cfg.gamma, 5)
+    assert np.array_equal(rows["ret"], ret[ok]) and len(rows["ret"]) == ok.sum() > 0
+    learner = critic_fit.learner_for(d, "per_gear", "fresh", 1e-3, 0)
+    idx = np.arange(len(rows["ret"]))
+
+    def mc_loss() -> float:
+        with torch.no_grad():
+            q = learner.critic(torch.as_tensor(rows["obs"]), torch.as_tensor(rows["torque"]),
+                               torch.as_tensor(rows["gear"]))
+        return float(((q - torch.as_tensor(rows["ret"])) ** 2).mean())
+
+    before = mc_loss()
+    for _ in range(20):
+        critic_fit.mc_update(learner, rows, idx)
+    assert mc_loss() < 0.9 * before
+    capsys.readouterr()
+    assert critic_fit.main([tiny_checkpoint, "--layouts", "per_gear", "--updates", "2",
+                            "--eval-every", "2", "--truth", "torque", "--relative", "--start",
+                            "fresh", "--reference", "-0.1", "0.1", "--targets", "mc", "--recent",
+                            "0.5",
+                            "--mc-horizon", "5", "--rows-per-scenario", "3", "--horizon", "5",
+                            "--snapshots", "20"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^MC targets: \d+ of \d+ rows", out, re.M)
+    assert len(re.findall(r"^per_gear \(fresh\) after \d updates .*ref -0\.10: .* \|\| "
+                          r"ref \+0\.10: ", out, re.M)) == 2
+    # --collect: the fit's rows are fresh steps of the frozen pi, stored as training does
+    setup = torque_branch.gb.load(tiny_checkpoint)
+    pi = critic_fit.learner_for(d, "per_gear", "fresh", None, 0)
+    fresh = critic_fit.collect(setup, pi, 25, 2, cfg.retrace_steps, 0)
+    got = fresh.rows()
+    assert len(fresh) == 26 and got["obs"].shape == (2, 13, full.obs_dim)
+    assert np.array_equal(got["obs"][:, 1:], got["next_obs"][:, :-1])  # one stream per env
+    assert np.all(got["logmu"] < 5.0) and np.isfinite(got["logmu"]).all()
+    assert critic_fit.main([tiny_checkpoint, "--layouts", "per_gear", "--updates", "1",
+                            "--eval-every", "1", "--truth", "torque", "--start", "fresh",
+                            "--targets", "mc", "--collect", "30", "--mc-horizon", "5",
+                            "--uniform-prob", "0.5",
+                            "--rows-per-scenario", "3", "--horizon", "5", "--snapshots",
+                            "20"]) == 0
+    assert re.search(r"^collected 30 on-policy rows", capsys.readouterr().out, re.M)
+
+
 def test_critic_fit_warm_start_is_the_trained_critic_in_every_layout(tiny_checkpoint,
                                                                       capsys) -> None:
     """critic_fit.py: a dueling critic converted from the trained per-gear one is the same

@@ -4,7 +4,9 @@ sessions 14 and 21)
     python experiments/learning/critic_fit.py CHECKPOINT --layouts per_gear dueling \
         [--updates 20000] [--eval-every 5000] [--start warm|fresh] [--critic-lr LR]
         [--change up] [--snapshots 100 300 600] [--horizon 150] [--seed 0]
-        [--truth gear|torque] [--reference 0.0]
+        [--truth gear|torque] [--reference 0.0 ...] [--relative]
+        [--targets retrace|mc] [--mc-horizon 300] [--recent 1.0] [--collect 0]
+        [--uniform-prob 0.0]
 
 Policy evaluation only, one mechanism: the checkpoint's target actor pi is frozen (the actor
 never steps: `policy_warmup_updates` past the end), and a critic is fitted to Q^pi on the
@@ -21,8 +23,20 @@ same pairs, bootstrapped with the checkpoint's target critic). Printed at every 
 the fitted critic's mean difference against the truth's, their correlation, and the RMSE of
 the difference, in sensor range and out of it. `--truth torque` scores the torque instead:
 torque_branch.py's Q^pi(s, mu(s)) - Q^pi(s, reference) (session 21: is the critic's price of
-the actor's lean a bias of policy evaluation itself, with the actor frozen?). Training
-scenarios only; prints only.
+the actor's lean a bias of policy evaluation itself, with the actor frozen?), with
+`--relative` the local slope mu(s) + reference, one line part per reference.
+
+`--targets mc` (session 22) regresses Q(s, u, g) on each replayed row's discounted return
+instead of the Retrace targets (rows at least `--mc-horizon` steps before a cut, or whose
+episode terminated), so nothing is bootstrapped; `--recent F` keeps the newest fraction F of
+every env's rows, whose behaviour is close to the frozen pi (MC estimates Q of the behaviour
+that logged the rows, and the replay's older rows come from a drifting actor); `--collect N`
+fits on N fresh env steps of the frozen pi itself (its std and gear draws) instead of the
+checkpoint's replay: on-policy rows, for which MC and Retrace estimate the same Q^pi;
+`--uniform-prob P` collects them with that share of U(-1, 1) torque steps
+(`HMPOConfig.uniform_torque_prob`, stored with the mixture's density: off-policy rows that
+Retrace corrects, with a torque contrast far wider than the std).
+Training scenarios only; prints only.
 """
 
 from __future__ import annotations
@@ -39,6 +53,7 @@ from safeacc.agents.config import HMPOConfig
 from safeacc.agents.hmpo import HMPOLearner
 from safeacc.agents.networks import Critic
 from safeacc.agents.replay import SequenceReplay
+from safeacc.training.collector import Collector
 
 try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
@@ -93,6 +108,60 @@ def replay_of(d: dict) -> SequenceReplay:
     return replay
 
 
+def collect(setup: gb.Setup, learner: HMPOLearner, steps: int, num_envs: int, seq_len: int,
+            seed: int) -> SequenceReplay:
+    """`steps` env steps (rounded up to whole lockstep steps) of the learner's behaviour policy
+    on the checkpoint's training scenarios, stored as training stores them (the proposed
+    torque and its exact log-probability)."""
+    col = Collector(setup.spec, tuple(setup.spec.scenarios), num_envs, seed)
+    per_env = -(-steps // num_envs)
+    replay = SequenceReplay(num_envs, num_envs * per_env, col.obs.shape[1], seq_len, seed)
+    for _ in range(per_env):
+        out = learner.act(col.obs, col.gear_mask)
+        b = col.step(out.env_action())
+        replay.add(b.obs, out.torque, out.gear, out.log_prob(out.torque), b.reward,
+                   b.terminated, b.truncated, b.next_obs, b.gear_mask, b.next_gear_mask)
+    return replay
+
+
+def recent(replay: SequenceReplay, frac: float) -> SequenceReplay:
+    """The newest fraction `frac` of every env's rows, as a replay of its own."""
+    if not 0.0 < frac <= 1.0:
+        raise SystemExit(f"--recent must be in (0, 1], got {frac}")
+    n = min(replay.size, max(replay.seq_len + 1, int(round(replay.size * frac))))
+    state = replay.state_dict()
+    state.update(per_env=n, size=n, data={k: v[:, -n:] for k, v in state["data"].items()})
+    out = SequenceReplay(replay.num_envs, replay.num_envs * n, replay.obs_dim, replay.seq_len)
+    out.load_state_dict(state)
+    return out
+
+
+def mc_rows(replay: SequenceReplay, gamma: float, horizon: int) -> dict[str, np.ndarray]:
+    """The rows a Monte-Carlo target is known for: obs, torque, gear and their return."""
+    ret, ok = replay.discounted_returns(gamma, horizon)
+    rows = replay.rows()
+    if not ok.any():
+        raise SystemExit(f"no replayed row lies {horizon} steps before a cut: lower "
+                         "--mc-horizon")
+    return {"obs": rows["obs"][ok], "torque": rows["torque"][ok],
+            "gear": rows["gear"][ok].astype(np.int64), "ret": ret[ok]}
+
+
+def mc_update(learner: HMPOLearner, rows: dict[str, np.ndarray], idx: np.ndarray) -> float:
+    """One critic step regressing Q(s, u, g) on the rows' returns (every member of a twin)."""
+    c = learner.config
+    target = torch.as_tensor(rows["ret"][idx]) * c.reward_scale
+    qs = learner.critic.each(torch.as_tensor(rows["obs"][idx]),
+                             torch.as_tensor(rows["torque"][idx]),
+                             torch.as_tensor(rows["gear"][idx]))
+    loss = torch.stack([0.5 * ((q - target) ** 2).mean() for q in qs]).sum()
+    learner.critic_opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), c.grad_clip)
+    learner.critic_opt.step()
+    return float(loss.detach())
+
+
 def score(pairs: list[gb.Pair] | list[tb.TorquePair]) -> str:
     """Fitted (q_online) against true difference, in range and out of it."""
     out = []
@@ -123,13 +192,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--truth", choices=["gear", "torque"], default="gear",
                    help="score the gear change against hold, or the actor's mean torque "
                         "against --reference")
-    p.add_argument("--reference", type=float, default=0.0,
-                   help="the reference torque action of --truth torque")
+    p.add_argument("--reference", type=float, nargs="+", default=[0.0],
+                   help="the reference torque action(s) of --truth torque")
+    p.add_argument("--relative", action="store_true",
+                   help="--truth torque: the reference is mu(s) + --reference")
+    p.add_argument("--targets", choices=["retrace", "mc"], default="retrace",
+                   help="the critic's regression targets")
+    p.add_argument("--mc-horizon", type=int, default=300,
+                   help="--targets mc: steps a row needs before a cut")
+    p.add_argument("--recent", type=float, default=1.0,
+                   help="fit on the newest fraction of the replay only")
+    p.add_argument("--collect", type=int, default=0,
+                   help="fit on this many fresh env steps of the frozen pi (0: the replay)")
+    p.add_argument("--uniform-prob", type=float, default=0.0,
+                   help="--collect: the share of uniform torque steps in the behaviour")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     d = load_checkpoint(a.checkpoint)
     setup = gb.load(a.checkpoint)  # truth: the checkpoint's target actor and target critic
-    replay = replay_of(d)
+    cfg = HMPOConfig.from_dict(d["agent"])
+    if a.collect:
+        t0 = time.perf_counter()
+        pi = learner_for(d, a.layouts[0], a.start, a.critic_lr, a.seed)  # acts as pi
+        pi.config = replace(pi.config, uniform_torque_prob=a.uniform_prob)
+        replay = collect(setup, pi, a.collect, int(d["replay"]["num_envs"]), cfg.retrace_steps,
+                         a.seed)
+        print(f"collected {len(replay)} on-policy rows in {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    else:
+        replay = recent(replay_of(d), a.recent)
+    mc = mc_rows(replay, cfg.gamma, a.mc_horizon) if a.targets == "mc" else None
+    if mc is not None:
+        print(f"MC targets: {len(mc['ret'])} of {len(replay)} rows, mean return "
+              f"{float(mc['ret'].mean()):.2f}", flush=True)
     for layout in a.layouts:
         learner = learner_for(d, layout, a.start, a.critic_lr, a.seed)
         if a.start == "fresh":
@@ -139,15 +234,23 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(a.updates + 1):
             if k % a.eval_every == 0:
                 fitted = replace(setup, critic=learner.critic)
-                pairs = (gb.run(fitted, a.rows_per_scenario, 4, a.horizon, a.snapshots,
-                                a.change) if a.truth == "gear" else
-                         tb.run(fitted, a.rows_per_scenario, a.snapshots, a.horizon,
-                                a.reference))
+                if a.truth == "gear":
+                    line = score(gb.run(fitted, a.rows_per_scenario, 4, a.horizon,
+                                        a.snapshots, a.change))
+                else:
+                    parts = [score(tb.run(fitted, a.rows_per_scenario, a.snapshots, a.horizon,
+                                          ref, a.relative)) for ref in a.reference]
+                    line = (parts[0] if len(parts) == 1 else " || ".join(
+                        f"ref {ref:+.2f}: {s}" for ref, s in zip(a.reference, parts,
+                                                                 strict=True)))
                 print(f"{layout} ({a.start}) after {k} updates "
-                      f"[{time.perf_counter() - t0:.0f} s]: {score(pairs)}", flush=True)
+                      f"[{time.perf_counter() - t0:.0f} s]: {line}", flush=True)
             if k < a.updates:
-                loss = float(learner.update(replay.sample(learner.config.batch_size))
-                             ["loss/critic"])
+                if mc is not None:  # as many transitions as a Retrace batch
+                    idx = replay.rng.integers(0, len(mc["ret"]), cfg.batch_size * cfg.retrace_steps)
+                    loss = mc_update(learner, mc, idx)
+                else:
+                    loss = float(learner.update(replay.sample(cfg.batch_size))["loss/critic"])
                 if k == a.updates - 1:
                     print(f"{layout}: last critic loss {loss:.4f}", flush=True)
     return 0
