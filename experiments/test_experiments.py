@@ -226,7 +226,7 @@ def test_critic_fit_mc_targets_fit_the_newest_rows_returns(tiny_checkpoint, caps
                             "--uniform-prob", "0.5",
                             "--rows-per-scenario", "3", "--horizon", "5", "--snapshots",
                             "20"]) == 0
-    assert re.search(r"^collected 30 on-policy rows", capsys.readouterr().out, re.M)
+    assert re.search(r"^collected 30 rows of the frozen pi", capsys.readouterr().out, re.M)
 
 
 def test_critic_fit_warm_start_is_the_trained_critic_in_every_layout(tiny_checkpoint,

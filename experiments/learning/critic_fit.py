@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         pi.config = replace(pi.config, uniform_torque_prob=a.uniform_prob)
         replay = collect(setup, pi, a.collect, int(d["replay"]["num_envs"]), cfg.retrace_steps,
                          a.seed)
-        print(f"collected {len(replay)} on-policy rows in {time.perf_counter() - t0:.0f} s",
+        print(f"collected {len(replay)} rows of the frozen pi in {time.perf_counter() - t0:.0f} s",
               flush=True)
     else:
         replay = recent(replay_of(d), a.recent)
