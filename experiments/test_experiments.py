@@ -464,6 +464,31 @@ def test_snapshot_average_means_the_torque_and_keeps_the_newest_gear() -> None:
     assert np.allclose(out[:, 0], 0.1) and np.all(out[:, 1] == 1.0)
 
 
+def test_eco_return_scores_four_controllers_in_one_eco_env(write_cycle) -> None:
+    """eco_return.py: every row is an eco-reward episode of the same scenario; the PID row is
+    Table 2's unfiltered PID, and the ECBF bound re-simulates safely and above the filtered
+    PID's MPG."""
+    from bound.eco_return import rows
+
+    from safeacc.bound import Grid, make_scenario
+
+    lead = [0.0] * 3 + [min(1.0 * k, 12.0) for k in range(60)] + [12.0] * 40 + [
+        max(12.0 - 1.5 * k, 0.0) for k in range(12)] + [0.0] * 5
+    sc, _ = make_scenario(cycle=str(write_cycle(lead)), v_set_mps=15.0, mass_kg=9000.0,
+                          initial_gap_m=40.0)
+    got = dict(rows(sc, 9000.0, (0.2, 5.0), Grid(dt_s=1.0, dv_mps=0.2, dd_m=1.0)))
+    assert list(got) == ["PID (unfiltered)", "PID behind ECBF", "a = 0 (headway, economy)",
+                         "ECBF bound, re-simulated"]
+    env = TruckACCEnv(sc, reward="eco")
+    assert got["PID (unfiltered)"] == pytest.approx(run_episode(env, PIDController(env))[0],
+                                                    rel=0, abs=0, nan_ok=True)
+    assert got["PID (unfiltered)"]["episode_return"] != run_episode(
+        TruckACCEnv(sc), PIDController(TruckACCEnv(sc)))[0]["episode_return"]  # eco, not paper
+    bound = got["ECBF bound, re-simulated"]
+    assert bound["violations"] == 0 and bound["collisions"] == 0
+    assert bound["mpg"] >= got["PID behind ECBF"]["mpg"] * (1 - 0.005)
+
+
 def test_looser_corridor_runs_the_pid_further_back_behind_the_filter(write_cycle) -> None:
     """looser_corridor.py: a longer PID headway widens the ECBF bound's corridor (the
     reference follows further back) and the optimum still re-simulates behind the filter."""
