@@ -129,6 +129,8 @@ def recent(replay: SequenceReplay, frac: float) -> SequenceReplay:
     if not 0.0 < frac <= 1.0:
         raise SystemExit(f"--recent must be in (0, 1], got {frac}")
     n = min(replay.size, max(replay.seq_len + 1, int(round(replay.size * frac))))
+    if n == replay.size:
+        return replay
     state = replay.state_dict()
     state.update(per_env=n, size=n, data={k: v[:, -n:] for k, v in state["data"].items()})
     out = SequenceReplay(replay.num_envs, replay.num_envs * n, replay.obs_dim, replay.seq_len)
