@@ -54,6 +54,7 @@ from safeacc.agents.hmpo import HMPOLearner
 from safeacc.agents.networks import Critic
 from safeacc.agents.replay import SequenceReplay
 from safeacc.training.collector import Collector
+from safeacc.training.warmstart import fit_critic_step
 
 try:  # run as a script: experiments/learning is on sys.path
     import gear_branch as gb
@@ -150,18 +151,9 @@ def mc_rows(replay: SequenceReplay, gamma: float, horizon: int) -> dict[str, np.
 
 
 def mc_update(learner: HMPOLearner, rows: dict[str, np.ndarray], idx: np.ndarray) -> float:
-    """One critic step regressing Q(s, u, g) on the rows' returns (every member of a twin)."""
-    c = learner.config
-    target = torch.as_tensor(rows["ret"][idx]) * c.reward_scale
-    qs = learner.critic.each(torch.as_tensor(rows["obs"][idx]),
-                             torch.as_tensor(rows["torque"][idx]),
-                             torch.as_tensor(rows["gear"][idx]))
-    loss = torch.stack([0.5 * ((q - target) ** 2).mean() for q in qs]).sum()
-    learner.critic_opt.zero_grad(set_to_none=True)
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), c.grad_clip)
-    learner.critic_opt.step()
-    return float(loss.detach())
+    """One critic step regressing Q(s, u, g) on the rows' returns (in the critic's unit)."""
+    return fit_critic_step(learner, rows["obs"][idx], rows["torque"][idx], rows["gear"][idx],
+                           rows["ret"][idx] * learner.config.reward_scale, learner.critic_opt)
 
 
 def score(pairs: list[gb.Pair] | list[tb.TorquePair]) -> str:

@@ -62,10 +62,12 @@ def clone_step(learner: HMPOLearner, batch: dict[str, np.ndarray], optimiser: to
 
 def fit_critic_step(learner: HMPOLearner, obs: np.ndarray, torque: np.ndarray, gear: np.ndarray,
                     target: np.ndarray, optimiser: torch.optim.Optimizer) -> float:
-    """One regression step of Q(s, a) on given targets (Monte-Carlo warm start)."""
-    q = learner.critic(torch.as_tensor(obs), torch.as_tensor(torque),
-                       torch.as_tensor(gear).long())
-    loss = 0.5 * ((q - torch.as_tensor(target)) ** 2).mean()
+    """One regression step of Q(s, a) on given targets (Monte-Carlo warm start): every member
+    of a twin critic is regressed, as in the learner's critic loss."""
+    qs = learner.critic.each(torch.as_tensor(obs), torch.as_tensor(torque),
+                             torch.as_tensor(gear).long())
+    target_t = torch.as_tensor(target)
+    loss = torch.stack([0.5 * ((q - target_t) ** 2).mean() for q in qs]).sum()
     optimiser.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), learner.config.grad_clip)
