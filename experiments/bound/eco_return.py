@@ -1,7 +1,7 @@
 """Does the eco reward pay for the bound's fuel? (issue 16, session 22)
 
     python experiments/bound/eco_return.py [--scenarios highway-eval urban-eval] [--mass 9000]
-        [--k1 0.2] [--k2 5.0]
+        [--k1 0.2] [--k2 5.0] [--reward-set KEY=VALUE ...]
 
 On each eval scenario at `--mass`, scored by the eco reward (SPEC 4) in the same env: the PID
 as Table 2 runs it (unfiltered) and behind the ECBF, the "headway" map's law a = 0 with the
@@ -9,6 +9,7 @@ economy gearbox behind the ECBF (where every residual learner starts), and the E
 (`safeacc bound --filter ecbf`: the DP on the filtered PID's corridor) re-simulated behind the
 same filter. If the bound earns little more eco return than a = 0, the reward itself leaves
 a learner little to find however well it learns; if much more, the shortfall is the learner's.
+`--reward-set` re-weights the eco reward (e.g. `fuel_norm_g_s=20`: a steeper fuel price).
 Measures the eval scenarios and never selects or tunes anything (prints only).
 """
 
@@ -39,22 +40,24 @@ class ZeroAction:
 
 
 def rows(scenario: str | Scenario, mass_kg: float, gains: tuple[float, float],
-         grid: Grid | None = None) -> list[tuple[str, dict]]:
+         grid: Grid | None = None, weights: dict[str, float] | None = None
+         ) -> list[tuple[str, dict]]:
     """(label, episode summary) of the four controllers on one scenario (a named one at
-    `mass_kg`, or a fixed Scenario as it is), eco reward."""
+    `mass_kg`, or a fixed Scenario as it is), eco reward (re-weighted by `weights`)."""
     sc = (replace(get_scenario(scenario), mass_kg=mass_kg) if isinstance(scenario, str)
           else scenario)
     filt = env_filter("ecbf", gains)
+    eco: dict[str, Any] = {"reward": "eco", "reward_weights": weights or None}
     out = []
-    env = TruckACCEnv(sc, reward="eco")
+    env = TruckACCEnv(sc, **eco)
     out.append(("PID (unfiltered)", run_episode(env, PIDController(env))[0]))
-    env = TruckACCEnv(sc, reward="eco", filter=filt)
+    env = TruckACCEnv(sc, **eco, filter=filt)
     out.append(("PID behind ECBF", run_episode(env, PIDController(env))[0]))
-    env = TruckACCEnv(sc, reward="eco", filter=filt, action_map="headway", shift="economy")
+    env = TruckACCEnv(sc, **eco, filter=filt, action_map="headway", shift="economy")
     out.append(("a = 0 (headway, economy)", run_episode(env, ZeroAction())[0]))
     plan = compute_bound(sc, "pid", grid, filter_name="ecbf", resim=False,
                          ecbf_gains=gains).solution
-    env = TruckACCEnv(sc, reward="eco", filter=filt)
+    env = TruckACCEnv(sc, **eco, filter=filt)
     out.append(("ECBF bound, re-simulated", run_episode(env, TrajectoryTracker(env, plan))[0]))
     return out
 
@@ -65,12 +68,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mass", type=float, default=9000.0)
     p.add_argument("--k1", type=float, default=0.2)
     p.add_argument("--k2", type=float, default=5.0)
+    p.add_argument("--reward-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an eco reward weight (repeatable)")
     a = p.parse_args(argv)
+    weights = {k: float(v) for k, v in (kv.split("=", 1) for kv in a.reward_set)}
     for name in a.scenarios:
-        print(f"{name} at {a.mass:g} kg, ECBF K = [{a.k1:g}, {a.k2:g}], eco reward")
+        print(f"{name} at {a.mass:g} kg, ECBF K = [{a.k1:g}, {a.k2:g}], eco reward "
+              f"{weights or '(default weights)'}")
         print(f"  {'controller':28s} {'return':>9s} {'- a=0 /step':>11s} {'MPG':>6s} "
               f"{'gap m':>6s} {'violations':>10s} {'collisions':>10s}")
-        got = rows(name, a.mass, (a.k1, a.k2))
+        got = rows(name, a.mass, (a.k1, a.k2), weights=weights)
         base = dict(got)["a = 0 (headway, economy)"]["episode_return"]
         for label, s in got:
             per_step = (s["episode_return"] - base) / s["agent_steps"]
