@@ -141,13 +141,11 @@ def recent(replay: SequenceReplay, frac: float) -> SequenceReplay:
 
 def mc_rows(replay: SequenceReplay, gamma: float, horizon: int) -> dict[str, np.ndarray]:
     """The rows a Monte-Carlo target is known for: obs, torque, gear and their return."""
-    ret, ok = replay.discounted_returns(gamma, horizon)
-    rows = replay.rows()
-    if not ok.any():
+    rows = replay.returns_rows(gamma, horizon)
+    if not len(rows["ret"]):
         raise SystemExit(f"no replayed row lies {horizon} steps before a cut: lower "
                          "--mc-horizon")
-    return {"obs": rows["obs"][ok], "torque": rows["torque"][ok],
-            "gear": rows["gear"][ok].astype(np.int64), "ret": ret[ok]}
+    return rows
 
 
 def mc_update(learner: HMPOLearner, rows: dict[str, np.ndarray], idx: np.ndarray) -> float:

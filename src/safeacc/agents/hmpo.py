@@ -176,8 +176,7 @@ class HMPOLearner:
 
         # ---- critic: regress Q(s_t, a_t) on the Retrace targets
         qs = self.critic.each(step_states, torque, gear)
-        critic_loss = torch.stack([0.5 * L.masked_mean((q - targets) ** 2, valid)
-                                   for q in qs]).sum()
+        critic_loss = L.critic_loss(qs, targets, valid)
         q = torch.stack(qs).min(0).values
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()

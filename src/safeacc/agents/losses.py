@@ -117,6 +117,14 @@ def kl_penalty_and_dual_loss(kl: torch.Tensor, alpha: torch.Tensor, epsilon: flo
     return alpha.detach() * kl, alpha * (epsilon - kl.detach())
 
 
+# ---------------------------------------------------------------------------- critic
+def critic_loss(qs: list[torch.Tensor], targets: torch.Tensor,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Sum over the critic's members (one, or two for a twin) of 0.5 (Q - target)^2, each a
+    masked mean: every member regresses the same targets."""
+    return torch.stack([0.5 * masked_mean((q - targets) ** 2, mask) for q in qs]).sum()
+
+
 # ---------------------------------------------------------------------------- Retrace
 def retrace_targets(rewards: torch.Tensor, discounts: torch.Tensor, q_taken: torch.Tensor,
                     v_next: torch.Tensor, log_rhos: torch.Tensor, valid: torch.Tensor,

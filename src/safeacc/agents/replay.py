@@ -134,6 +134,14 @@ class SequenceReplay:
             ok[:, t] = exact | (to_end >= horizon)
         return out.astype(np.float32), ok
 
+    def returns_rows(self, gamma: float, horizon: int = 0) -> dict[str, np.ndarray]:
+        """The rows `discounted_returns` trusts, flattened: obs, torque, gear and their
+        return-to-go ("ret"), for regressing a critic on Monte-Carlo targets."""
+        ret, ok = self.discounted_returns(gamma, horizon)
+        rows = self.rows()
+        return {"obs": rows["obs"][ok], "torque": rows["torque"][ok],
+                "gear": rows["gear"][ok].astype(np.int64), "ret": ret[ok]}
+
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """The filled rows in logical order (oldest first) as tensors, plus the sampler's RNG."""

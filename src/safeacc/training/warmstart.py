@@ -66,8 +66,7 @@ def fit_critic_step(learner: HMPOLearner, obs: np.ndarray, torque: np.ndarray, g
     of a twin critic is regressed, as in the learner's critic loss."""
     qs = learner.critic.each(torch.as_tensor(obs), torch.as_tensor(torque),
                              torch.as_tensor(gear).long())
-    target_t = torch.as_tensor(target)
-    loss = torch.stack([0.5 * ((q - target_t) ** 2).mean() for q in qs]).sum()
+    loss = L.critic_loss(qs, torch.as_tensor(target))
     optimiser.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), learner.config.grad_clip)
@@ -142,11 +141,8 @@ class WarmStart:
         return is known to within 5 % of the discounted tail (see `discounted_returns`)."""
         t, c, gamma = self.t, self.t.loop, self.t.agent.gamma
         horizon = int(math.ceil(math.log(0.05) / math.log(gamma))) if gamma < 1 else 0
-        returns, ok = t.replay.discounted_returns(gamma, horizon)
-        rows, ok = t.replay.rows(), ok.reshape(-1)
-        flat = {k: rows[k].reshape(-1, *rows[k].shape[2:])[ok]
-                for k in ("obs", "torque", "gear")}
-        g = returns.reshape(-1)[ok]
+        flat = t.replay.returns_rows(gamma, horizon)
+        g = flat["ret"]
         opt = torch.optim.Adam(t.learner.critic.parameters(), lr=c.bc_lr)
         rng = np.random.default_rng(t.settings.seed)
         n = 16 * c.bc_batch_size
