@@ -30,8 +30,8 @@ def main() -> None:
     ap.add_argument("--only-seed", type=int, default=None,
                     help="train only this seed, in this process without Ray (start one "
                          "process per seed to run more trials than cores)")
-    ap.add_argument("--gear-dwell", type=float, default=0.0, metavar="S",
-                    help="train with EnvSpec.gear_dwell_s = S (default 0: the recipe's)")
+    ap.add_argument("--gear-dwell", type=float, default=None, metavar="S",
+                    help="train with EnvSpec.gear_dwell_s = S (default: the recipe's)")
     ap.add_argument("--shift", choices=SHIFT_MODES, default=None,
                     help="train with EnvSpec.shift (default: the recipe's)")
     ap.add_argument("--action-map", choices=ACTION_MAPS, default=None,
@@ -47,7 +47,9 @@ def main() -> None:
                          "e.g. twin_critic=true")
     a = ap.parse_args()
     planned = training_trials(a.out, a.profile, a.seeds, a.steps, a.order.split(","))
-    trials = [(replace(spec, gear_dwell_s=a.gear_dwell, shift=a.shift or spec.shift,
+    dwell = a.gear_dwell
+    trials = [(replace(spec, gear_dwell_s=spec.gear_dwell_s if dwell is None else dwell,
+                      shift=a.shift or spec.shift,
                       action_map=a.action_map or spec.action_map,
                       reward_sets=tuple(a.reward_set), filter_sets=tuple(a.filter_set),
                       sets=(*spec.sets, *a.set)), run)
