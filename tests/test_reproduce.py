@@ -16,7 +16,9 @@ from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import CheckpointError, ConfigError
 from safeacc.evaluate import policy_env_kwargs
 from safeacc.pretrained import (
+    RL_ACTION_MAPS,
     RL_CONTROLLERS,
+    RL_GEAR_DWELL_S,
     RL_REWARDS,
     RL_SHIFTS,
     checkpoint_dir,
@@ -207,6 +209,9 @@ def test_reproduce_trains_each_controller_and_seed_then_reuses_the_runs(tmp_path
         assert data["run"]["safety"] == RL_CONTROLLERS[s.controller]
         assert data["env"]["reward"]["name"] == RL_REWARDS[s.controller]
         assert data["env"].get("shift", "agent") == RL_SHIFTS.get(s.controller, "agent")
+        assert (data["env"].get("action_map", "truck")
+                == RL_ACTION_MAPS.get(s.controller, "truck"))
+        assert data["env"].get("gear_dwell_s", 0.0) == RL_GEAR_DWELL_S.get(s.controller, 0.0)
     stamp = {s.controller: sha256_of(s.checkpoint) for s in sources}
     again = train_sources(out, "quick", seeds=1, steps=120, show_progress=False)
     assert {s.controller: sha256_of(s.checkpoint) for s in again} == stamp  # not retrained

@@ -25,6 +25,11 @@ RL_REWARDS = {"rl-ecbf": "paper", "rl-reward-shaping": "shaping", "rl-ecbf-eco":
 # ... and who shifts when it is not the agent (docs/reproduce.md: the eco row drives through the
 # economy gearbox; the paper's two rows choose their gears themselves, as in the paper)
 RL_SHIFTS = {"rl-ecbf-eco": "economy"}
+# ... and its torque action map when not the truck map, and its gear dwell [s] when it has one
+# (docs/reproduce.md: the rl-ecbf row is a residual on the PID's headway law whose downshifts
+# wait 10 s after an upshift, chosen on validation among three 3-seed recipes)
+RL_ACTION_MAPS = {"rl-ecbf": "headway"}
+RL_GEAR_DWELL_S = {"rl-ecbf": 10.0}
 
 
 def checkpoint_dir() -> Path:

@@ -24,7 +24,15 @@ from safeacc import __version__
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_savez, atomic_write_json, atomic_write_text
 from safeacc.plots import plot_trace, plot_training
-from safeacc.pretrained import RL_CONTROLLERS, RL_REWARDS, RL_SHIFTS, sha256_of, shipped_policies
+from safeacc.pretrained import (
+    RL_ACTION_MAPS,
+    RL_CONTROLLERS,
+    RL_GEAR_DWELL_S,
+    RL_REWARDS,
+    RL_SHIFTS,
+    sha256_of,
+    shipped_policies,
+)
 from safeacc.report import (
     BOUND,
     BOUND_ECBF,
@@ -349,7 +357,9 @@ def training_trials(out: Path, profile: str, seeds: int, steps: int | None,
             run = out / "runs" / f"{controller}_seed{seed}"
             spec = TrialSpec(safety, effective_reward(safety, RL_REWARDS[controller]), None,
                              seed, profile, target, dirname=run.name,
-                             shift=RL_SHIFTS.get(controller, "agent"))
+                             shift=RL_SHIFTS.get(controller, "agent"),
+                             action_map=RL_ACTION_MAPS.get(controller, "truck"),
+                             gear_dwell_s=RL_GEAR_DWELL_S.get(controller, 0.0))
             out_list.append((controller, spec, run))
     return out_list
 
