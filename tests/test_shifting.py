@@ -190,3 +190,10 @@ def test_evaluate_shift_and_dwell_options(tmp_path: Path, capsys: pytest.Capture
     assert cli.main([*base, "--shift", "economy", "--gear-dwell", "4"]) == 2
     err = capsys.readouterr().err
     assert "gear_dwell_s" in err and "Traceback" not in err
+    # a policy trained with a dwell (the shipped rl-ecbf) drives through the economy gearbox
+    # without it: the dwell was its own gear head's, the gearbox has its own shift rules
+    out = tmp_path / "rl_eco.json"
+    rl = ["evaluate", "--controller", "rl-ecbf", "--cycle", str(cycle), "--v-set", "15"]
+    assert cli.main([*rl, "--shift", "economy", "--json", str(out)]) == 0
+    row = json.loads(out.read_text())
+    assert (row["shift"], row["gear_dwell_s"]) == ("economy", 0.0)

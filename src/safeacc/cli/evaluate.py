@@ -84,6 +84,8 @@ def main(args: argparse.Namespace) -> int:
     gearbox = policy_env_kwargs(checkpoint)  # the policy's own, unless the options say
     if args.shift is not None:
         gearbox["shift"] = args.shift
+        if args.shift == "economy" and args.gear_dwell is None:
+            gearbox.pop("gear_dwell_s", None)  # the policy's dwell held its own gear head's shifts
     if args.gear_dwell is not None:
         gearbox["gear_dwell_s"] = args.gear_dwell
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
