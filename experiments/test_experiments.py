@@ -19,6 +19,7 @@ from learning import (  # experiments/learning/
     critic_fit,
     cruise_offset,
     gear_branch,
+    gear_lock,
     return_terms,
     ship_multiseed,
     snapshot_average,
@@ -309,6 +310,18 @@ def test_residual_actions_reads_the_policys_torque_action(tiny_checkpoint, write
     v = validate(Path(tiny_checkpoint), 2, overrides=short)
     assert np.mean([r["return"] for r in stats.values()]) == pytest.approx(v.episode_return)
     assert np.mean([r["mpg"] for r in stats.values()]) == pytest.approx(v.mpg)
+
+
+def test_gear_lock_probes_each_gear_at_its_top_speed(tiny_checkpoint, capsys) -> None:
+    rows = gear_lock.probes(tiny_checkpoint, [4, 5], [8000.0])
+    env = TruckACCEnv("highway-eval")
+    for r in rows:
+        lo, hi = env.core.truck.valid_gear_range(np.array([r.v_mps, r.v_mps + 0.2]))
+        assert lo[0] <= r.gear <= hi[0] and lo[1] > r.gear  # in the gear, 0.2 m/s from its top
+        assert np.isclose(r.prob.sum(), 1.0, atol=1e-5) and r.mask[1]
+        assert r.locked == (r.choice == 1 and bool(r.mask[2]))
+    assert gear_lock.main([tiny_checkpoint, "--gears", "5", "--masses", "8000"]) == 0
+    assert "8 t gear  5" in capsys.readouterr().out
 
 
 def test_after_upshift_reports_probabilities_and_the_e_step(tiny_checkpoint, capsys) -> None:
