@@ -26,10 +26,10 @@ RL_REWARDS = {"rl-ecbf": "paper", "rl-reward-shaping": "shaping", "rl-ecbf-eco":
 # economy gearbox; the paper's two rows choose their gears themselves, as in the paper)
 RL_SHIFTS = {"rl-ecbf-eco": "economy"}
 # ... and its torque action map when not the truck map, and its gear dwell [s] when it has one
-# (docs/reproduce.md: the rl-ecbf row is a residual on the PID's headway law whose downshifts
-# wait 10 s after an upshift, chosen on validation among three 3-seed recipes)
-RL_ACTION_MAPS = {"rl-ecbf": "headway"}
-RL_GEAR_DWELL_S = {"rl-ecbf": 10.0}
+# (docs/reproduce.md: the paper's two rows drive a residual on the PID's headway law whose
+# downshifts wait 10 s after an upshift, each recipe chosen on validation)
+RL_ACTION_MAPS = {"rl-ecbf": "headway", "rl-reward-shaping": "headway"}
+RL_GEAR_DWELL_S = {"rl-ecbf": 10.0, "rl-reward-shaping": 10.0}
 
 
 def checkpoint_dir() -> Path:
