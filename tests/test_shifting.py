@@ -197,3 +197,16 @@ def test_evaluate_shift_and_dwell_options(tmp_path: Path, capsys: pytest.Capture
     assert cli.main([*rl, "--shift", "economy", "--json", str(out)]) == 0
     row = json.loads(out.read_text())
     assert (row["shift"], row["gear_dwell_s"]) == ("economy", 0.0)
+    from safeacc.evaluate import policy_env_kwargs  # the rule every evaluation path shares
+    from safeacc.pretrained import default_checkpoint
+
+    ckpt = default_checkpoint("rl-ecbf")
+    assert policy_env_kwargs(ckpt)["gear_dwell_s"] == 10.0
+    assert "gear_dwell_s" not in policy_env_kwargs(ckpt, {"shift": "economy"})
+    assert policy_env_kwargs(ckpt, {"shift": "economy", "gear_dwell_s": 4.0})["gear_dwell_s"] == 4.0
+    assert policy_env_kwargs(None, {"shift": "economy"}) == {"shift": "economy"}
+    from safeacc.selection import validate  # the validation path takes the same rule
+
+    short = {"cycle": str(cycle), "v_set_mps": 15.0}
+    v = validate(ckpt, episodes=1, overrides={"shift": "economy", **short})
+    assert np.isfinite(v.mpg)

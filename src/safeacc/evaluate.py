@@ -3,7 +3,7 @@ and one call that returns the paper's metrics (`safeacc evaluate` is its command
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from safeacc.controllers import Controller
 from safeacc.cycles import load_cycle
-from safeacc.envs.acc import TruckACCEnv
+from safeacc.envs.acc import TruckACCEnv, override_env_kwargs
 from safeacc.errors import ConfigError
 from safeacc.pretrained import RL_CONTROLLERS
 from safeacc.rollout import run_episode
@@ -43,19 +43,24 @@ def resolve_checkpoint(name: str, checkpoint: str | Path | None = None) -> Path 
     return Path(checkpoint) if checkpoint is not None else default_checkpoint(name)
 
 
-def policy_env_kwargs(checkpoint: str | Path | None) -> dict[str, Any]:
+def policy_env_kwargs(checkpoint: str | Path | None,
+                      overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The env settings a policy must be evaluated with, from its checkpoint's env block: the
     torque action map it was trained with ("fixed" for policies from before the block) and
     its gear dwell and shift mode (part of the controller it learned to be, like the PID's
-    hunting guard and fuel-optimal gear choice)."""
-    if checkpoint is None:
-        return {}
-    from safeacc.agents.checkpoint import load_checkpoint
+    hunting guard and fuel-optimal gear choice), then `overrides` on top. Overriding the shift
+    with the economy gearbox drops the policy's own dwell (it held the agent's shifts) unless
+    the overrides set one (`safeacc.envs.acc.override_env_kwargs`)."""
+    own: dict[str, Any] = {}
+    if checkpoint is not None:
+        from safeacc.agents.checkpoint import load_checkpoint
 
-    env = load_checkpoint(checkpoint).get("env") or {}
-    return {"action_map": str(env.get("action_map", "fixed")),
-            **({"gear_dwell_s": float(env["gear_dwell_s"])} if env.get("gear_dwell_s") else {}),
-            **({"shift": str(env["shift"])} if env.get("shift", "agent") != "agent" else {})}
+        env = load_checkpoint(checkpoint).get("env") or {}
+        own = {"action_map": str(env.get("action_map", "fixed")),
+               **({"gear_dwell_s": float(env["gear_dwell_s"])} if env.get("gear_dwell_s")
+                  else {}),
+               **({"shift": str(env["shift"])} if env.get("shift", "agent") != "agent" else {})}
+    return override_env_kwargs(own, overrides)
 
 
 def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:

@@ -231,7 +231,7 @@ def evaluate_unit(unit: Unit, overrides: dict[str, Any] | None = None
     from safeacc.evaluate import policy_env_kwargs
 
     vec = TruckACCVecEnv(len(unit.masses), unit.scenario, filter=EVAL_FILTER[unit.controller],
-                         **{**policy_env_kwargs(unit.checkpoint), **(overrides or {})})
+                         **policy_env_kwargs(unit.checkpoint, overrides))
     core = vec.core
     act: Callable[[np.ndarray, dict[str, Any]], np.ndarray]
     if unit.controller == "pid":

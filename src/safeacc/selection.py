@@ -18,6 +18,7 @@ import numpy as np
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
+from safeacc.envs.acc import override_env_kwargs
 from safeacc.envs.core import OBSERVATION_SPACE
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
@@ -78,7 +79,7 @@ def validate_policy(act: Callable[[np.ndarray, dict[str, Any]], np.ndarray], spe
     mpg, ret, gap, viol, coll = [], [], [], 0, 0
     for sc in scenarios:
         vec = TruckACCVecEnv(episodes, spec.scenario(sc),
-                             **{**spec.env_kwargs(), **dict(overrides or {})})
+                             **override_env_kwargs(spec.env_kwargs(), overrides))
         summaries, _ = run_batch(vec, act, seed=seed)
         mpg += [s["mpg"] for s in summaries]
         ret += [s["episode_return"] for s in summaries]

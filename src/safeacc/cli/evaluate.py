@@ -81,13 +81,9 @@ def main(args: argparse.Namespace) -> int:
         filt = {"barrier": "ecbf", **({"k1": args.k1} if args.k1 is not None else {}),
                 **({"k2": args.k2} if args.k2 is not None else {})}
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
-    gearbox = policy_env_kwargs(checkpoint)  # the policy's own, unless the options say
-    if args.shift is not None:
-        gearbox["shift"] = args.shift
-        if args.shift == "economy" and args.gear_dwell is None:
-            gearbox.pop("gear_dwell_s", None)  # the policy's dwell held its own gear head's shifts
-    if args.gear_dwell is not None:
-        gearbox["gear_dwell_s"] = args.gear_dwell
+    gearbox = policy_env_kwargs(checkpoint, {  # the policy's own, unless the options say
+        **({"shift": args.shift} if args.shift is not None else {}),
+        **({"gear_dwell_s": args.gear_dwell} if args.gear_dwell is not None else {})})
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
                    **gearbox)
     row, trace = evaluate(args.controller, env, checkpoint, args.seed)

@@ -31,7 +31,7 @@ def eval_checkpoint(path: Path, mass_kg: float | None,
     out = {}
     for scenario in EVAL_SCENARIOS:
         vec = TruckACCVecEnv(1, scenario, filter=env.get("filter"),
-                             **{**policy_env_kwargs(path), **dict(overrides or {})})
+                             **policy_env_kwargs(path, overrides))
         mass = EVAL_MASS_KG if mass_kg is None else mass_kg
         (summary,), _ = run_batch(vec, policy.act_batch, seed=0, options={"mass_kg": [mass]})
         out[scenario] = {k: summary[k] for k in EVAL_KEYS}
