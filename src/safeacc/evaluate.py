@@ -11,7 +11,7 @@ import numpy as np
 
 from safeacc.controllers import Controller
 from safeacc.cycles import load_cycle
-from safeacc.envs.acc import TruckACCEnv, override_env_kwargs
+from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
 from safeacc.pretrained import RL_CONTROLLERS
 from safeacc.rollout import run_episode
@@ -43,6 +43,18 @@ def resolve_checkpoint(name: str, checkpoint: str | Path | None = None) -> Path 
     return Path(checkpoint) if checkpoint is not None else default_checkpoint(name)
 
 
+def override_env_kwargs(base: Mapping[str, Any], overrides: Mapping[str, Any] | None
+                        ) -> dict[str, Any]:
+    """Env keyword arguments `base` (e.g. a policy's own settings) with `overrides` on top.
+    The economy gearbox replaces the agent's shifts, so overriding the shift with it drops a
+    gear dwell of `base` (which held the agent's downshifts) unless the overrides set one."""
+    over = dict(overrides or {})
+    out = dict(base)
+    if over.get("shift") == "economy" and "gear_dwell_s" not in over:
+        out.pop("gear_dwell_s", None)
+    return {**out, **over}
+
+
 def policy_env_kwargs(checkpoint: str | Path | None,
                       overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The env settings a policy must be evaluated with, from its checkpoint's env block: the
@@ -50,7 +62,7 @@ def policy_env_kwargs(checkpoint: str | Path | None,
     its gear dwell and shift mode (part of the controller it learned to be, like the PID's
     hunting guard and fuel-optimal gear choice), then `overrides` on top. Overriding the shift
     with the economy gearbox drops the policy's own dwell (it held the agent's shifts) unless
-    the overrides set one (`safeacc.envs.acc.override_env_kwargs`)."""
+    the overrides set one (`override_env_kwargs`)."""
     own: dict[str, Any] = {}
     if checkpoint is not None:
         from safeacc.agents.checkpoint import load_checkpoint

@@ -18,10 +18,10 @@ import numpy as np
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
-from safeacc.envs.acc import override_env_kwargs
 from safeacc.envs.core import OBSERVATION_SPACE
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
+from safeacc.evaluate import override_env_kwargs
 from safeacc.rollout import run_batch
 from safeacc.training.envspec import EnvSpec
 from safeacc.training.progress import list_checkpoints, list_policies

@@ -25,18 +25,6 @@ from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BarrierFilter, FollowState
 
 
-def override_env_kwargs(base: Mapping[str, Any], overrides: Mapping[str, Any] | None
-                        ) -> dict[str, Any]:
-    """Env keyword arguments `base` (e.g. a policy's own settings) with `overrides` on top.
-    The economy gearbox replaces the agent's shifts, so overriding the shift with it drops a
-    gear dwell of `base` (which held the agent's downshifts) unless the overrides set one."""
-    over = dict(overrides or {})
-    out = dict(base)
-    if over.get("shift") == "economy" and "gear_dwell_s" not in over:
-        out.pop("gear_dwell_s", None)
-    return {**out, **over}
-
-
 def _row_property(name: str, kind: type = float) -> property:
     """A scalar attribute of the env that reads and writes row 0 of its core's state."""
 
