@@ -20,8 +20,6 @@ from safeacc.agents.policy import load_controller
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.evaluate import policy_env_kwargs
 
-CHANGES = ("down", "hold", "up")
-
 
 @dataclass(frozen=True)
 class Probe:
