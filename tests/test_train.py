@@ -285,6 +285,23 @@ def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path, monkeypatch) -> 
     assert abs(float(std.mean()) - loop.bc_std) < 0.5 * loop.bc_std
 
 
+@pytest.mark.parametrize("over, message", [
+    ({"demo_steps": 50, "critic_pretrain_updates": 10},
+     "critic_pretrain_updates needs demo_steps > 299"),
+    ({"bc_updates": 10}, "bc_updates needs demonstrations"),
+])
+def test_warm_start_without_enough_demonstrations_is_refused(tmp_path: Path, over: dict,
+                                                             message: str) -> None:
+    """A warm start that has nothing to learn from (too few demonstration steps for a known
+    return, or cloning without demonstrations) is a ConfigError before any env step, not a
+    numpy error mid-run or a silently skipped option."""
+    agent, loop = configs(**over)
+    settings = RunSettings(safety="ecbf", scenarios=("highway-train",), profile="test",
+                           steps=640, seed=0, checkpoint_every=10_000)
+    with pytest.raises(ConfigError, match=message):
+        Trainer(tmp_path, settings, agent, loop, show_progress=False)
+
+
 def test_resume_accepts_a_checkpoint_from_before_a_new_config_field(tmp_path: Path) -> None:
     """A run started by an older safeacc (its saved config lacks a field added since, which
     defaults to the old behaviour) still resumes; a really different config is refused."""

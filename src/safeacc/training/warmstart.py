@@ -17,10 +17,17 @@ from safeacc.agents import losses as L
 from safeacc.agents.hmpo import HMPOLearner
 from safeacc.agents.networks import NUM_GEARS
 from safeacc.controllers.pid import PIDController
+from safeacc.errors import ConfigError
 from safeacc.training.config import LoopConfig
 
 if TYPE_CHECKING:
     from safeacc.training.trainer import Trainer
+
+
+def return_horizon(gamma: float) -> int:
+    """Steps after which the discounted tail is below 5 % of a return (0 without discount):
+    a demonstration row's Monte-Carlo return is trusted that far before a cut."""
+    return int(math.ceil(math.log(0.05) / math.log(gamma))) if gamma < 1 else 0
 
 
 def demo_log_prob(loop: LoopConfig) -> float:
@@ -80,6 +87,14 @@ class WarmStart:
     def __init__(self, trainer: Trainer) -> None:
         self.t = trainer
         self._pids: dict[int, PIDController] = {}
+        c = trainer.loop
+        if c.critic_pretrain_updates > 0 and c.demo_steps <= return_horizon(trainer.agent.gamma):
+            raise ConfigError(
+                f"critic_pretrain_updates needs demo_steps > {return_horizon(trainer.agent.gamma)}"
+                f" (the steps after which a demonstration's return is known to 5 % at gamma "
+                f"{trainer.agent.gamma:g}), got demo_steps={c.demo_steps}")
+        if c.bc_updates > 0 and c.demo_steps == 0:
+            raise ConfigError("bc_updates needs demonstrations: set demo_steps > 0")
 
     def pid(self, row: int) -> PIDController:
         """The PID demonstrator of an env row (one per row: it keeps state)."""
@@ -140,8 +155,7 @@ class WarmStart:
         """Regress Q(s, a) on the demonstrations' Monte-Carlo returns, on the rows whose
         return is known to within 5 % of the discounted tail (see `discounted_returns`)."""
         t, c, gamma = self.t, self.t.loop, self.t.agent.gamma
-        horizon = int(math.ceil(math.log(0.05) / math.log(gamma))) if gamma < 1 else 0
-        flat = t.replay.returns_rows(gamma, horizon)
+        flat = t.replay.returns_rows(gamma, return_horizon(gamma))
         g = flat["ret"]
         opt = torch.optim.Adam(t.learner.critic.parameters(), lr=c.bc_lr)
         rng = np.random.default_rng(t.settings.seed)
