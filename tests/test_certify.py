@@ -120,7 +120,7 @@ def test_defaults_and_admissible_set() -> None:
     assert ecbf_admissible(0.2, 5.0, 10.0, -49.0)
     assert not ecbf_admissible(0.2, 5.0, 10.0, -50.0)
     assert not ecbf_admissible(0.2, 5.0, -0.1, 0.0)
-    assert ecbf_admissible(4.0, 1.0, 10.0, -1e3)  # complex roots: only h >= 0
+    assert ecbf_admissible(4.0, 1.0, 10.0, -1e3)  # complex roots: no guarantee, all h >= 0 tested
 
 
 @pytest.mark.parametrize("barrier", ["ecbf", "stopping"])

@@ -308,7 +308,7 @@ def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]
     budgets = {c: [t.get("env_steps") for t in training if t["controller"] == c]
                for c in RL_CONTROLLERS}
     if any(budgets.values()):
-        out.append("- Training budgets (env steps per seed): " + "; ".join(
+        out.append("- Env steps of training at the evaluated checkpoints (per seed): " + "; ".join(
             f"{c} {', '.join(f'{b:,}' for b in v if b is not None) or 'n/a'}"
             for c, v in budgets.items() if v) + ".")
     return out

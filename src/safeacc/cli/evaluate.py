@@ -30,8 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", default="pid",
                    help=f"controller: {', '.join(CONTROLLER_NAMES)} (rl needs --checkpoint)")
     p.add_argument("--checkpoint", metavar="PATH",
-                   help="policy checkpoint (rl controllers; rl-ecbf and rl-reward-shaping "
-                   "default to the shipped policies)")
+                   help="policy checkpoint (rl controllers; rl-ecbf, rl-reward-shaping and "
+                   "rl-ecbf-eco default to the shipped policy with the lowest seed)")
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
                    help="safety filter at every physics step (default: ecbf for rl "
                    "controllers trained with it, none for pid and reward shaping)")

@@ -14,8 +14,10 @@ maximum deceleration until it stops, then standing. Both run over a grid of init
 
 Verdict: a barrier is certified when every grid point of its admissible initial set stays
 safe. The admissible set is where the barrier's own guarantee starts: for the ECBF h0 >= 0 and
-h0' + p h0 >= 0 (p the faster real root of s^2 + k2 s + k1; h0 >= 0 only for complex roots),
-for the stopping barrier h_s0 >= 0.
+h0' + p h0 >= 0 (p the faster real root of s^2 + k2 s + k1), for the stopping barrier h_s0 >= 0.
+With complex roots the ECBF guarantees nothing (its boundary dynamics oscillate: h dips below 0
+from h0 > 0, h0' = 0 even unsaturated), and every start with h0 >= 0 is tested instead, a
+stricter set: such gains certify only if all of those stay safe.
 
 The worst-case conditions (`default_worst_case`, `top_speed`, `max_lead_decel`, `mu_bounds`)
 live in `safeacc.safety.worstcase` and are re-exported here.
@@ -117,8 +119,10 @@ def algorithm1(k1: Any, k2: Any, h0: Any, h_dot0: Any, mu_tmax_xrm: float,
 
 
 def ecbf_admissible(k1: Any, k2: Any, h0: Any, h_dot0: Any) -> np.ndarray:
-    """Initial states the ECBF guarantee covers: h0 >= 0 and h0' + p h0 >= 0 (p the faster
-    real root of s^2 + k2 s + k1; only h0 >= 0 when the roots are complex)."""
+    """Initial states the certificate tests: h0 >= 0 and h0' + p h0 >= 0 (p the faster real
+    root of s^2 + k2 s + k1), where the ECBF guarantee starts. With complex roots it covers no
+    start, and all of h0 >= 0 are tested (a stricter set, so such gains never pass by an
+    empty one)."""
     k1, k2, h0, h_dot0 = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                for x in (k1, k2, h0, h_dot0)))
     disc = k2**2 - 4.0 * k1
