@@ -85,3 +85,29 @@ def test_shipped_checkpoint_still_loads() -> None:
     data = load_checkpoint(SHIPPED)
     ctrl = load_controller(SHIPPED, obs_dim=data["learner"]["obs_dim"])
     assert ctrl.act_batch(torch.zeros(3, 8).numpy()).shape == (3, 2)
+
+
+ENV_CASES = {
+    "dwell text": ("gear_dwell_s", "abc", "gear_dwell_s must be a number >= 0 s"),
+    "dwell list": ("gear_dwell_s", [1, 2], "gear_dwell_s must be a number >= 0 s"),
+    "dwell negative": ("gear_dwell_s", -3.0, "gear_dwell_s must be a number >= 0 s"),
+    "unknown map": ("action_map", "warp", "action_map 'warp' is not one of"),
+    "unknown shift": ("shift", "cvt", "shift 'cvt' is not one of"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ENV_CASES))
+def test_bad_env_block_is_one_line(case: str, tmp_path: Path) -> None:
+    """The env block a policy is evaluated with (action map, dwell, shift) is checked too: a
+    value no env accepts names the file, where it was a ValueError traceback."""
+    from safeacc.evaluate import policy_env_kwargs
+
+    key, value, match = ENV_CASES[case]
+    data = torch.load(SHIPPED, weights_only=True)
+    data["env"][key] = value
+    path = tmp_path / "bad.pt"
+    torch.save(data, path)
+    with pytest.raises(CheckpointError, match=match) as exc:
+        policy_env_kwargs(path)
+    assert "\n" not in str(exc.value) and "bad.pt" in str(exc.value)
+    assert policy_env_kwargs(SHIPPED) == {"action_map": "headway", "gear_dwell_s": 10.0}

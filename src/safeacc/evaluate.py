@@ -63,16 +63,34 @@ def policy_env_kwargs(checkpoint: str | Path | None,
     hunting guard and fuel-optimal gear choice), then `overrides` on top. Overriding the shift
     with the economy gearbox drops the policy's own dwell (it held the agent's shifts) unless
     the overrides set one (`override_env_kwargs`)."""
-    own: dict[str, Any] = {}
-    if checkpoint is not None:
-        from safeacc.agents.checkpoint import load_checkpoint
-
-        env = load_checkpoint(checkpoint).get("env") or {}
-        own = {"action_map": str(env.get("action_map", "fixed")),
-               **({"gear_dwell_s": float(env["gear_dwell_s"])} if env.get("gear_dwell_s")
-                  else {}),
-               **({"shift": str(env["shift"])} if env.get("shift", "agent") != "agent" else {})}
+    own = {} if checkpoint is None else checkpoint_env_kwargs(checkpoint)
     return override_env_kwargs(own, overrides)
+
+
+def checkpoint_env_kwargs(checkpoint: str | Path) -> dict[str, Any]:
+    """The action map, gear dwell and shift mode a checkpoint's env block records, checked:
+    a value no env accepts is a CheckpointError naming the file, not a traceback later."""
+    from safeacc.agents.checkpoint import load_checkpoint
+    from safeacc.envs.actions import ACTION_MAPS
+    from safeacc.envs.core import SHIFT_MODES
+    from safeacc.errors import CheckpointError
+
+    env = load_checkpoint(checkpoint).get("env") or {}
+    if not isinstance(env, Mapping):
+        raise CheckpointError(f"{checkpoint}: its env block is not a mapping")
+    action_map, shift = env.get("action_map", "fixed"), env.get("shift", "agent")
+    dwell = env.get("gear_dwell_s") or 0.0
+    for key, value, known in (("action_map", action_map, ACTION_MAPS),
+                              ("shift", shift, SHIFT_MODES)):
+        if value not in known:
+            raise CheckpointError(f"{checkpoint}: env block {key} {value!r} is not one of "
+                                  f"{', '.join(known)}")
+    if isinstance(dwell, bool) or not isinstance(dwell, (int, float)) or not (
+            np.isfinite(dwell) and dwell >= 0):
+        raise CheckpointError(f"{checkpoint}: env block gear_dwell_s must be a number >= 0 s, "
+                              f"got {dwell!r}")
+    return {"action_map": str(action_map), **({"gear_dwell_s": float(dwell)} if dwell else {}),
+            **({"shift": str(shift)} if shift != "agent" else {})}
 
 
 def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:
