@@ -278,6 +278,11 @@ def test_barrier_options_and_errors() -> None:
         make_filter("ecbf", TM, alpha=2.0)
     with pytest.raises(ConfigError):
         StoppingFilter(TM, alpha=0.0)
+    # each non-finite setting is named itself (not the first check's alpha)
+    for kw, name in (({"alpha": np.inf}, "alpha"), ({"lead_decel_mps2": np.nan}, "lead_decel"),
+                     ({"margin_m": np.nan}, "margin")):
+        with pytest.raises(ConfigError, match=f"stopping barrier: {name} .* got (inf|nan)"):
+            StoppingFilter(TM, **kw)
     f = make_filter("stopping", TM, alpha=2.0, lead_decel_mps2=6.0)
     assert isinstance(f, StoppingFilter) and f.alpha == 2.0 and f.b_l == 6.0
     # gains as arrays: one call serves a gain grid

@@ -98,24 +98,22 @@ class StoppingFilter(BarrierFilter):
                 ("mass step", mass_step_kg), ("grade step", grade_step), ("du", du_mps),
                 ("v_top", v_top_mps), ("decel_safety", decel_safety),
                 ("cache_size", cache_size)))
-        checks = [(alpha > 0, "alpha must be > 0"),
-                  (0.1 <= lead_decel_mps2 <= FILTER_ACCEL_MAX_MPS2,
+        checks = [(alpha, alpha > 0, "alpha must be > 0"),
+                  (lead_decel_mps2, 0.1 <= lead_decel_mps2 <= FILTER_ACCEL_MAX_MPS2,
                    f"lead_decel must be in [0.1, {FILTER_ACCEL_MAX_MPS2:g}] m/s^2"),
-                  (margin_m >= 0, "margin must be >= 0"),
-                  (1.0 <= mass_step_kg <= 1000.0, "mass step in [1, 1000] kg"),
+                  (margin_m, margin_m >= 0, "margin must be >= 0"),
+                  (mass_step_kg, 1.0 <= mass_step_kg <= 1000.0, "mass step in [1, 1000] kg"),
                   # a table row's code holds grade cells in [-4096, 4096)
-                  (GRADE_MAX / 4000.0 <= grade_step <= 0.1,
+                  (grade_step, GRADE_MAX / 4000.0 <= grade_step <= 0.1,
                    f"grade step in [{GRADE_MAX / 4000.0:g}, 0.1]"),
-                  (0.01 <= du_mps <= 1, "du in [0.01, 1] m/s"),
-                  (1 < v_top_mps <= FILTER_SPEED_MAX_MPS,
+                  (du_mps, 0.01 <= du_mps <= 1, "du in [0.01, 1] m/s"),
+                  (v_top_mps, 1 < v_top_mps <= FILTER_SPEED_MAX_MPS,
                    f"v_top in (1, {FILTER_SPEED_MAX_MPS:g}] m/s"),
-                  (0 < decel_safety <= 1, "decel_safety in (0, 1]"),
-                  (cache_n >= 1, "cache_size >= 1")]
-        numbers = [alpha, lead_decel_mps2, margin_m, mass_step_kg, grade_step, du_mps, v_top_mps,
-                   decel_safety, cache_n]
-        for ok, msg in checks:
-            if not (ok and np.isfinite(numbers).all()):
-                raise ConfigError(f"stopping barrier: {msg}")
+                  (decel_safety, 0 < decel_safety <= 1, "decel_safety in (0, 1]"),
+                  (cache_n, cache_n >= 1, "cache_size >= 1")]
+        for value, ok, msg in checks:  # each message names its own number (NaN fails `ok`)
+            if not (ok and np.isfinite(value)):
+                raise ConfigError(f"stopping barrier: {msg} and finite, got {value:g}")
         self.alpha = float(alpha)
         self.b_l = float(lead_decel_mps2)
         self.margin = float(margin_m)
