@@ -154,9 +154,12 @@ def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short
 
     (out / "cache" / "pid_urban-eval.json").write_text("{half a fil")  # killed mid-write
     (out / "cache" / "rl-ecbf_seed1_highway-eval.npz").unlink()
+    npz = out / "cache" / "pid_highway-eval.npz"
+    npz.write_bytes(npz.read_bytes()[:npz.stat().st_size // 2])  # a truncated zip
+    (out / "cache" / "rl-ecbf_seed1_urban-eval.json").write_text("[1, 2]")  # JSON, not ours
     third = Reproduction(out, sources, eval_overrides=short_lead, show_progress=False, jobs=2)
-    third.run()  # the two missing units in two spawned processes
-    assert third.stats == {"evaluated": 2, "reused": units - 2}
+    third.run()  # the four unreadable units again, in two spawned processes
+    assert third.stats == {"evaluated": 4, "reused": units - 4}
     assert json.loads((out / "results.json").read_text()) == first
 
 
@@ -192,6 +195,12 @@ def test_reproduce_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
     assert "--seeds 99" in err and len(err.splitlines()) == 1
     (tmp_path / "file").write_text("")
     assert cli(["reproduce", "--pretrained", "--out", str(tmp_path / "file")]) == 2
+    capsys.readouterr()
+    out = tmp_path / "train"  # a bad --jobs is refused before any run trains
+    assert cli(["reproduce", "--profile", "quick", "--seeds", "1", "--steps", "1", "--jobs",
+                "65", "--out", str(out), "--no-progress"]) == 2
+    assert "--jobs must be in 1..64" in capsys.readouterr().err
+    assert not (out / "runs").exists()
 
 
 @pytest.mark.slow

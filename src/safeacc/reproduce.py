@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,13 +135,13 @@ class Reproduction:
             saved = json.loads(cache.read_text())
             with np.load(trace_path) as npz:
                 trace = {k: npz[k] for k in TRACE_KEYS}
-        except (ValueError, KeyError, OSError):
-            return None  # unreadable entry: evaluate again
-        if saved.get("fingerprint") != self.fingerprint(unit):
-            return None
-        # strict JSON wrote non-finite numbers as null: back to NaN, as evaluated
-        summaries = [{k: float("nan") if v is None else v for k, v in row.items()}
-                     for row in saved["summaries"]]
+            if not isinstance(saved, dict) or saved.get("fingerprint") != self.fingerprint(unit):
+                return None
+            # strict JSON wrote non-finite numbers as null: back to NaN, as evaluated
+            summaries = [{k: float("nan") if v is None else v for k, v in row.items()}
+                         for row in saved["summaries"]]
+        except (ValueError, KeyError, TypeError, AttributeError, OSError, zipfile.BadZipFile):
+            return None  # unreadable or malformed entry: evaluate again
         return summaries, trace
 
     def store(self, unit: Unit, summaries: list[dict[str, Any]],

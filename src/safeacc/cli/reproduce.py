@@ -40,12 +40,12 @@ def main(args: argparse.Namespace) -> int:
 
     out = check_output_dir(args.out, "--out")
     show = not args.no_progress
+    if args.jobs is not None and args.jobs > MAX_JOBS:  # before any training
+        raise ConfigError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     if args.pretrained:
         sources = pretrained_sources(args.seeds)
     else:
         sources = train_sources(out, args.profile, args.seeds or 3, args.steps, show)
-    if args.jobs is not None and args.jobs > MAX_JOBS:
-        raise ConfigError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     jobs = args.jobs or max(1, min(4, os.cpu_count() or 1))
     rep = Reproduction(out, sources, show_progress=show, jobs=jobs,
                        recompute_bound=args.recompute_bound)
