@@ -204,6 +204,27 @@ def test_bad_grid_is_a_config_error(snippet_scenario, grid: Grid, msg: str) -> N
         build_problem(snippet_scenario, ref, grid)
 
 
+@pytest.mark.parametrize("margins, msg", [
+    ({"margin_ref_m": 1e9}, "no corridor: .* at the start"),
+    ({"margin_z0_m": 30.0}, "no corridor: .* of the stages"),  # the PID follows closer
+    ({"margin_z0_m": float("nan")}, "margin_z0_m must be a finite number"),
+])
+def test_margins_that_leave_no_corridor_are_refused(snippet_scenario, margins: dict,
+                                                    msg: str) -> None:
+    """Margins wider than the reference's gap leave no corridor: a ConfigError, where the DP
+    used to return a 'bound' with a negative mean gap (exit 0)."""
+    with pytest.raises(ConfigError, match=msg):
+        compute_bound(snippet_scenario, grid=COARSE, **margins)
+
+
+def test_grid_is_checked_before_the_reference_runs(snippet_scenario, monkeypatch) -> None:
+    import safeacc.bound.run as run
+
+    monkeypatch.setattr(run, "run_reference", lambda *a, **k: pytest.fail("reference ran"))
+    with pytest.raises(ConfigError, match="dt_s must be a finite number > 0"):
+        compute_bound(snippet_scenario, grid=Grid(dt_s=0.0))
+
+
 def test_random_scenarios_are_refused() -> None:
     with pytest.raises(ConfigError, match="fixed mass"):
         compute_bound("urban-train")

@@ -41,13 +41,7 @@ class Grid:
 
     def validate(self, dt_sim_s: float, period_s: float) -> None:
         """Raise ConfigError for steps the recursion cannot use (one line naming the step)."""
-        for name in ("dt_s", "dv_mps", "dd_m"):
-            x = getattr(self, name)
-            if not (math.isfinite(x) and x > 0):
-                raise ConfigError(f"grid {name} must be a finite number > 0, got {x}")
-        if not (self.a_min_mps2 < 0 < self.a_max_mps2):
-            raise ConfigError(f"grid needs a_min < 0 < a_max, got {self.a_min_mps2:g}, "
-                              f"{self.a_max_mps2:g}")
+        self.validate_steps()
         ratio = self.dt_s / period_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(f"grid dt_s {self.dt_s:g} s must be a multiple of the agent "
@@ -56,6 +50,16 @@ class Grid:
         if abs(sub - round(sub)) > 1e-9:
             raise ConfigError(f"grid dt_s {self.dt_s:g} s must be a multiple of dt_sim "
                               f"{dt_sim_s:g} s")
+
+    def validate_steps(self) -> None:
+        """The checks that need no reference: finite positive steps, a_min < 0 < a_max."""
+        for name in ("dt_s", "dv_mps", "dd_m"):
+            x = getattr(self, name)
+            if not (math.isfinite(x) and x > 0):
+                raise ConfigError(f"grid {name} must be a finite number > 0, got {x}")
+        if not (self.a_min_mps2 < 0 < self.a_max_mps2):
+            raise ConfigError(f"grid needs a_min < 0 < a_max, got {self.a_min_mps2:g}, "
+                              f"{self.a_max_mps2:g}")
 
 
 @dataclass(frozen=True)

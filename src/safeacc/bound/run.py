@@ -51,9 +51,7 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
         ecbf = ref.filter == "ecbf"
     check_scenario(scenario)
     grid.validate(dt_sim_s, ref.period_s)
-    for name, m in (("margin_z0_m", margin_z0_m), ("margin_ref_m", margin_ref_m)):
-        if not (math.isfinite(m) and m >= 0):
-            raise ConfigError(f"{name} must be a finite number >= 0, got {m}")
+    check_margins(margin_z0_m, margin_ref_m)
     n = ref.duration_s / grid.dt_s
     if abs(n - round(n)) > 1e-6:
         raise ConfigError(f"grid dt_s {grid.dt_s:g} s must divide the episode's "
@@ -61,6 +59,16 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
     t = np.arange(int(round(n)) + 1) * grid.dt_s
     gear_every = int(round(ref.period_s / dt_sim_s))  # one gear per agent period
     x_ref, gap_ref = ref.sample(t)
+    # the corridor margin_ref <= d <= gap_ref - z0 - margin_z0 may close where the reference
+    # comes near z0 (the DP then keeps as close to it as it can), but not at the start or for
+    # most of the episode: that is no corridor, and its "bound" would be garbage
+    empty = gap_ref - z0_m - margin_z0_m < margin_ref_m
+    if empty[0] or empty.mean() > 0.5:
+        raise ConfigError(
+            f"the margins leave no corridor: z0 + margin_z0_m + margin_ref_m = "
+            f"{z0_m + margin_z0_m + margin_ref_m:g} m exceeds the reference's gap "
+            + ("at the start" if empty[0] else f"at {empty.mean():.0%} of the stages")
+            + f" (its median gap {float(np.median(gap_ref)):.1f} m); give smaller margins")
     cycle = load_cycle(scenario.cycle)
     return BoundProblem(
         truck=truck or TruckModel(), mass_kg=_fixed(scenario.mass_kg), v0_mps=float(ref.v_mps[0]),
@@ -73,6 +81,13 @@ def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,
         v_ref_mps=ref.sample_speed(t),
         ecbf_gains=(float(ecbf_gains[0]), float(ecbf_gains[1])) if ecbf else None)
 
+
+
+def check_margins(margin_z0_m: float, margin_ref_m: float) -> None:
+    """Both corridor margins finite and >= 0 (ConfigError naming the one that is not)."""
+    for name, m in (("margin_z0_m", margin_z0_m), ("margin_ref_m", margin_ref_m)):
+        if not (math.isfinite(m) and m >= 0):
+            raise ConfigError(f"{name} must be a finite number >= 0, got {m}")
 
 
 def _fixed(value: Any) -> float:
@@ -240,6 +255,8 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
         raise ConfigError(f"ECBF gains must be finite and > 0, got k1={ecbf_gains[0]}, "
                           f"k2={ecbf_gains[1]}")
     grid = grid or Grid()
+    grid.validate_steps()  # what needs no reference is refused before the reference runs
+    check_margins(margin_z0_m, margin_ref_m)
     wall: dict[str, float] = {}
     ref = run_reference(scenario, reference, filter_name, ecbf_gains)
     wall["reference"] = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """PID ACC baseline with fuel-optimal gear choice (SPEC section 7, paper section IV).
 
 Out of sensor range: PI control of host speed to v_set. In range: PID on the spacing error of a
-constant-time-headway policy (gap_ref = z0 + t_h v_h) plus a relative-speed term; the lower of
+constant-time-headway policy (gap_ref = z0 + 5 m + t_h v_h) plus a relative-speed term; the lower of
 the two acceleration demands wins. The demand becomes a wheel torque through the truck model,
 and the gear is the valid one with the lowest fuel rate for that torque, with a shift penalty
 against hunting. It reads only the observation, like an agent, and acts through the same Box(2)
@@ -22,9 +22,10 @@ from safeacc.envs.core import ACCBatch
 
 @dataclass(frozen=True)
 class PIDGains:
-    """Documented choices (docs/pid.md): t_h 3.7 s plus a 5 m margin gives the paper's
-    ~95 m at 25 m/s. The gains without an integrator are the "headway" action map's law
-    (`HEADWAY_LAW`), defined there so that the two stay one law."""
+    """Documented choices (docs/pid.md): t_h 3.7 s plus a 5 m margin (102.5 m at 25 m/s)
+    gives the paper's ~95 m mean in-range gap on highway-eval (95 m measured). The gains
+    without an integrator are the "headway" action map's law (`HEADWAY_LAW`), defined there so
+    that the two stay one law."""
 
     kp_speed: float = LAW["kp_speed"]  # (m/s^2) per (m/s) of speed error (0.4)
     ki_speed: float = 0.02  # (m/s^2) per (m s^-1 s)
