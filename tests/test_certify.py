@@ -224,7 +224,11 @@ def test_cli_certify_json_and_plot(tmp_path, capsys) -> None:
 
 @pytest.mark.parametrize("argv", [["certify", "--mass", "-1"], ["certify", "--k1", "-0.2"],
                                   ["certify", "--search", "--k1-grid", "a,b"],
-                                  ["certify", "--lead-decel", "0"]])
+                                  ["certify", "--lead-decel", "0"],
+                                  # another barrier's option is refused, not ignored
+                                  ["certify", "--barrier", "stopping", "--k1", "0.3"],
+                                  ["certify", "--alpha", "2"],
+                                  ["certify", "--search", "--k2", "3"]])
 def test_cli_certify_bad_input(argv: list[str], capsys) -> None:
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

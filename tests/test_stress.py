@@ -94,7 +94,9 @@ def test_v_set_and_config_errors() -> None:
 
 @pytest.mark.parametrize("argv", [["stress", "--cycle", "no_such_cycle"],
                                   ["stress", "--episodes", "0"], ["stress", "--mass", "-5"],
-                                  ["stress", "--policy", "random", "--workers", "0"]])
+                                  ["stress", "--policy", "random", "--workers", "0"],
+                                  ["stress", "--filter", "none", "--k1", "0.3"],
+                                  ["stress", "--barrier", "stopping", "--no-step-guard"]])
 def test_cli_stress_bad_input(argv: list[str], capsys) -> None:
     assert main(argv + ["--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

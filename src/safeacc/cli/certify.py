@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
-from safeacc.cli.types import float_list
+from safeacc.cli.barrier import add_barrier_args, barrier_kwargs, ecbf_gains
+from safeacc.cli.types import check_json_and_plot, float_list
 from safeacc.constants import (
     CYCLE_ACCEL_MAX_MPS2,
     FILTER_DT_MAX_S,
@@ -21,7 +21,7 @@ from safeacc.constants import (
 )
 from safeacc.envs.scenarios import check_mass, check_number, check_range
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_write_json, check_output_file
+from safeacc.io import atomic_write_json
 from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
 
 
@@ -85,19 +85,19 @@ def _worst_case(args: argparse.Namespace) -> Any:
 
 def certify_main(args: argparse.Namespace) -> int:
     """Run the certification (or the gain search), print the verdict, write JSON / plot."""
-    from safeacc.plots import check_plot_path, plot_certificate
+    from safeacc.plots import plot_certificate
     from safeacc.safety.certify import certify, default_grid, gain_search
 
-    if args.json is not None:
-        check_output_file(args.json, "--json")
-    if args.plot is not None:
-        if args.search:
-            raise ConfigError("--plot draws one certificate: it does not go with --search")
-        check_plot_path(args.plot)
+    if args.plot is not None and args.search:
+        raise ConfigError("--plot draws one certificate: it does not go with --search")
+    check_json_and_plot(args)
     tm, wc = _worst_case(args)
     if args.gap_max <= wc.z0_m:
         raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
     if args.search:
+        if args.k1 is not None or args.k2 is not None:
+            raise ConfigError("--k1 / --k2 do not go with --search (give --k1-grid / --k2-grid)")
+        barrier_kwargs(args, "ecbf")  # the search is over ECBF gains: no stopping options
         rows = gain_search(float_list(args.k1_grid, "--k1-grid"),
                            float_list(args.k2_grid, "--k2-grid"), wc, tm,
                            horizon_s=args.horizon, t_inf_s=args.t_inf)
@@ -110,7 +110,7 @@ def certify_main(args: argparse.Namespace) -> int:
                                           "certified": ok, "certified_zero_closing": ok0})
         return 0
     gaps, closing = default_grid(wc, args.gap_max, args.gap_step, args.closing_step)
-    cert = certify(args.barrier, args.k1, args.k2, wc, tm, gaps, closing,
+    cert = certify(args.barrier, *ecbf_gains(args), wc, tm, gaps, closing,
                    horizon_s=args.horizon, t_inf_s=args.t_inf,
                    **barrier_kwargs(args, args.barrier))
     d = cert.to_dict()

@@ -7,7 +7,7 @@ import math
 import sys
 from typing import Any
 
-from safeacc.cli.barrier import add_barrier_args, barrier_kwargs
+from safeacc.cli.barrier import add_barrier_args, barrier_kwargs, ecbf_gains
 from safeacc.cli.types import non_negative_int, positive_int
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
@@ -71,12 +71,13 @@ def stress_main(args: argparse.Namespace) -> int:
     for c in args.cycle:
         load_cycle(c)  # a bad name or CSV fails here with its own message
     barrier = "stopping" if args.filter == "stopping" else args.barrier
+    settings = barrier_kwargs(args, barrier if args.filter != "none" else None)
+    k1, k2 = ecbf_gains(args)
     cfg = StressConfig(filter=args.filter, barrier=barrier, policy=args.policy,
                        episodes=args.episodes, seed=args.seed, cycles=tuple(args.cycle),
                        masses=tuple(float(m) for m in args.mass),
-                       gap_range_m=(args.gap_min, args.gap_max), k1=args.k1, k2=args.k2,
-                       barrier_kwargs=(barrier_kwargs(args, barrier)
-                                       if args.filter != "none" else {}),
+                       gap_range_m=(args.gap_min, args.gap_max), k1=k1, k2=k2,
+                       barrier_kwargs=settings,
                        max_env_steps=args.max_steps)
     n_tasks = len(cfg.cycles) * len(cfg.masses) * cfg.episodes
     totals = {"sim": 0, "viol": 0, "coll": 0}
