@@ -312,6 +312,10 @@ def cases(f: dict[str, Path]) -> list[tuple[str, list[str], Path | None]]:
          None),
         ("reproduce-seeds-0", ["reproduce", "--pretrained", "--seeds", "0", "--out",
                                str(d / "r3"), "--no-progress"], d / "r3"),
+        ("evaluate-json-is-plot", ["evaluate", "--scenario", "urban-eval", "--json",
+                                   str(d / "same.png"), "--plot", str(d / "same.png")],
+         d / "same.png"),
+        ("select-missing-run", ["select", str(d / "no_such_run")], None),
     ]
 
 

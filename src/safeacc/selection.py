@@ -112,6 +112,9 @@ def select(candidates: Sequence[Path], episodes: int = 3, by: str = "mpg",
 def run_candidates(run: Path, last: int) -> list[Path]:
     """The newest `last` checkpoints of a run directory: its policy snapshots (one per
     checkpoint, all kept), or for a run from before them its kept full checkpoints."""
+    if not run.is_dir():
+        raise ConfigError(f"{run} is a file, not a run directory" if run.exists()
+                          else f"run directory {run} does not exist")
     found = list_policies(run) or list_checkpoints(run)
     if not found:
         raise ConfigError(f"no checkpoints in {run}")

@@ -10,11 +10,11 @@ import numpy as np
 
 from safeacc.bound.dp import Grid
 from safeacc.bound.run import BoundResult, compute_bound
-from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
+from safeacc.cli.types import add_env_arguments, check_json_and_plot, env_overrides, finite_float
 from safeacc.console import progress_bar
 from safeacc.constants import K1, K2
 from safeacc.errors import ConfigError
-from safeacc.io import atomic_write_json, check_output_file
+from safeacc.io import atomic_write_json
 
 SUMMARY_KEYS = ("mpg", "reference_mpg", "gain_vs_reference", "resimulated_mpg",
                 "resimulated_vs_dp", "resimulated_violations", "resimulated_min_gap_m",
@@ -72,12 +72,7 @@ def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
 
 def main(args: argparse.Namespace) -> int:
     """Run `safeacc bound`: compute, print the summary, write the JSON and the plot."""
-    if args.json is not None:
-        check_output_file(args.json, "--json")
-    if args.plot is not None:
-        from safeacc.plots import check_plot_path
-
-        check_plot_path(args.plot)
+    check_json_and_plot(args)
     scenario, name = scenario_from_args(args)
     grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
     kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, cast
 
-from safeacc.cli.types import add_env_arguments, env_overrides, finite_float
+from safeacc.cli.types import add_env_arguments, check_json_and_plot, env_overrides, finite_float
 from safeacc.constants import K1, K2
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import SHIFT_MODES
@@ -18,7 +18,7 @@ from safeacc.evaluate import (
     policy_env_kwargs,
     resolve_checkpoint,
 )
-from safeacc.io import atomic_write_json, check_output_file
+from safeacc.io import atomic_write_json
 
 TABLE_KEYS = ("mass_kg", "filter", "shift", "mpg", "mean_inrange_gap_m", "min_gap_m",
               "violations", "collisions", "interventions", "infeasible", "shifts", "distance_m",
@@ -67,12 +67,7 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.json is not None:
-        check_output_file(args.json, "--json")
-    if args.plot is not None:
-        from safeacc.plots import check_plot_path
-
-        check_plot_path(args.plot)
+    check_json_and_plot(args)
     filt: Any = args.filter if args.filter is not None else default_filter(args.controller)
     if args.k1 is not None or args.k2 is not None:
         if filt != "ecbf":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from safeacc.cli.types import finite_float, non_negative_int, positive_int
 from safeacc.envs.actions import ACTION_MAPS
@@ -59,6 +60,10 @@ def main(args: argparse.Namespace) -> int:
     from safeacc.training.trainer import Trainer
 
     check_output_dir(args.out, "--out")
+    for name in (args.scenario or "").split(","):
+        if name.endswith("-eval"):  # allowed (a user's choice), but Tables 2-3 evaluate there
+            print(f"safeacc train: warning: {name} is an evaluation scenario; a policy trained "
+                  "on it is not evaluated on held-out episodes there", file=sys.stderr)
     plan = plan_run(args.out, resume=args.resume, safety=args.safety, profile=args.profile,
                     seed=args.seed,
                     scenarios=args.scenario.split(",") if args.scenario is not None else None,

@@ -10,6 +10,23 @@ from safeacc.envs.scenarios import SCENARIOS
 from safeacc.errors import ConfigError
 
 
+def check_json_and_plot(args: argparse.Namespace) -> None:
+    """--json and --plot, where given, can be written (before any computation) and are two
+    different files (the figure would silently replace the JSON)."""
+    from pathlib import Path
+
+    from safeacc.io import check_output_file
+
+    if args.json is not None:
+        check_output_file(args.json, "--json")
+    if args.plot is not None:
+        from safeacc.plots import check_plot_path
+
+        check_plot_path(args.plot)
+        if args.json is not None and Path(args.json).resolve() == Path(args.plot).resolve():
+            raise ConfigError(f"--json and --plot name the same file {args.plot}")
+
+
 def finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:
