@@ -223,6 +223,16 @@ def test_cli_kill_minus_9_and_resume(tmp_path: Path) -> None:
         "env_steps"] == 600
 
 
+def test_training_on_an_eval_scenario_warns(tmp_path: Path, capsys: pytest.CaptureFixture
+                                            ) -> None:
+    """Allowed (a user's choice), but said: Tables 2-3 evaluate on those scenarios."""
+    base = ["train", "--no-progress", "--steps", "30", *TINY_SET]
+    assert cli.main([*base, "--out", str(tmp_path / "a"), "--scenario", "urban-eval"]) == 0
+    assert "warning: urban-eval is an evaluation scenario" in capsys.readouterr().err
+    assert cli.main([*base, "--out", str(tmp_path / "b"), "--scenario", "urban-train"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "run"
     base = ["train", "--out", str(out), "--no-progress"]
