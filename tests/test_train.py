@@ -295,6 +295,23 @@ def test_pid_warm_start_clones_the_demonstrator(tmp_path: Path, monkeypatch) -> 
     assert abs(float(std.mean()) - loop.bc_std) < 0.5 * loop.bc_std
 
 
+def test_critic_warm_start_targets_are_in_the_critics_unit(tmp_path: Path, monkeypatch) -> None:
+    """The Monte-Carlo warm start regresses Q on returns of reward x reward_scale, the unit the
+    learner's Retrace targets use (it used the raw reward: wrong by the scale)."""
+    seen: dict[float, float] = {}
+    for scale in (1.0, 0.1):
+        agent, loop = configs(max_episode_steps=0, demo_steps=300, critic_pretrain_updates=1,
+                              replay_capacity=4_000, reward_scale=scale)
+        settings = RunSettings(safety="ecbf", scenarios=("highway-train",), profile="test",
+                               steps=640, seed=0, checkpoint_every=10_000)
+        trainer = Trainer(tmp_path / str(scale), settings, agent, loop, show_progress=False)
+        monkeypatch.setattr(warmstart, "fit_critic_step",
+                            lambda lrn, o, u, g, target, opt, s=scale: seen.__setitem__(
+                                s, float(np.mean(target))) or 0.0)
+        trainer.warm.run(lambda: None)
+    assert seen[0.1] == pytest.approx(0.1 * seen[1.0], rel=1e-6)
+
+
 @pytest.mark.parametrize("over, message", [
     ({"demo_steps": 50, "critic_pretrain_updates": 10},
      "critic_pretrain_updates needs demo_steps > 299"),

@@ -156,7 +156,7 @@ class WarmStart:
         return is known to within 5 % of the discounted tail (see `discounted_returns`)."""
         t, c, gamma = self.t, self.t.loop, self.t.agent.gamma
         flat = t.replay.returns_rows(gamma, return_horizon(gamma))
-        g = flat["ret"]
+        g = flat["ret"] * t.agent.reward_scale  # in the critic's unit, as the learner's targets
         opt = torch.optim.Adam(t.learner.critic.parameters(), lr=c.bc_lr)
         rng = np.random.default_rng(t.settings.seed)
         n = 16 * c.bc_batch_size
