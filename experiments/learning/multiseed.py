@@ -36,6 +36,9 @@ def main() -> None:
                     help="train with EnvSpec.shift (default: the recipe's)")
     ap.add_argument("--action-map", choices=ACTION_MAPS, default=None,
                     help="train with EnvSpec.action_map (default: the recipe's)")
+    ap.add_argument("--obs-extras", default=None, metavar="A,B",
+                    help="train with EnvSpec.obs_extras (e.g. prev_engine_torque,lead_accel; "
+                         "default: the recipe's)")
     ap.add_argument("--reward-set", action="append", default=[], metavar="KEY=VALUE",
                     help="replace a weight of the recipe's reward (repeatable), as "
                          "`safeacc train --reward-set`")
@@ -51,6 +54,8 @@ def main() -> None:
     trials = [(replace(spec, gear_dwell_s=spec.gear_dwell_s if dwell is None else dwell,
                       shift=a.shift or spec.shift,
                       action_map=a.action_map or spec.action_map,
+                      obs_extras=(tuple(a.obs_extras.split(",")) if a.obs_extras
+                                  else spec.obs_extras),
                       reward_sets=tuple(a.reward_set), filter_sets=tuple(a.filter_set),
                       sets=(*spec.sets, *a.set)), run)
               for _, spec, run in planned if a.only_seed is None or spec.seed == a.only_seed]

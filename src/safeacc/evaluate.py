@@ -68,12 +68,14 @@ def policy_env_kwargs(checkpoint: str | Path | None,
 
 
 def checkpoint_env_kwargs(checkpoint: str | Path) -> dict[str, Any]:
-    """The action map, gear dwell and shift mode a checkpoint's env block records, checked:
-    a value no env accepts is a CheckpointError naming the file, not a traceback later."""
+    """The action map, gear dwell, shift mode and observation extras a checkpoint's env block
+    records, checked: a value no env accepts is a CheckpointError naming the file, not a
+    traceback later."""
     from safeacc.agents.checkpoint import load_checkpoint
     from safeacc.envs.actions import ACTION_MAPS
     from safeacc.envs.core import SHIFT_MODES
-    from safeacc.errors import CheckpointError
+    from safeacc.envs.observation import check_extras
+    from safeacc.errors import CheckpointError, ConfigError
 
     env = load_checkpoint(checkpoint).get("env") or {}
     if not isinstance(env, Mapping):
@@ -89,8 +91,13 @@ def checkpoint_env_kwargs(checkpoint: str | Path) -> dict[str, Any]:
             np.isfinite(dwell) and dwell >= 0):
         raise CheckpointError(f"{checkpoint}: env block gear_dwell_s must be a number >= 0 s, "
                               f"got {dwell!r}")
+    try:
+        extras = check_extras(env.get("obs_extras") or ())
+    except (ConfigError, TypeError) as exc:
+        raise CheckpointError(f"{checkpoint}: env block obs_extras: {exc}") from None
     return {"action_map": str(action_map), **({"gear_dwell_s": float(dwell)} if dwell else {}),
-            **({"shift": str(shift)} if shift != "agent" else {})}
+            **({"shift": str(shift)} if shift != "agent" else {}),
+            **({"obs_extras": extras} if extras else {})}
 
 
 def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:

@@ -18,7 +18,7 @@ import numpy as np
 
 from safeacc.agents.checkpoint import load_checkpoint
 from safeacc.agents.policy import load_controller
-from safeacc.envs.core import OBSERVATION_SPACE
+from safeacc.envs.observation import observation_space
 from safeacc.envs.vector import TruckACCVecEnv
 from safeacc.errors import ConfigError
 from safeacc.evaluate import override_env_kwargs
@@ -66,7 +66,7 @@ def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
     (`overrides` replace env settings or scenario fields, e.g. a short `cycle` for smoke
     tests or `shift` for a probe)."""
     spec, scenarios = run_env_spec(load_checkpoint(path))
-    policy = load_controller(path, OBSERVATION_SPACE.shape[0])
+    policy = load_controller(path, observation_space(spec.obs_extras).shape[0])
     return validate_policy(policy.act_batch, spec, scenarios, episodes, seed, overrides, path)
 
 

@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--action-map", choices=ACTION_MAPS, default=None,
                    help="the torque action's map: truck (default; 0 holds the speed), headway "
                    "(0 follows the PID's headway law), fixed (docs/agent.md)")
+    p.add_argument("--obs-extras", metavar="A,B", default=None,
+                   help="append optional observation features: prev_engine_torque, lead_accel "
+                   "(default none, as in the paper; docs/agent.md)")
     p.add_argument("--scenario", metavar="A,B", default=None,
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
@@ -70,7 +73,9 @@ def main(args: argparse.Namespace) -> int:
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
                     reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set,
                     gear_dwell_s=args.gear_dwell, shift=args.shift,
-                    action_map=args.action_map)
+                    action_map=args.action_map,
+                    obs_extras=args.obs_extras.split(",") if args.obs_extras is not None
+                    else None)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,
                       resume=plan.resume, show_progress=not args.no_progress)
     result = trainer.run()

@@ -16,10 +16,10 @@ from safeacc.envs.actions import gear_change
 from safeacc.envs.core import (
     ACTION_SPACE,
     CORE_KEYS,
-    OBSERVATION_SPACE,
     ACCBatch,
     TorqueFilter,
 )
+from safeacc.envs.observation import observation_space
 from safeacc.envs.scenarios import Grade, Range, Scenario, scenario_from
 from safeacc.errors import ConfigError
 from safeacc.safety.barriers import BarrierFilter, FollowState
@@ -60,7 +60,8 @@ class TruckACCEnv(gym.Env):
     of `safeacc.envs.reward` ("paper": equations (17)/(18); "shaping": the same plus -1 when
     the gap falls below z0 and -10 on collision), `reward_weights` overrides its weights.
     `filter` installs a safety filter acting at every physics step (info["safety"] reports
-    it); scenario fields (cycle, v_set_mps, mass_kg, ...) override the named scenario's.
+    it); `obs_extras` appends SPEC 4's optional observation features (`envs.observation`);
+    scenario fields (cycle, v_set_mps, mass_kg, ...) override the named scenario's.
     """
 
     metadata = {"render_modes": []}
@@ -88,7 +89,7 @@ class TruckACCEnv(gym.Env):
         self.torque_map = c.torque_map
         self._hook: TorqueFilter | None = c.torque_filter
         self.render_mode = render_mode
-        self.observation_space = OBSERVATION_SPACE
+        self.observation_space = observation_space(c.obs_extras)
         self.action_space = ACTION_SPACE
         self._state_ready = False
 

@@ -11,7 +11,7 @@ lockstep; `TruckACCEnv` (`envs.acc`) is its Gymnasium face for one episode, `Tru
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,15 @@ from safeacc.constants import (
 )
 from safeacc.cycles import CycleBatch, DriveCycle, check_cycle, load_cycle
 from safeacc.envs.actions import TorqueMap, economy_actions, fixed_ranges, gear_change
+from safeacc.envs.observation import (  # noqa: F401  (re-exported: the env's spaces live here)
+    GRADE_SCALE,
+    OBS_KEYS,
+    OBSERVATION_SPACE,
+    V_SCALE,
+    check_extras,
+    decode,
+    observe,
+)
 from safeacc.envs.reward import Reward, StepQuantities, make_reward
 from safeacc.envs.scenarios import (
     INITIAL_CLOSING_TIME_S,
@@ -53,16 +62,10 @@ from safeacc.truck import TruckModel, load_truck
 
 TorqueFilter = Callable[[FollowState, Any], Any]
 
-# observation scales (SPEC 4): x / scale lands roughly in [-1, 1]; mass and gear are centred on
-# the truck preset's ranges (ACCBatch), speeds and grade use these
-V_SCALE = 30.0  # m/s, above every v_set of the scenarios
-GRADE_SCALE = 0.1  # rise over run
-OBS_KEYS = ("v_host", "v_rel", "gap", "gear", "mass", "grade", "v_set", "in_range")
-OBSERVATION_SPACE = spaces.Box(-2.0, 2.0, shape=(len(OBS_KEYS),), dtype=np.float32)
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 # keyword arguments of ACCBatch (the rest of an env's keywords override scenario fields)
 CORE_KEYS = ("reward", "reward_weights", "filter", "z0_m", "sensor_range_m", "dt_sim_s",
-             "agent_period_s", "truck", "action_map", "gear_dwell_s", "shift")
+             "agent_period_s", "truck", "action_map", "gear_dwell_s", "shift", "obs_extras")
 SHIFT_MODES = ("agent", "economy")  # who picks the gear: the agent, or the economy gearbox
 
 
@@ -74,14 +77,16 @@ class ACCBatch:
     arguments or a `BarrierFilter`; `torque_filter` is the hook it is installed in (any
     callable (FollowState, proposed) -> applied torque or FilterResult). `gear_dwell_s` > 0
     refuses the agent's downshifts for that long after an upshift; `shift="economy"` lets
-    the gearbox pick the gear for the agent's torque (`safeacc.shifting`; docs/physics.md)."""
+    the gearbox pick the gear for the agent's torque (`safeacc.shifting`; docs/physics.md);
+    `obs_extras` appends SPEC 4's optional features to the observation (`envs.observation`)."""
 
     def __init__(self, n: int, scenario: Scenario, *, reward: str = "paper",
                  reward_weights: Mapping[str, float] | None = None, filter: Any = None,
                  z0_m: float = Z0_M, sensor_range_m: float = SENSOR_RANGE_M,
                  dt_sim_s: float = DT_SIM_S, agent_period_s: float = AGENT_PERIOD_S,
                  truck: str = "clemson_amt", action_map: str = "truck",
-                 gear_dwell_s: float = 0.0, shift: str = "agent") -> None:
+                 gear_dwell_s: float = 0.0, shift: str = "agent",
+                 obs_extras: Sequence[str] = ()) -> None:
         sc = scenario
         self.truck_name = str(truck)
         self.truck = TruckModel(load_truck(truck))
@@ -96,6 +101,7 @@ class ACCBatch:
         if shift == "economy" and self.gear_dwell:
             raise ConfigError("gear_dwell_s is for the agent's shifts: not with shift='economy'")
         self.shift = shift
+        self.obs_extras = check_extras(obs_extras)
         n_sub = agent_period_s / dt_sim_s
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ConfigError("agent_period_s must be a positive multiple of dt_sim_s")
@@ -144,7 +150,8 @@ class ACCBatch:
                 "agent_period_s": self.n_sub * self.dt, "action_map": self.torque_map.kind,
                 # only when set: the records of envs without a dwell stay as they were
                 **({"gear_dwell_s": self.gear_dwell} if self.gear_dwell else {}),
-                **({"shift": self.shift} if self.shift != "agent" else {})}
+                **({"shift": self.shift} if self.shift != "agent" else {}),
+                **({"obs_extras": list(self.obs_extras)} if self.obs_extras else {})}
 
     # ------------------------------------------------------------------ action mapping
     def map_state(self) -> tuple[np.ndarray, ...]:
@@ -179,11 +186,7 @@ class ACCBatch:
 
     def decode_observation(self, obs: np.ndarray) -> dict[str, Any]:
         """Physical values behind one observation (what a model-based controller reads)."""
-        o = np.asarray(obs, dtype=float)
-        return {"v_host": o[0] * V_SCALE, "v_rel": o[1] * V_SCALE, "gap": o[2] * self.z_sr,
-                "gear": int(round(o[3] * self.gear_scale + self.gear_centre)),
-                "mass": o[4] * self.mass_scale + self.mass_centre,
-                "grade": o[5] * GRADE_SCALE, "v_set": o[6] * V_SCALE, "in_range": o[7] > 0.5}
+        return decode(self, obs)
 
     # ------------------------------------------------------------------ state
     def grade_at(self, x: np.ndarray) -> np.ndarray:
@@ -252,20 +255,8 @@ class ACCBatch:
         return DriveCycle(self.base_cycle.name, self.lead.time_s, self.lead.speed_mps[row])
 
     def observe(self) -> np.ndarray:
-        z = self.gap()
-        v_l = self.lead.speed(self.t)
-        in_range = z <= self.z_sr
-        obs = np.stack([
-            self.v / V_SCALE,
-            np.where(in_range, (v_l - self.v) / V_SCALE, 0.0),
-            np.where(in_range, z, self.z_sr) / self.z_sr,
-            (self.gear - self.gear_centre) / self.gear_scale,
-            (self.mass - self.mass_centre) / self.mass_scale,
-            self.grade_at(self.x_host) / GRADE_SCALE,
-            np.full(self.n, self.scenario.v_set_mps / V_SCALE),
-            in_range.astype(float),
-        ], axis=-1)
-        return np.clip(obs, -2.0, 2.0).astype(np.float32)
+        """(n, obs_dim) observations of every row (`envs.observation`)."""
+        return observe(self)
 
     # ------------------------------------------------------------------ one agent step
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]

@@ -14,7 +14,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from safeacc.constants import INITIAL_GAP_MAX_M
-from safeacc.envs.core import ACTION_SPACE, OBSERVATION_SPACE, ACCBatch, split_env_kwargs
+from safeacc.envs.core import ACTION_SPACE, ACCBatch, split_env_kwargs
+from safeacc.envs.observation import observation_space
 from safeacc.envs.scenarios import Scenario, check_mass, check_range, scenario_from
 from safeacc.errors import ConfigError
 
@@ -46,7 +47,7 @@ class TruckACCVecEnv(VectorEnv):
         self.core = ACCBatch(num_envs, sc, **core_kw)
         self.num_envs = num_envs
         self.scenario = sc
-        self.single_observation_space = OBSERVATION_SPACE
+        self.single_observation_space = observation_space(self.core.obs_extras)
         self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)

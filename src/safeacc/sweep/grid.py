@@ -42,6 +42,7 @@ class TrialSpec:
     gear_dwell_s: float = 0.0  # EnvSpec.gear_dwell_s of the run
     shift: str = "agent"  # EnvSpec.shift of the run
     action_map: str = "truck"  # EnvSpec.action_map of the run
+    obs_extras: tuple[str, ...] = ()  # EnvSpec.obs_extras of the run (not a TOML key yet)
 
     @property
     def name(self) -> str:
@@ -66,7 +67,8 @@ class TrialSpec:
                 "filter_sets": list(self.filter_sets),
                 **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {}),
                 **({"shift": self.shift} if self.shift != "agent" else {}),
-                **({"action_map": self.action_map} if self.action_map != "truck" else {})}
+                **({"action_map": self.action_map} if self.action_map != "truck" else {}),
+                **({"obs_extras": list(self.obs_extras)} if self.obs_extras else {})}
 
 
 @dataclass(frozen=True)

@@ -37,19 +37,21 @@ class EnvSpec:
     gear_dwell_s: float = 0.0
     shift: str = "agent"
     action_map: str = "truck"
+    obs_extras: tuple[str, ...] = ()  # SPEC 4's optional observation features
 
     @classmethod
     def for_run(cls, safety: str, scenarios: tuple[str, ...], reward: str | None = None,
                 reward_weights: Mapping[str, float] | None = None,
                 filter_settings: Mapping[str, Any] | None = None,
                 gear_dwell_s: float = 0.0, shift: str = "agent",
-                action_map: str = "truck") -> EnvSpec:
+                action_map: str = "truck", obs_extras: tuple[str, ...] = ()) -> EnvSpec:
         """The envs of a safety mode: "ecbf" filters with the ECBF (settings overridable);
         "reward-shaping" adds the shaping penalties to the reward and has no filter; "none"
         neither. `reward` defaults to the paper's ("shaping" for reward shaping);
         `gear_dwell_s` > 0 refuses the agent's downshifts for that long after an upshift;
         `shift="economy"` lets the gearbox choose the gear (docs/physics.md); `action_map`
-        is the torque action's map (`safeacc.envs.actions`)."""
+        is the torque action's map (`safeacc.envs.actions`); `obs_extras` appends optional
+        observation features (`safeacc.envs.observation`)."""
         weights = dict(reward_weights or {})
         if filter_settings and safety != "ecbf":
             raise ConfigError(f"filter settings given, but safety mode '{safety}' has no filter")
@@ -61,7 +63,8 @@ class EnvSpec:
         filt = {"barrier": "ecbf", **(filter_settings or {})} if safety == "ecbf" else None
         return cls(MappingProxyType({n: get_scenario(n) for n in scenarios}), reward or "paper",
                    MappingProxyType(weights), filt, gear_dwell_s=float(gear_dwell_s),
-                   shift=str(shift), action_map=str(action_map))
+                   shift=str(shift), action_map=str(action_map),
+                   obs_extras=tuple(obs_extras))
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keywords of TruckACCEnv / TruckACCVecEnv (besides the scenario)."""
@@ -70,7 +73,7 @@ class EnvSpec:
                 "truck": self.truck, "z0_m": self.z0_m, "sensor_range_m": self.sensor_range_m,
                 "dt_sim_s": self.dt_sim_s, "agent_period_s": self.agent_period_s,
                 "gear_dwell_s": self.gear_dwell_s, "shift": self.shift,
-                "action_map": self.action_map}
+                "action_map": self.action_map, "obs_extras": self.obs_extras}
 
     def scenario(self, name: str) -> Scenario:
         try:
@@ -112,6 +115,7 @@ class EnvSpec:
                        float(block["z0_m"]), float(block["sensor_range_m"]),
                        float(block["dt_sim_s"]), float(block["agent_period_s"]),
                        float(block.get("gear_dwell_s", 0.0)), str(block.get("shift", "agent")),
-                       str(block.get("action_map", "fixed")))
+                       str(block.get("action_map", "fixed")),
+                       tuple(str(e) for e in block.get("obs_extras", ())))
         except (KeyError, TypeError, AttributeError, ValueError) as exc:
             raise ConfigError(f"unreadable env block ({type(exc).__name__}: {exc})") from None
