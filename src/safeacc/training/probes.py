@@ -22,10 +22,10 @@ VISIT_DV_MPS = 1.5  # a collected row within this speed of a probe (and in its s
 class GearProbes:
     """The probe observations and gear masks, built once from the env."""
 
-    def __init__(self) -> None:
+    def __init__(self, obs_extras: tuple[str, ...] = ()) -> None:
         names, obs, masks = [], [], []
         for scenario, v, gears in PROBES:
-            env = TruckACCEnv(scenario)
+            env = TruckACCEnv(scenario, obs_extras=obs_extras)  # the run's observation layout
             env.reset(seed=0)
             for gear in gears:
                 env.core.v[:] = v

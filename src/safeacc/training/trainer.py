@@ -111,7 +111,7 @@ class Trainer:
         self.totals = {"violations": 0, "collisions": 0, "interventions": 0}
         self.last_episode: dict[str, Any] = {}
         self.warm = WarmStart(self)
-        self.probes = GearProbes()
+        self.probes = GearProbes(self.env_spec.obs_extras)
         self.probe_visits, self.probe_rows = np.zeros(len(self.probes.names)), 0  # since last log
         self.stats_sum: dict[str, float] = {}
         self.stats_n = 0
