@@ -720,3 +720,71 @@ def test_run_episode_on_step_sees_every_step_and_energy_adds_up(write_cycle):
     assert sum(i["traction_energy_j"] for i in seen) / 1e6 == pytest.approx(
         summary["traction_energy_mj"])
     assert summary["traction_energy_mj"] > 0.0
+
+
+# ------------------------------------------------------------------ observation extras
+EXTRAS = ("prev_engine_torque", "lead_accel")
+
+
+def test_observation_extras_are_the_hidden_inputs_of_reward_and_filter() -> None:
+    """obs_extras appends the previous step's mean engine torque (the reward's |dT_e| term
+    reads it) and, in range, the lead's acceleration (the filter's a_l); off by default, the
+    paper's eight features are unchanged by it, and the env checkers accept the wider space."""
+    from safeacc.envs.observation import ACCEL_SCALE
+
+    plain = TruckACCEnv("urban-eval", filter="ecbf", initial_gap_m=60.0)
+    env = TruckACCEnv("urban-eval", filter="ecbf", initial_gap_m=60.0, obs_extras=EXTRAS)
+    assert plain.observation_space.shape == (8,) and env.observation_space.shape == (10,)
+    o0, _ = env.reset(seed=0)
+    p0, _ = plain.reset(seed=0)
+    assert np.array_equal(o0[:8], p0) and o0[8] == 0.0  # no previous torque at the start
+    peak = env.truck.peak_engine_torque_nm
+    seen_accel = False
+    for _ in range(60):
+        o, *_ = env.step(np.array([0.3, 0.0], dtype=np.float32))
+        p, *_ = plain.step(np.array([0.3, 0.0], dtype=np.float32))
+        assert np.array_equal(o[:8], p)
+        assert o[8] == pytest.approx(env.core.prev_engine_torque[0] / peak, abs=1e-6)
+        a_l = float(env.core.lead.acceleration(env.core.t)[0])
+        in_range = env.core.gap()[0] <= env.z_sr
+        assert o[9] == pytest.approx(a_l / ACCEL_SCALE if in_range else 0.0, abs=1e-6)
+        seen_accel |= bool(in_range and a_l != 0.0)
+    assert seen_accel  # the check above saw a moving lead in range
+    decoded = env.core.decode_observation(o)
+    assert decoded["prev_engine_torque"] == pytest.approx(env.core.prev_engine_torque[0],
+                                                          rel=1e-5)
+    assert env.core.settings()["obs_extras"] == list(EXTRAS)
+    assert "obs_extras" not in plain.core.settings()  # older records stay as they were
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gym_check_env(TruckACCEnv("urban-eval", obs_extras=EXTRAS), skip_render_check=True)
+
+
+@pytest.mark.parametrize("bad, msg", [(("fuel",), "unknown observation extra 'fuel'"),
+                                      (("lead_accel", "lead_accel"), "repeat")])
+def test_bad_observation_extras_are_refused(bad: tuple[str, ...], msg: str) -> None:
+    with pytest.raises(ConfigError, match=msg):
+        TruckACCEnv("urban-eval", obs_extras=bad)
+
+
+def test_vector_env_and_a_policy_trained_with_extras_agree(tmp_path) -> None:
+    """The batched env has the same wider space, and a checkpoint's env block carries the
+    extras to evaluation (policy_env_kwargs), where a bad one names the file."""
+    import torch
+
+    from safeacc.envs.vector import TruckACCVecEnv
+    from safeacc.errors import CheckpointError
+    from safeacc.evaluate import policy_env_kwargs
+    from safeacc.pretrained import default_checkpoint
+
+    vec = TruckACCVecEnv(3, "urban-eval", obs_extras=EXTRAS)
+    obs, _ = vec.reset(seed=0)
+    assert obs.shape == (3, 10) and vec.single_observation_space.shape == (10,)
+    data = torch.load(default_checkpoint("rl-ecbf"), weights_only=True)
+    data["env"]["obs_extras"] = list(EXTRAS)
+    torch.save(data, tmp_path / "x.pt")
+    assert policy_env_kwargs(tmp_path / "x.pt")["obs_extras"] == EXTRAS
+    data["env"]["obs_extras"] = ["fuel"]
+    torch.save(data, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="bad.pt: env block obs_extras"):
+        policy_env_kwargs(tmp_path / "bad.pt")

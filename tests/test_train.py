@@ -233,6 +233,26 @@ def test_training_on_an_eval_scenario_warns(tmp_path: Path, capsys: pytest.Captu
     assert "warning" not in capsys.readouterr().err
 
 
+def test_a_run_with_observation_extras_records_and_reloads_them(tmp_path: Path) -> None:
+    """--obs-extras widens the learner's input, is recorded in the run's env block, and its
+    policies load against the env rebuilt from that block (as select and evaluate do)."""
+    from safeacc.envs.observation import observation_space
+    from safeacc.selection import run_env_spec
+
+    out = tmp_path / "x"
+    assert cli.main(["train", "--no-progress", "--steps", "30", *TINY_SET, "--out", str(out),
+                     "--obs-extras", "prev_engine_torque,lead_accel"]) == 0
+    ckpt = sorted(out.glob("checkpoint_*.pt"))[-1]
+    data = load_checkpoint(ckpt)
+    assert data["learner"]["obs_dim"] == 10
+    spec, _ = run_env_spec(data)
+    assert spec.obs_extras == ("prev_engine_torque", "lead_accel")
+    ctrl = load_controller(ckpt, observation_space(spec.obs_extras).shape[0])
+    assert ctrl.act_batch(np.zeros((2, 10), np.float32)).shape == (2, 2)
+    assert cli.main(["train", "--no-progress", "--steps", "30", *TINY_SET, "--out", str(out),
+                     "--resume", "--obs-extras", "lead_accel"]) == 2  # differs from the run
+
+
 def test_cli_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "run"
     base = ["train", "--out", str(out), "--no-progress"]
