@@ -159,3 +159,16 @@ def test_main_returns_argparse_codes(capsys: pytest.CaptureFixture) -> None:
     assert main(["--help"]) == 0
     assert main(["stress", "--episodes", "0"]) == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("safeacc: error:")
+
+
+def test_select_names_a_missing_run_or_a_file(tmp_path) -> None:
+    """`safeacc select PATH` says what is wrong with PATH (was "no checkpoints in PATH")."""
+    from safeacc.selection import run_candidates
+
+    with pytest.raises(ConfigError, match="run directory .* does not exist"):
+        run_candidates(tmp_path / "nope", 8)
+    (tmp_path / "f").write_text("")
+    with pytest.raises(ConfigError, match="is a file, not a run directory"):
+        run_candidates(tmp_path / "f", 8)
+    with pytest.raises(ConfigError, match="no checkpoints in"):
+        run_candidates(tmp_path, 8)
