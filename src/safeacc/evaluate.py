@@ -63,12 +63,36 @@ def policy_env_kwargs(checkpoint: str | Path | None,
     hunting guard and fuel-optimal gear choice), then `overrides` on top. Overriding the shift
     with the economy gearbox drops the policy's own dwell (it held the agent's shifts) unless
     the overrides set one (`override_env_kwargs`)."""
-    own = {} if checkpoint is None else checkpoint_env_kwargs(checkpoint)
-    return override_env_kwargs(own, overrides)
+    over = {k: v for k, v in (overrides or {}).items() if v is not None}
+    own = {} if checkpoint is None else checkpoint_env_kwargs(
+        checkpoint, check_truck="truck" not in over)
+    return override_env_kwargs(own, over)
 
 
-def checkpoint_env_kwargs(checkpoint: str | Path) -> dict[str, Any]:
-    """The action map, gear dwell, shift mode and observation extras a checkpoint's env block
+def checkpoint_truck(checkpoint: str | Path, record: Any) -> str:
+    """The `truck` keyword of the truck a checkpoint's env block records (a preset name or a
+    file), reloaded and compared by sha256: a file that is gone or has changed since training
+    is a CheckpointError, not a policy silently driven on another truck."""
+    from safeacc.errors import CheckpointError, SafeACCError
+    from safeacc.truck import load_truck
+
+    if not (isinstance(record, Mapping) and isinstance(record.get("name"), str)):
+        raise CheckpointError(f"{checkpoint}: env block truck must name a truck, got {record!r}")
+    name, sha = record["name"], record.get("sha256")
+    try:
+        now = load_truck(name).sha256
+    except SafeACCError:
+        now = None
+    if now is None or (sha and now != sha):
+        why = "is not there" if now is None else f"now has sha256 {now[:12]}"
+        raise CheckpointError(f"{checkpoint}: trained on truck {name} (sha256 {str(sha)[:12]}), "
+                              f"which {why}; give --truck to evaluate it on another truck")
+    return name
+
+
+def checkpoint_env_kwargs(checkpoint: str | Path, check_truck: bool = True) -> dict[str, Any]:
+    """The action map, gear dwell, shift mode, observation extras and truck (with
+    `check_truck`, see `checkpoint_truck`; otherwise left out) a checkpoint's env block
     records, checked: a value no env accepts is a CheckpointError naming the file, not a
     traceback later."""
     from safeacc.agents.checkpoint import load_checkpoint
@@ -95,7 +119,9 @@ def checkpoint_env_kwargs(checkpoint: str | Path) -> dict[str, Any]:
         extras = check_extras(env.get("obs_extras") or ())
     except (ConfigError, TypeError) as exc:
         raise CheckpointError(f"{checkpoint}: env block obs_extras: {exc}") from None
+    truck = checkpoint_truck(checkpoint, env["truck"]) if check_truck and "truck" in env else ""
     return {"action_map": str(action_map), **({"gear_dwell_s": float(dwell)} if dwell else {}),
+            **({"truck": truck} if truck and truck != "clemson_amt" else {}),
             **({"shift": str(shift)} if shift != "agent" else {}),
             **({"obs_extras": extras} if extras else {})}
 
@@ -155,6 +181,7 @@ def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = 
            "filter": filt.name if filt is not None else "none",
            "filter_settings": filt.settings() if filt is not None else {},
            "shift": base.core.shift, "gear_dwell_s": base.core.gear_dwell,
+           "truck": {"name": base.core.truck_name, "sha256": base.core.truck.p.sha256},
            "mass_kg": sc.mass_kg if not isinstance(sc.mass_kg, tuple) else list(sc.mass_kg),
            "seed": seed, **summary}
     return row, trace

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs, ecbf_gains
-from safeacc.cli.types import check_json_and_plot, float_list
+from safeacc.cli.types import add_truck_argument, check_json_and_plot, float_list
 from safeacc.constants import (
     CYCLE_ACCEL_MAX_MPS2,
     FILTER_DT_MAX_S,
@@ -30,9 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("certify", help="certify barrier gains: Algorithm 1 and a plant-level "
                                        "worst case over initial (gap, closing speed)")
     p.add_argument("--barrier", choices=("ecbf", "stopping"), default="ecbf")
-    p.add_argument("--truck", default="clemson_amt", metavar="PRESET|FILE.json",
-                   help="truck preset name or a JSON file of the same layout (default "
-                        "clemson_amt): certify the gains for that truck")
+    add_truck_argument(p, "clemson_amt", "certify the gains for that truck (default "
+                       "clemson_amt)")
     add_barrier_args(p)
     p.add_argument("--mass", type=float, default=None, metavar="KG",
                    help="truck mass (default: heaviest, 10000 kg)")

@@ -6,7 +6,13 @@ import argparse
 import math
 from typing import Any, cast
 
-from safeacc.cli.types import add_env_arguments, check_json_and_plot, env_overrides, finite_float
+from safeacc.cli.types import (
+    add_env_arguments,
+    add_truck_argument,
+    check_json_and_plot,
+    env_overrides,
+    finite_float,
+)
 from safeacc.constants import K1, K2
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import SHIFT_MODES
@@ -47,6 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="refuse downshifts for S seconds after an upshift (default: the "
                    "checkpoint's own setting; 0 for the PID)")
     add_env_arguments(p)
+    add_truck_argument(p, None, "the truck driven (default: the one the checkpoint was trained "
+                       "on; clemson_amt for the PID)")
     p.add_argument("--json", metavar="OUT.json", help="write the metrics as one JSON object")
     p.add_argument("--plot", metavar="OUT.png", help="plot gap, speeds and gear over time")
     p.set_defaults(func=main)
@@ -88,7 +96,8 @@ def main(args: argparse.Namespace) -> int:
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
     gearbox = policy_env_kwargs(checkpoint, {  # the policy's own, unless the options say
         **({"shift": args.shift} if args.shift is not None else {}),
-        **({"gear_dwell_s": args.gear_dwell} if args.gear_dwell is not None else {})})
+        **({"gear_dwell_s": args.gear_dwell} if args.gear_dwell is not None else {}),
+        **({"truck": args.truck} if args.truck is not None else {})})
     env = make_env(args.scenario, args.cycle or (), filter=filt, **env_overrides(args),
                    **gearbox)
     row, trace = evaluate(args.controller, env, checkpoint, args.seed)

@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from safeacc.cli.barrier import add_barrier_args, barrier_kwargs, ecbf_gains
-from safeacc.cli.types import non_negative_int, positive_int
+from safeacc.cli.types import add_truck_argument, non_negative_int, positive_int
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json, check_output_file
 
@@ -42,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=1,
                    help=f"worker processes, at most {MAX_WORKERS} (same numbers)")
     add_barrier_args(p)
+    add_truck_argument(p, "clemson_amt", "the truck driven (default clemson_amt)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 if any violation or collision happened")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -61,7 +62,7 @@ def stress_main(args: argparse.Namespace) -> int:
 
     if args.json is not None:
         check_output_file(args.json, "--json")
-    truck = load_truck()
+    truck = load_truck(args.truck)
     for m in args.mass:
         if not (math.isfinite(m) and m > 0):
             raise ConfigError(f"--mass must be finite and > 0 kg, got {m:g}")
@@ -78,7 +79,7 @@ def stress_main(args: argparse.Namespace) -> int:
                        masses=tuple(float(m) for m in args.mass),
                        gap_range_m=(args.gap_min, args.gap_max), k1=k1, k2=k2,
                        barrier_kwargs=settings,
-                       max_env_steps=args.max_steps)
+                       max_env_steps=args.max_steps, truck=args.truck)
     n_tasks = len(cfg.cycles) * len(cfg.masses) * cfg.episodes
     totals = {"sim": 0, "viol": 0, "coll": 0}
     with progress_bar("stress", disable=args.quiet) as prog:
@@ -96,7 +97,7 @@ def stress_main(args: argparse.Namespace) -> int:
     con = Console()
     con.print(f"[bold]safeacc stress[/bold] filter={args.filter}"
               f"{'' if args.filter == 'none' else f' barrier={barrier}'} policy={args.policy} "
-              f"episodes={out['episodes']} seed={args.seed}")
+              f"episodes={out['episodes']} seed={args.seed} truck={truck.name}")
     con.print(f"  sim steps {out['sim_steps']:,} (env steps {out['env_steps']:,}) in "
               f"{out['wall_time_s']:.1f} s ({out['sim_steps_per_s']:,.0f} sim steps/s)")
     con.print(f"  violations {out['violations']}, collisions {out['collisions']}, "

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from safeacc.cli.types import finite_float, non_negative_int, positive_int
+from safeacc.cli.types import add_truck_argument, finite_float, non_negative_int, positive_int
 from safeacc.envs.actions import ACTION_MAPS
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.io import check_output_dir
@@ -40,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--obs-extras", metavar="A,B", default=None,
                    help="append optional observation features: prev_engine_torque, lead_accel "
                    "(default none, as in the paper; docs/agent.md)")
+    add_truck_argument(p, None, "the truck trained on (default clemson_amt; a file is "
+                       "recorded by its absolute path and sha256)")
     p.add_argument("--scenario", metavar="A,B", default=None,
                    help="training scenario(s), alternated per episode (default: the profile's)")
     p.add_argument("--profile", choices=sorted(PROFILES), default=None,
@@ -73,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
                     steps=args.steps, checkpoint_every=args.checkpoint_every, sets=args.set,
                     reward=args.reward, reward_sets=args.reward_set, filter_sets=args.filter_set,
                     gear_dwell_s=args.gear_dwell, shift=args.shift,
-                    action_map=args.action_map,
+                    action_map=args.action_map, truck=args.truck,
                     obs_extras=args.obs_extras.split(",") if args.obs_extras is not None
                     else None)
     trainer = Trainer(plan.out, plan.settings, plan.agent, plan.loop, plan.env,

@@ -60,6 +60,28 @@ def non_negative_int(text: str) -> int:
     return v
 
 
+def truck_arg(text: str) -> str:
+    """argparse type: a truck preset name, or a JSON file of the preset's layout, loaded and
+    checked here (one line naming the field if it is bad); a file is returned as an absolute
+    path, so a run that records it can be resumed or evaluated from another directory."""
+    from pathlib import Path
+
+    from safeacc.errors import SafeACCError
+    from safeacc.truck import TRUCK_PRESETS, load_truck
+
+    try:
+        load_truck(text)
+    except SafeACCError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text if text in TRUCK_PRESETS else str(Path(text).resolve())
+
+
+def add_truck_argument(p: argparse.ArgumentParser, default: str | None, what: str) -> None:
+    """`--truck PRESET|FILE.json` (see `truck_arg`); `what` ends the help text."""
+    p.add_argument("--truck", type=truck_arg, default=default, metavar="PRESET|FILE.json",
+                   help=f"truck preset (clemson_amt) or a JSON file of its layout: {what}")
+
+
 def float_list(text: str, what: str) -> list[float]:
     """'a,b,c' -> finite floats (ConfigError naming `what` otherwise)."""
     try:

@@ -62,6 +62,7 @@ class StressConfig:
     barrier_kwargs: dict[str, float] = field(default_factory=dict)
     max_env_steps: int | None = None
     z0_m: float = Z0_M
+    truck: str = "clemson_amt"  # preset name or JSON file (`safeacc.truck.load_truck`)
 
     def __post_init__(self) -> None:
         if self.filter not in FILTERS:
@@ -77,7 +78,7 @@ class StressConfig:
             raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not self.cycles or not self.masses:
             raise ConfigError("need at least one cycle and one mass")
-        truck = load_truck()  # the stress env's truck
+        truck = load_truck(self.truck)  # the stress env's truck
         for m in self.masses:
             check_mass(truck, m)
         lo, hi = self.gap_range_m
@@ -149,7 +150,8 @@ def run_episode(cfg: StressConfig, task: tuple[int, str, float, int]) -> Episode
     tid, cycle, mass, key = task
     barrier = cfg.effective_barrier
     env = TruckACCEnv("highway-eval", cycle=cycle, mass_kg=mass, initial_gap_m=cfg.gap_range_m,
-                      v_set_mps=v_set_for(cycle), lead_noise_std_mps=0.0, z0_m=cfg.z0_m)
+                      v_set_mps=v_set_for(cycle), lead_noise_std_mps=0.0, z0_m=cfg.z0_m,
+                      truck=cfg.truck)
     if barrier is not None:
         env.torque_filter = make_filter(barrier, env.truck, env.z0, cfg.k1, cfg.k2,
                                         **cfg.barrier_kwargs)

@@ -44,14 +44,16 @@ class EnvSpec:
                 reward_weights: Mapping[str, float] | None = None,
                 filter_settings: Mapping[str, Any] | None = None,
                 gear_dwell_s: float = 0.0, shift: str = "agent",
-                action_map: str = "truck", obs_extras: tuple[str, ...] = ()) -> EnvSpec:
+                action_map: str = "truck", obs_extras: tuple[str, ...] = (),
+                truck: str = "clemson_amt") -> EnvSpec:
         """The envs of a safety mode: "ecbf" filters with the ECBF (settings overridable);
         "reward-shaping" adds the shaping penalties to the reward and has no filter; "none"
         neither. `reward` defaults to the paper's ("shaping" for reward shaping);
         `gear_dwell_s` > 0 refuses the agent's downshifts for that long after an upshift;
         `shift="economy"` lets the gearbox choose the gear (docs/physics.md); `action_map`
         is the torque action's map (`safeacc.envs.actions`); `obs_extras` appends optional
-        observation features (`safeacc.envs.observation`)."""
+        observation features (`safeacc.envs.observation`); `truck` is a preset name or a
+        JSON file (`safeacc.truck.load_truck`)."""
         weights = dict(reward_weights or {})
         if filter_settings and safety != "ecbf":
             raise ConfigError(f"filter settings given, but safety mode '{safety}' has no filter")
@@ -62,7 +64,8 @@ class EnvSpec:
                 weights = {**SHAPING_PENALTY, **weights}
         filt = {"barrier": "ecbf", **(filter_settings or {})} if safety == "ecbf" else None
         return cls(MappingProxyType({n: get_scenario(n) for n in scenarios}), reward or "paper",
-                   MappingProxyType(weights), filt, gear_dwell_s=float(gear_dwell_s),
+                   MappingProxyType(weights), filt, truck=str(truck),
+                   gear_dwell_s=float(gear_dwell_s),
                    shift=str(shift), action_map=str(action_map),
                    obs_extras=tuple(obs_extras))
 

@@ -52,7 +52,7 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
              reward: str | None = None, reward_sets: Sequence[str] = (),
              filter_sets: Sequence[str] = (), gear_dwell_s: float | None = None,
              shift: str | None = None, action_map: str | None = None,
-             obs_extras: Sequence[str] | None = None) -> RunPlan:
+             obs_extras: Sequence[str] | None = None, truck: str | None = None) -> RunPlan:
     """A new run from a profile and overrides, or (`resume`) the run in `out` as it was
     started, with only the number of steps, the checkpoint period and the runtime keys
     (torch_threads, log_every, keep_checkpoints) allowed to change."""
@@ -105,6 +105,8 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
         if action_map is not None and action_map != env.action_map:
             raise ConfigError(f"--resume: --action-map {action_map} differs from the run's "
                               f"{env.action_map}")
+        if truck is not None and truck != env.truck:
+            raise ConfigError(f"--resume: --truck {truck} differs from the run's {env.truck}")
         if obs_extras is not None and tuple(obs_extras) != env.obs_extras:
             raise ConfigError(f"--resume: --obs-extras {','.join(obs_extras)} differs from the "
                               f"run's {','.join(env.obs_extras) or 'none'}")
@@ -141,6 +143,7 @@ def plan_run(out: str | Path, *, resume: bool = False, safety: str | None = None
         steps=steps or prof.steps, seed=seed if seed is not None else 0,
         checkpoint_every=checkpoint_every or prof.checkpoint_every)
     env = EnvSpec.for_run(settings.safety, names, reward, weights, filt, gear_dwell_s or 0.0,
-                          shift or "agent", action_map or "truck", tuple(obs_extras or ()))
+                          shift or "agent", action_map or "truck", tuple(obs_extras or ()),
+                          truck or "clemson_amt")
     env.block()  # builds each env once: a bad weight or filter setting fails here
     return RunPlan(out, settings, agent, loop, env, False)

@@ -1,0 +1,87 @@
+"""A user's own truck file through the CLI: evaluate, train (recorded, restored, checked by
+sha256 on evaluation and resume) and stress drive it, not the shipped preset."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+from safeacc import cli
+from safeacc.agents.checkpoint import load_checkpoint
+
+TINY = ["--set=hidden_sizes=32,32", "--set=num_samples=4", "--set=batch_size=4",
+        "--set=retrace_steps=5", "--set=num_envs=2", "--set=replay_capacity=2000",
+        "--set=min_replay=40", "--set=steps_per_iteration=10", "--set=updates_per_iteration=2",
+        "--set=max_episode_steps=70", "--set=torch_threads=1", "--set=target_update_period=10"]
+
+
+def draggy_truck(path: Path, drag: float = 1.2) -> Path:
+    """The preset with a larger drag coefficient (more fuel at the same speed)."""
+    d = json.loads((resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json")
+                   .read_text())
+    d["body"]["drag_coefficient"] = drag
+    path.write_text(json.dumps(d))
+    return path
+
+
+def _evaluate(tmp_path: Path, *extra: str) -> dict:
+    out = tmp_path / "e.json"
+    if out.exists():
+        out.unlink()
+    assert cli.main(["evaluate", "--scenario", "highway-eval", "--cycle", "hwfet",
+                     "--json", str(out), *extra]) == 0
+    return json.loads(out.read_text())
+
+
+def test_evaluate_drives_the_given_truck(tmp_path: Path) -> None:
+    truck = draggy_truck(tmp_path / "draggy.json")
+    preset = _evaluate(tmp_path, "--controller", "pid")
+    own = _evaluate(tmp_path, "--controller", "pid", "--truck", str(truck))
+    assert preset["truck"]["name"] == "clemson_amt"
+    assert own["truck"]["name"] == str(truck.resolve())
+    assert own["mpg"] < preset["mpg"] - 0.3  # 50 % more drag on a highway cycle
+
+
+@pytest.mark.parametrize("bad", ["no_such_truck", "missing.json"])
+def test_unknown_truck_is_one_line(tmp_path: Path, bad: str,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    for cmd in (["evaluate", "--scenario", "urban-eval"], ["stress"], ["certify"],
+                ["train", "--out", str(tmp_path / "r")]):
+        assert cli.main([*cmd, "--truck",
+                         str(tmp_path / bad) if bad.endswith("json") else bad]) == 2
+        err = capsys.readouterr().err
+        assert "unknown truck" in err and "Traceback" not in err
+
+
+def test_trained_truck_is_recorded_restored_and_checked(tmp_path: Path) -> None:
+    truck = draggy_truck(tmp_path / "draggy.json")
+    run = tmp_path / "run"
+    base = ["train", "--no-progress", *TINY, "--out", str(run)]
+    assert cli.main([*base, "--steps", "30", "--truck", str(truck)]) == 0
+    ckpt = run / "policy.pt"
+    assert load_checkpoint(ckpt)["env"]["truck"]["name"] == str(truck.resolve())
+    # evaluation restores the truck from the checkpoint, from any directory
+    row = _evaluate(tmp_path, "--controller", "rl", "--checkpoint", str(ckpt))
+    assert row["truck"]["name"] == str(truck.resolve())
+    # a resume may not change it
+    assert cli.main([*base, "--steps", "60", "--resume", "--truck", "clemson_amt"]) == 2
+    # the file changed since training: refused on evaluation and resume, unless --truck says
+    draggy_truck(truck, drag=1.0)
+    assert cli.main(["evaluate", "--controller", "rl", "--checkpoint", str(ckpt),
+                     "--scenario", "urban-eval"]) == 2
+    assert cli.main([*base, "--steps", "60", "--resume"]) == 2
+    row = _evaluate(tmp_path, "--controller", "rl", "--checkpoint", str(ckpt),
+                    "--truck", "clemson_amt")
+    assert row["truck"]["name"] == "clemson_amt"
+
+
+def test_stress_drives_the_given_truck(tmp_path: Path) -> None:
+    truck = draggy_truck(tmp_path / "draggy.json")
+    out = tmp_path / "s.json"
+    assert cli.main(["stress", "--quiet", "--episodes", "1", "--cycle", "udds", "--mass",
+                     "9000", "--max-steps", "20", "--truck", str(truck), "--json",
+                     str(out)]) == 0
+    assert json.loads(out.read_text())["config"]["truck"] == str(truck.resolve())
