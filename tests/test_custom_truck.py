@@ -85,3 +85,31 @@ def test_stress_drives_the_given_truck(tmp_path: Path) -> None:
                      "9000", "--max-steps", "20", "--truck", str(truck), "--json",
                      str(out)]) == 0
     assert json.loads(out.read_text())["config"]["truck"] == str(truck.resolve())
+
+
+def test_bound_uses_one_truck_for_reference_dp_and_resimulation(tmp_path: Path) -> None:
+    """With --truck, the PID reference, the DP's model and the re-simulation all drive it:
+    the DP's price of the reference's own trajectory stays within a few % of the reference's
+    MPG (a DP on the preset would price the draggy truck's run ~10 % too frugal)."""
+    from safeacc.cycles import load_cycle
+
+    c = load_cycle("hwfet")
+    keep = c.time_s <= 120
+    cyc = tmp_path / "hw120.csv"
+    cyc.write_text("time_s,speed_mps\n" + "".join(
+        f"{a:g},{b:.4f}\n" for a, b in zip(c.time_s[keep], c.speed_mps[keep], strict=True)))
+    truck = draggy_truck(tmp_path / "draggy.json", drag=1.6)
+    rows = {}
+    for name, extra in (("preset", []), ("own", ["--truck", str(truck)])):
+        out = tmp_path / f"{name}.json"
+        assert cli.main(["bound", "--quiet", "--cycle", str(cyc), "--v-set", "25", "--mass",
+                         "9000", "--initial-gap", "60", "--dt", "1", "--dv", "0.2", "--dd", "1",
+                         "--json", str(out), *extra]) == 0
+        rows[name] = json.loads(out.read_text())
+    own, preset = rows["own"], rows["preset"]
+    assert own["truck"]["name"] == str(truck.resolve())
+    assert preset["truck"]["name"] == "clemson_amt"
+    assert own["reference_mpg"] < preset["reference_mpg"] - 0.2
+    for r in rows.values():
+        assert abs(r["dp_model_bias"]) < 0.03
+        assert abs(r["resimulated_vs_dp"]) < 0.03

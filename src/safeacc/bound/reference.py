@@ -51,6 +51,7 @@ class ReferenceRun:
     v_mps: np.ndarray
     summary: dict[str, Any]
     trace: dict[str, np.ndarray] = field(repr=False)
+    truck: str = "clemson_amt"  # the env's `truck` keyword: the bound's DP and re-simulation's
 
     @property
     def duration_s(self) -> float:
@@ -77,14 +78,15 @@ class ReferenceRun:
 
 def reference_controller(reference: str | Path, scenario: Scenario,
                          filter_name: str | None = None,
-                         ecbf_gains: tuple[float, float] = (K1, K2)
-                         ) -> tuple[Any, Controller, str]:
+                         ecbf_gains: tuple[float, float] = (K1, K2),
+                         truck: str | None = None) -> tuple[Any, Controller, str]:
     """(env to drive, controller, filter name) for a reference given by name or checkpoint.
 
     By default `pid` runs unfiltered (its standard evaluation), `rl-ecbf` and a checkpoint path
     behind the ECBF filter, as `safeacc evaluate` runs them; `filter_name` ('ecbf' or 'none')
     overrides that, `ecbf_gains` (k1, k2) are the filter's. An RL reference's env has the action
-    map its policy was trained with."""
+    map and truck its policy was trained with; `truck` (a preset or JSON file) replaces the
+    truck (the PID's default: the shipped preset)."""
     name = str(reference)
     if filter_name not in (None, "none", "ecbf"):
         raise ConfigError(f"reference filter must be 'none' or 'ecbf', got '{filter_name}'")
@@ -92,7 +94,8 @@ def reference_controller(reference: str | Path, scenario: Scenario,
         from safeacc.controllers.pid import PIDController
 
         filt = filter_name or "none"
-        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains))
+        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains),
+                          truck=truck or "clemson_amt")
         return env, PIDController(env), filt
     if name not in RL_NAMES and not Path(name).is_file():
         raise ConfigError(f"unknown reference '{name}': pid, rl-ecbf or a checkpoint file")
@@ -101,26 +104,31 @@ def reference_controller(reference: str | Path, scenario: Scenario,
     path = resolve_checkpoint(name if name in RL_NAMES else "rl",
                               None if name in RL_NAMES else name)
     filt = filter_name or "ecbf"
-    env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains), **policy_env_kwargs(path))
+    env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains),
+                      **policy_env_kwargs(path, {"truck": truck}))
     return env, make_controller("rl", env, path), filt
 
 
 def run_reference(scenario: Scenario, reference: str | Path | Controller = "pid",
                   filter_name: str | None = None,
-                  ecbf_gains: tuple[float, float] = (K1, K2)) -> ReferenceRun:
+                  ecbf_gains: tuple[float, float] = (K1, K2),
+                  truck: str | None = None) -> ReferenceRun:
     """Run the reference on `scenario` (deterministic: no lead noise) and sample its corridor.
 
     `filter_name` ('none' or 'ecbf') puts the reference behind the ECBF filter or not; None
     is the reference's usual setting (see `reference_controller`; a `Controller` object
-    runs unfiltered); `ecbf_gains` (k1, k2) are the filter's."""
-    base = TruckACCEnv(scenario)
+    runs unfiltered); `ecbf_gains` (k1, k2) are the filter's; `truck` the truck driven (None:
+    an RL reference's own, else the shipped preset)."""
     if isinstance(reference, (str, Path)):
-        env, ctrl, filt = reference_controller(reference, scenario, filter_name, ecbf_gains)
+        env, ctrl, filt = reference_controller(reference, scenario, filter_name, ecbf_gains,
+                                               truck)
         name = str(reference)
     else:
         filt = filter_name or "none"
-        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains))
+        env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains),
+                          truck=truck or "clemson_amt")
         ctrl, name = reference, type(reference).__name__
+    base = cast(TruckACCEnv, env.unwrapped)
     rows: list[tuple[float, float, float]] = []
     summary, trace = run_episode(env, ctrl, seed=0,
                                  on_step=lambda i: rows.append(
@@ -131,7 +139,7 @@ def run_reference(scenario: Scenario, reference: str | Path | Controller = "pid"
     t = np.concatenate([[0.0], [r[0] for r in rows]])
     x = np.concatenate([[0.0], np.cumsum([r[1] for r in rows])])
     gap = np.concatenate([[float(cast(float, scenario.initial_gap_m))], trace["gap"]])
-    probe = TruckACCEnv(scenario)  # the reset state run_episode started from (seed 0)
+    probe = TruckACCEnv(scenario, truck=base.core.truck_name)  # run_episode's reset state
     probe.reset(seed=0)
     v = np.concatenate([[probe.v], trace["v_host"]])
-    return ReferenceRun(name, filt, period, t, x, gap, v, summary, trace)
+    return ReferenceRun(name, filt, period, t, x, gap, v, summary, trace, base.core.truck_name)

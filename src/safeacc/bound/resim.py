@@ -83,9 +83,11 @@ class TrajectoryTracker:
 
 
 def resimulate(scenario: Scenario, plan: BoundSolution, omega: float = 0.5,
-               ecbf: bool = True, ecbf_gains: tuple[float, float] = (K1, K2)
-               ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Run the tracker through `TruckACCEnv` (behind the ECBF filter with `ecbf_gains` unless
-    `ecbf=False`); returns the env's episode summary and trace (as `run_episode`)."""
-    env = TruckACCEnv(scenario, filter=env_filter("ecbf" if ecbf else "none", ecbf_gains))
+               ecbf: bool = True, ecbf_gains: tuple[float, float] = (K1, K2),
+               truck: str = "clemson_amt") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Run the tracker through `TruckACCEnv` of `truck` (behind the ECBF filter with
+    `ecbf_gains` unless `ecbf=False`); returns the env's episode summary and trace (as
+    `run_episode`)."""
+    env = TruckACCEnv(scenario, filter=env_filter("ecbf" if ecbf else "none", ecbf_gains),
+                      truck=truck)
     return run_episode(env, TrajectoryTracker(env, plan, omega), seed=0)

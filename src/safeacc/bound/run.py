@@ -20,7 +20,7 @@ from safeacc.cycles import DriveCycle, load_cycle
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.scenarios import Scenario, get_scenario
 from safeacc.errors import ConfigError
-from safeacc.truck import TruckModel
+from safeacc.truck import TruckModel, load_truck
 
 
 def check_scenario(scenario: Scenario) -> None:
@@ -132,6 +132,7 @@ class BoundResult:
         sol = self.solution
         out: dict[str, Any] = {
             "scenario": self.scenario_name, "cycle": self.scenario.cycle,
+            "truck": {"name": self.reference.truck, "sha256": self.problem.truck.p.sha256},
             "mass_kg": _fixed(self.scenario.mass_kg), "v_set_mps": self.scenario.v_set_mps,
             "initial_gap_m": _fixed(self.scenario.initial_gap_m),
             "grade": _fixed(self.scenario.grade),
@@ -236,7 +237,8 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
                   margin_z0_m: float = 1.0, margin_ref_m: float = 0.0, resim: bool = True,
                   omega: float = 0.5, progress: Progress | None = None,
                   scenario_name: str | None = None,
-                  ecbf_gains: tuple[float, float] = (K1, K2)) -> BoundResult:
+                  ecbf_gains: tuple[float, float] = (K1, K2),
+                  truck: str | None = None) -> BoundResult:
     """The fuel-optimal bound on one scenario: run the reference, solve the DP on its
     corridor, price the reference in the DP's model, re-simulate the optimum in the env.
 
@@ -245,7 +247,9 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     honours the filter's condition and the re-simulation runs behind the filter. A plant bound
     (no filter) is also re-simulated behind the ECBF filter, as a diagnostic of what the
     filter leaves of it (`ecbf_resimulated_*`). `ecbf_gains` (k1, k2) are the filter's
-    wherever it runs: the reference's env, the DP's condition, the re-simulations."""
+    wherever it runs: the reference's env, the DP's condition, the re-simulations. `truck` (a
+    preset or JSON file; None: an RL reference's own, else the shipped preset) is the truck of
+    all three: the reference, the DP's model and the re-simulations."""
     t0 = time.perf_counter()
     if isinstance(scenario, str):
         scenario_name = scenario_name or scenario
@@ -258,11 +262,12 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     grid.validate_steps()  # what needs no reference is refused before the reference runs
     check_margins(margin_z0_m, margin_ref_m)
     wall: dict[str, float] = {}
-    ref = run_reference(scenario, reference, filter_name, ecbf_gains)
+    ref = run_reference(scenario, reference, filter_name, ecbf_gains, truck)
     wall["reference"] = time.perf_counter() - t0
     ecbf = ref.filter == "ecbf"
     problem = build_problem(scenario, ref, grid, margin_z0_m=margin_z0_m,
-                            margin_ref_m=margin_ref_m, ecbf_gains=ecbf_gains)
+                            margin_ref_m=margin_ref_m, ecbf_gains=ecbf_gains,
+                            truck=TruckModel(load_truck(ref.truck)))
     t1 = time.perf_counter()
     sol = solve(problem, grid, progress)
     wall["dp"] = time.perf_counter() - t1
@@ -273,12 +278,12 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
     if resim:
         t2 = time.perf_counter()
         summary, trace = resimulate(scenario, sol, omega=omega, ecbf=ecbf,
-                                    ecbf_gains=ecbf_gains)
+                                    ecbf_gains=ecbf_gains, truck=ref.truck)
         wall["resim"] = time.perf_counter() - t2
         if not ecbf:
             t3 = time.perf_counter()
             behind_filter, _ = resimulate(scenario, sol, omega=omega, ecbf=True,
-                                          ecbf_gains=ecbf_gains)
+                                          ecbf_gains=ecbf_gains, truck=ref.truck)
             wall["resim_ecbf"] = time.perf_counter() - t3
     wall["total"] = time.perf_counter() - t0
     return BoundResult(scenario_name or "custom", scenario, ref, problem, sol, model_ref,

@@ -10,7 +10,13 @@ import numpy as np
 
 from safeacc.bound.dp import Grid
 from safeacc.bound.run import BoundResult, compute_bound
-from safeacc.cli.types import add_env_arguments, check_json_and_plot, env_overrides, finite_float
+from safeacc.cli.types import (
+    add_env_arguments,
+    add_truck_argument,
+    check_json_and_plot,
+    env_overrides,
+    finite_float,
+)
 from safeacc.console import progress_bar
 from safeacc.constants import K1, K2
 from safeacc.errors import ConfigError
@@ -30,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Deterministic DP for the least fuel on a scenario, never "
                        "further behind the lead than a reference controller (docs/bound.md).")
     add_env_arguments(p)
+    add_truck_argument(p, None, "the truck of the reference, the DP and the re-simulation "
+                       "(default: an RL reference's own, else clemson_amt)")
     p.add_argument("--reference", default="pid", metavar="pid|rl-ecbf|CHECKPOINT",
                    help="controller whose gap bounds the optimum's (default pid)")
     p.add_argument("--filter", choices=("none", "ecbf"), default=None,
@@ -66,7 +74,8 @@ def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
     from safeacc.evaluate import make_env
 
     # validates mass, cycles and the overrides like `evaluate` does
-    env = make_env(args.scenario, args.cycle or (), **env_overrides(args))
+    env = make_env(args.scenario, args.cycle or (), **env_overrides(args),
+                   **({"truck": args.truck} if args.truck is not None else {}))
     return env.scenario, env.scenario_name
 
 
@@ -77,7 +86,7 @@ def main(args: argparse.Namespace) -> int:
     grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
     kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,
               margin_ref_m=args.margin_ref, resim=not args.no_resim, scenario_name=name,
-              ecbf_gains=(args.k1, args.k2))
+              ecbf_gains=(args.k1, args.k2), truck=args.truck)
     if args.quiet:
         result = compute_bound(scenario, args.reference, grid, **kw)
     else:
