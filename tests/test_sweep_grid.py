@@ -66,6 +66,21 @@ def test_obs_extras_reach_every_trial_and_its_run(tmp_path: Path) -> None:
     assert plan.env.block()["obs_extras"] == ["lead_accel"]
 
 
+def test_truck_reaches_every_trial_and_its_run(tmp_path: Path, monkeypatch) -> None:
+    """A relative truck file is recorded absolute (a cluster worker runs elsewhere)."""
+    from importlib import resources
+
+    (tmp_path / "draggy.json").write_text(
+        (resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json").read_text())
+    monkeypatch.chdir(tmp_path)
+    trials = make_grid({"seeds": [0, 1], "truck": "draggy.json"}).trials()
+    want = str((tmp_path / "draggy.json").resolve())
+    assert {t.truck for t in trials} == {want} and trials[0].to_dict()["truck"] == want
+    assert "truck" not in make_grid({}).trials()[0].to_dict()  # older records unchanged
+    plan = trial_plan(trials[0], tmp_path / "trials" / trials[0].name)
+    assert plan.env.truck == want and plan.env.block()["truck"]["name"] == want
+
+
 def test_defaults_and_shaping_duplicates() -> None:
     (t,) = make_grid({}).trials()
     assert (t.name, t.safety, t.reward, t.seed, t.mass_kg) == ("ecbf_paper_seed0", "ecbf",
@@ -95,6 +110,8 @@ def test_defaults_and_shaping_duplicates() -> None:
     ({"obs_extras": "lead_accel"}, "obs_extras must be a list of names"),
     ({"obs_extras": ["jerk"]}, "obs_extras: unknown observation extra 'jerk'"),
     ({"obs_extras": ["lead_accel", "lead_accel"]}, "obs_extras: observation extras repeat"),
+    ({"truck": "no_such_truck"}, "truck: unknown truck 'no_such_truck'"),
+    ({"truck": ["clemson_amt"]}, "truck must be a preset name or a JSON file"),
 ])
 def test_bad_grid_values(raw: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

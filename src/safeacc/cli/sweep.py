@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "train --gear-dwell; default 0)")
     p.add_argument("--shift", choices=SHIFT_MODES, default=None,
                    help="who picks every trial's gear (safeacc train --shift; default agent)")
+    p.add_argument("--truck", default=None, metavar="PRESET|FILE.json",
+                   help="every trial's truck (safeacc train --truck; default clemson_amt)")
     for opt, what in (("--set", "agent or loop setting"), ("--reward-set", "reward weight"),
                       ("--filter-set", "filter setting")):
         p.add_argument(opt, action="append", default=None, metavar="KEY=VALUE",
@@ -73,7 +75,7 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
         raw["mass_kg"] = parse_number_list(args.mass, "--mass", integer=False)
     if args.scenario is not None:
         raw["scenario"] = parse_csv(args.scenario, "--scenario")
-    for key in ("profile", "steps", "checkpoint_every", "gear_dwell_s", "shift"):
+    for key in ("profile", "steps", "checkpoint_every", "gear_dwell_s", "shift", "truck"):
         if getattr(args, key) is not None:
             raw[key] = getattr(args, key)
     for key in ("set", "reward_set", "filter_set"):

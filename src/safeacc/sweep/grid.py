@@ -14,14 +14,15 @@ from typing import Any
 from safeacc.envs.actions import ACTION_MAPS
 from safeacc.envs.core import SHIFT_MODES
 from safeacc.envs.observation import check_extras
-from safeacc.errors import ConfigError
+from safeacc.errors import ConfigError, SafeACCError
 from safeacc.training.config import MAX_SEED, PROFILES, SAFETY_MODES
+from safeacc.training.envspec import truck_keyword
 
 MAX_TRIALS = 10_000
 # TOML keys: the four axes (a value or a list) and the settings every trial shares
 AXIS_KEYS = ("seeds", "safety", "reward", "mass_kg")
 SHARED_KEYS = ("profile", "steps", "checkpoint_every", "scenario", "set", "reward_set",
-               "filter_set", "gear_dwell_s", "shift", "action_map", "obs_extras")
+               "filter_set", "gear_dwell_s", "shift", "action_map", "obs_extras", "truck")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class TrialSpec:
     shift: str = "agent"  # EnvSpec.shift of the run
     action_map: str = "truck"  # EnvSpec.action_map of the run
     obs_extras: tuple[str, ...] = ()  # EnvSpec.obs_extras of the run
+    truck: str = "clemson_amt"  # EnvSpec.truck of the run (a preset or an absolute path)
 
     @property
     def name(self) -> str:
@@ -69,7 +71,8 @@ class TrialSpec:
                 **({"gear_dwell_s": self.gear_dwell_s} if self.gear_dwell_s else {}),
                 **({"shift": self.shift} if self.shift != "agent" else {}),
                 **({"action_map": self.action_map} if self.action_map != "truck" else {}),
-                **({"obs_extras": list(self.obs_extras)} if self.obs_extras else {})}
+                **({"obs_extras": list(self.obs_extras)} if self.obs_extras else {}),
+                **({"truck": self.truck} if self.truck != "clemson_amt" else {})}
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,7 @@ class Grid:
     shift: str = "agent"
     action_map: str = "truck"
     obs_extras: tuple[str, ...] = ()
+    truck: str = "clemson_amt"
 
     def trials(self) -> list[TrialSpec]:
         """Every combination of the axes, in a fixed order (safety, reward, mass, seed)."""
@@ -101,7 +105,8 @@ class Grid:
         out = [TrialSpec(s, effective_reward(s, r), m, k, self.profile, self.steps,
                          self.checkpoint_every, self.scenario, self.sets, self.reward_sets,
                          self.filter_sets, gear_dwell_s=self.gear_dwell_s, shift=self.shift,
-                         action_map=self.action_map, obs_extras=self.obs_extras)
+                         action_map=self.action_map, obs_extras=self.obs_extras,
+                         truck=self.truck)
                for s, r, m, k in itertools.product(self.safety, self.reward, self.mass_kg,
                                                    self.seeds)]
         names = [t.name for t in out]
@@ -225,13 +230,20 @@ def make_grid(raw: Mapping[str, Any], source: str = "the grid") -> Grid:
         obs_extras = check_extras(extras)
     except ConfigError as exc:
         raise ConfigError(f"{source}: obs_extras: {exc}") from None
+    truck = raw.get("truck", "clemson_amt")
+    if not isinstance(truck, str):
+        raise ConfigError(f"{source}: truck must be a preset name or a JSON file, got {truck!r}")
+    try:  # absolute: a worker of a cluster may run in another working directory
+        truck = truck_keyword(truck)
+    except SafeACCError as exc:
+        raise ConfigError(f"{source}: truck: {exc}") from None
     return Grid(
         seeds, safety, reward, mass, profile,
         None if steps is None else _int(steps, f"{source}: steps", 1),
         None if every is None else _int(every, f"{source}: checkpoint_every", 1),
         None if scenario is None else _strs(scenario, f"{source}: scenario"),
         sets["set"], sets["reward_set"], sets["filter_set"], gear_dwell_s=float(dwell),
-        shift=shift, action_map=action_map, obs_extras=obs_extras)
+        shift=shift, action_map=action_map, obs_extras=obs_extras, truck=truck)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

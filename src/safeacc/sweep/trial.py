@@ -85,7 +85,8 @@ def trial_plan(spec: TrialSpec, run: Path, threads: int | None = None) -> RunPla
                     checkpoint_every=spec.checkpoint_every, sets=sets, reward=spec.reward,
                     reward_sets=spec.reward_sets, filter_sets=spec.filter_sets,
                     gear_dwell_s=spec.gear_dwell_s, shift=spec.shift,
-                    action_map=spec.action_map, obs_extras=spec.obs_extras or None)
+                    action_map=spec.action_map, obs_extras=spec.obs_extras or None,
+                    truck=spec.truck)
     if not resume:
         return plan if spec.mass_kg is None else _with_mass(plan, spec.mass_kg)
     for name, sc in plan.env.scenarios.items():

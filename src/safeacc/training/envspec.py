@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
@@ -19,6 +20,15 @@ from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.reward import SHAPING_PENALTY
 from safeacc.envs.scenarios import Scenario, get_scenario
 from safeacc.errors import ConfigError
+from safeacc.truck import TRUCK_PRESETS, load_truck
+
+
+def truck_keyword(name_or_path: str | Path) -> str:
+    """The `truck` a run records: a preset's name, or a truck file's absolute path (so the run
+    resumes and evaluates from any directory), loaded and checked first."""
+    load_truck(name_or_path)  # an unknown name or a bad file: one line naming it
+    key = str(name_or_path)
+    return key if key in TRUCK_PRESETS else str(Path(key).resolve())
 
 
 @dataclass(frozen=True)
@@ -64,7 +74,7 @@ class EnvSpec:
                 weights = {**SHAPING_PENALTY, **weights}
         filt = {"barrier": "ecbf", **(filter_settings or {})} if safety == "ecbf" else None
         return cls(MappingProxyType({n: get_scenario(n) for n in scenarios}), reward or "paper",
-                   MappingProxyType(weights), filt, truck=str(truck),
+                   MappingProxyType(weights), filt, truck=truck_keyword(truck),
                    gear_dwell_s=float(gear_dwell_s),
                    shift=str(shift), action_map=str(action_map),
                    obs_extras=tuple(obs_extras))
