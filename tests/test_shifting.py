@@ -210,3 +210,31 @@ def test_evaluate_shift_and_dwell_options(tmp_path: Path, capsys: pytest.Capture
     short = {"cycle": str(cycle), "v_set_mps": 15.0}
     v = validate(ckpt, episodes=1, overrides={"shift": "economy", **short})
     assert np.isfinite(v.mpg)
+
+
+def test_the_pid_behind_the_economy_gearbox_states_its_torque_in_the_current_gear() -> None:
+    """The gearbox reads the torque action in the gear the truck is in: a PID that wrote it
+    for the gear it wanted was applied 1.6 kN m off on average at every wanted shift."""
+    from safeacc.controllers.pid import PIDController
+    from safeacc.rollout import run_episode
+
+    env = TruckACCEnv("urban-eval", shift="economy")
+    pid = PIDController(env)
+    tm, meant, steps = env.truck, [], []
+    demand = pid.demand
+
+    def spy(s):  # the wheel torque the PID means: its demand in the current gear
+        a = demand(s)
+        meant.append(float(tm.r_w * (tm.equivalent_mass(s["v_host"], s["gear"], s["mass"]) * a
+                                     + tm.resistance(s["v_host"], s["mass"], s["grade"]))))
+        return a
+
+    pid.demand = spy
+    act = pid.act
+    pid.act = lambda obs, info: steps.append(act(obs, info)) or steps[-1]
+    got: list[float] = []
+    run_episode(env, pid, on_step=lambda info: got.append(info["proposed_torque_nm"]))
+    lo, hi = np.array(meant), np.array(got)
+    assert all(a[1] == 0 for a in steps)  # the gearbox shifts, not the PID
+    inside = np.abs(lo) < 0.9 * np.abs(hi).max()  # away from the traction limits' clip
+    assert inside.sum() > 300 and np.abs(lo - hi)[inside].max() < 1.0

@@ -56,6 +56,9 @@ class PIDController:
         self.dt = env.n_sub * env.dt
         self.z0 = env.z0
         self.gears = np.arange(1, self.truck.p.n_gears + 1)
+        # behind the economy gearbox the env picks the gear for the torque, which it reads
+        # in the current gear: the PID then asks for no shift and states its torque there
+        self.economy = getattr(getattr(env, "core", env), "shift", "agent") == "economy"
         self.reset(None, {})
 
     def reset(self, obs: np.ndarray | None, info: dict[str, Any]) -> None:
@@ -118,11 +121,11 @@ class PIDController:
         # the env reports exact mass/grade in info; the observation carries them too
         accel = self.demand(s)
         target, torque = self.choose_gear(s["v_host"], s["gear"], s["mass"], s["grade"], accel)
-        step = int(np.sign(target - s["gear"]))
+        step = 0 if self.economy else int(np.sign(target - s["gear"]))
         self.since_shift = 0.0 if step != 0 else self.since_shift + self.dt
         self.last_shift = step if step != 0 else self.last_shift
         gear = s["gear"] + step
-        if step != 0:  # one gear per agent step: recompute torque for the gear we will be in
+        if gear != target:  # one gear per agent step: recompute torque for the gear we will be in
             tm = self.truck
             torque = float(tm.r_w * (tm.equivalent_mass(s["v_host"], gear, s["mass"]) * accel
                                      + tm.resistance(s["v_host"], s["mass"], s["grade"])))
