@@ -476,6 +476,33 @@ def test_gear_dwell_is_recorded_resumed_and_evaluated_with(
     assert "gear_dwell_s" not in policy_env_kwargs(tmp_path / "plain" / "policy.pt")
 
 
+def test_evaluate_drives_a_checkpoint_behind_the_filter_it_was_trained_with(
+        tmp_path: Path) -> None:
+    """No --filter: the checkpoint's own filter and gains (none for reward shaping), not the
+    default gains by the controller's name; --k1 replaces one gain and keeps the other."""
+    cyc = tmp_path / "c.csv"
+    cyc.write_text("time_s,speed_mps\n0,10\n20,12\n40,8\n")
+
+    def run(*extra: str) -> dict:
+        out = tmp_path / "e.json"
+        assert cli.main(["evaluate", "--controller", "rl", "--cycle", str(cyc), "--json",
+                         str(out), *extra]) == 0
+        return json.loads(out.read_text())
+
+    base = ["train", "--no-progress", "--steps", "30", *TINY_SET]
+    assert cli.main([*base, "--out", str(tmp_path / "k"), "--filter-set", "k1=0.3",
+                     "--filter-set", "k2=4"]) == 0
+    assert cli.main([*base, "--out", str(tmp_path / "rs"), "--safety", "reward-shaping"]) == 0
+    k = str(tmp_path / "k" / "policy.pt")
+    row = run("--checkpoint", k)
+    assert row["filter"] == "ecbf"
+    assert (row["filter_settings"]["k1"], row["filter_settings"]["k2"]) == (0.3, 4.0)
+    row = run("--checkpoint", k, "--k1", "0.25")
+    assert (row["filter_settings"]["k1"], row["filter_settings"]["k2"]) == (0.25, 4.0)
+    assert run("--checkpoint", k, "--filter", "none")["filter"] == "none"
+    assert run("--checkpoint", str(tmp_path / "rs" / "policy.pt"))["filter"] == "none"
+
+
 def test_critic_value_init_happens_once_and_resume_keeps_it(tmp_path: Path) -> None:
     """critic_init=mean_reward shifts the critic at the first update only: a run resumed past
     it ends bit-identical to one run straight through, and both differ from a zero init."""

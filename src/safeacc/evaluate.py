@@ -19,9 +19,22 @@ from safeacc.rollout import run_episode
 CONTROLLER_NAMES = ("pid", "rl", *RL_CONTROLLERS)
 
 
-def default_filter(controller: str) -> str | None:
-    """The safety filter a controller is evaluated with unless told otherwise: ECBF for the RL
-    policies trained with it (rl, rl-ecbf...), none for the PID and reward shaping."""
+def default_filter(controller: str, checkpoint: str | Path | None = None) -> Any:
+    """The safety filter a controller is evaluated with unless told otherwise: a checkpoint's
+    own (its env block's filter and settings, e.g. gains trained with, or none for reward
+    shaping); for older checkpoints by name, ECBF for the RL policies (rl, rl-ecbf...), none
+    for the PID and reward shaping."""
+    if checkpoint is not None:
+        from safeacc.agents.checkpoint import load_checkpoint
+        from safeacc.errors import CheckpointError
+
+        env = load_checkpoint(checkpoint).get("env")
+        if isinstance(env, Mapping) and "filter" in env:
+            filt = env["filter"]
+            if filt is not None and not isinstance(filt, Mapping):
+                raise CheckpointError(f"{checkpoint}: env block filter must be a mapping or "
+                                      f"null, got {filt!r}")
+            return None if filt is None else dict(filt)
     return "ecbf" if controller.startswith("rl") and controller != "rl-reward-shaping" else None
 
 

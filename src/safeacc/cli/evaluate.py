@@ -40,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="policy checkpoint (rl controllers; rl-ecbf, rl-reward-shaping and "
                    "rl-ecbf-eco default to the shipped policy with the lowest seed)")
     p.add_argument("--filter", choices=("none", "ecbf", "stopping"), default=None,
-                   help="safety filter at every physics step (default: ecbf for rl "
-                   "controllers trained with it, none for pid and reward shaping)")
+                   help="safety filter at every physics step (default: the one the checkpoint "
+                   "was trained with, its settings too; none for pid)")
     p.add_argument("--k1", type=finite_float, default=None,
                    help=f"ECBF gain on h (default {K1:g}; certify others first: safeacc certify)")
     p.add_argument("--k2", type=finite_float, default=None,
@@ -86,14 +86,17 @@ def _cell(c: Any) -> str:
 
 def main(args: argparse.Namespace) -> int:
     check_json_and_plot(args)
-    filt: Any = args.filter if args.filter is not None else default_filter(args.controller)
-    if args.k1 is not None or args.k2 is not None:
-        if filt != "ecbf":
-            raise ConfigError(f"--k1 / --k2 are the ECBF filter's gains; the filter here is "
-                              f"{filt or 'none'} (give --filter ecbf)")
-        filt = {"barrier": "ecbf", **({"k1": args.k1} if args.k1 is not None else {}),
-                **({"k2": args.k2} if args.k2 is not None else {})}
     checkpoint = resolve_checkpoint(args.controller, args.checkpoint)
+    filt: Any = (args.filter if args.filter is not None
+                 else default_filter(args.controller, checkpoint))
+    if args.k1 is not None or args.k2 is not None:
+        barrier = filt.get("barrier") if isinstance(filt, dict) else filt
+        if barrier != "ecbf":
+            raise ConfigError(f"--k1 / --k2 are the ECBF filter's gains; the filter here is "
+                              f"{barrier or 'none'} (give --filter ecbf)")
+        filt = {**(filt if isinstance(filt, dict) else {"barrier": "ecbf"}),
+                **({"k1": args.k1} if args.k1 is not None else {}),
+                **({"k2": args.k2} if args.k2 is not None else {})}
     gearbox = policy_env_kwargs(checkpoint, {  # the policy's own, unless the options say
         **({"shift": args.shift} if args.shift is not None else {}),
         **({"gear_dwell_s": args.gear_dwell} if args.gear_dwell is not None else {}),
