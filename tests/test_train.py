@@ -503,6 +503,17 @@ def test_evaluate_drives_a_checkpoint_behind_the_filter_it_was_trained_with(
     assert run("--checkpoint", str(tmp_path / "rs" / "policy.pt"))["filter"] == "none"
 
 
+def test_select_warns_when_the_run_trained_on_an_evaluation_scenario(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    base = ["train", "--no-progress", "--steps", "30", *TINY_SET]
+    for name, scenario in (("ev", "highway-eval"), ("tr", "urban-train")):
+        assert cli.main([*base, "--out", str(tmp_path / name), "--scenario", scenario]) == 0
+        capsys.readouterr()
+        assert cli.main(["select", str(tmp_path / name), "--episodes", "1", "--last", "1"]) == 0
+        err = capsys.readouterr().err
+        assert ("trained on highway-eval, an evaluation scenario" in err) == (name == "ev")
+
+
 def test_critic_value_init_happens_once_and_resume_keeps_it(tmp_path: Path) -> None:
     """critic_init=mean_reward shifts the critic at the first update only: a run resumed past
     it ends bit-identical to one run straight through, and both differ from a zero init."""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
 
 from safeacc.cli.types import positive_int
@@ -11,7 +13,7 @@ from safeacc.io import atomic_write_json, check_output_file
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("select", help="pick a training run's checkpoint on validation episodes "
-                       "of its own training scenarios (never the evaluation scenarios)")
+                       "of its own training scenarios (seeds training never draws)")
     p.add_argument("run", type=Path, help="a safeacc train output directory")
     p.add_argument("--last", type=positive_int, default=8,
                    help="consider the newest N checkpoints (default 8; every checkpoint's "
@@ -33,6 +35,7 @@ def main(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json")
     torch.set_num_threads(1)
     candidates = run_candidates(args.run, args.last)
+    _warn_if_validated_on_eval(args.run)
     print(f"validation: {args.episodes} episodes per training scenario (seeds "
           f"{VALIDATION_SEED}..) of {args.run}")
     print(f"{'checkpoint':26s} {'MPG':>6s} {'return':>8s} {'gap m':>6s} {'violations':>10s} "
@@ -47,3 +50,18 @@ def main(args: argparse.Namespace) -> int:
                                       "episodes": args.episodes,
                                       "candidates": [r.to_dict() for r in results]})
     return 0
+
+
+def _warn_if_validated_on_eval(run: Path) -> None:
+    """Validation drives the run's training scenarios: when a run was trained on an evaluation
+    scenario (allowed, with a warning, by `safeacc train`), its pick is made on the episodes
+    Tables 2-3 evaluate on, and says nothing about held-out performance; say so."""
+    try:
+        scenarios = json.loads((run / "config.json").read_text())["run"]["scenarios"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # an older run or an unreadable record: nothing to say
+    held = [s for s in scenarios if isinstance(s, str) and s.endswith("-eval")]
+    if held:
+        print(f"safeacc select: warning: {run} was trained on {', '.join(held)}, an evaluation "
+              "scenario: this validation runs on the episodes Tables 2-3 evaluate on",
+              file=sys.stderr)
