@@ -40,7 +40,8 @@ def test_evaluate_drives_the_given_truck(tmp_path: Path) -> None:
     truck = draggy_truck(tmp_path / "draggy.json")
     preset = _evaluate(tmp_path, "--controller", "pid")
     own = _evaluate(tmp_path, "--controller", "pid", "--truck", str(truck))
-    assert preset["truck"]["name"] == "clemson_amt"
+    assert preset["truck"]["name"] == "clemson_amt" and preset["checkpoint"] is None
+    assert preset["scenario_settings"]["cycle"] == "hwfet"  # every setting that ran
     assert own["truck"]["name"] == str(truck.resolve())
     assert own["mpg"] < preset["mpg"] - 0.3  # 50 % more drag on a highway cycle
 
@@ -108,7 +109,8 @@ def test_bound_uses_one_truck_for_reference_dp_and_resimulation(tmp_path: Path) 
         rows[name] = json.loads(out.read_text())
     own, preset = rows["own"], rows["preset"]
     assert own["truck"]["name"] == str(truck.resolve())
-    assert preset["truck"]["name"] == "clemson_amt"
+    assert preset["truck"]["name"] == "clemson_amt" and preset["checkpoint"] is None
+    assert preset["scenario_settings"]["cycle"] == "hwfet"  # every setting that ran
     assert own["reference_mpg"] < preset["reference_mpg"] - 0.2
     for r in rows.values():
         assert abs(r["dp_model_bias"]) < 0.03

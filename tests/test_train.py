@@ -495,7 +495,8 @@ def test_evaluate_drives_a_checkpoint_behind_the_filter_it_was_trained_with(
     assert cli.main([*base, "--out", str(tmp_path / "rs"), "--safety", "reward-shaping"]) == 0
     k = str(tmp_path / "k" / "policy.pt")
     row = run("--checkpoint", k)
-    assert row["filter"] == "ecbf"
+    assert row["filter"] == "ecbf" and row["checkpoint"] == k
+    assert len(row["checkpoint_sha256"]) == 64
     assert (row["filter_settings"]["k1"], row["filter_settings"]["k2"]) == (0.3, 4.0)
     row = run("--checkpoint", k, "--k1", "0.25")
     assert (row["filter_settings"]["k1"], row["filter_settings"]["k2"]) == (0.25, 4.0)

@@ -182,7 +182,11 @@ def make_env(scenario: str | None = None, cycles: Sequence[str] = (), *,
 
 def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = None,
              seed: int = 0) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Run one episode: (a row of the paper's metrics, labelled, and the per-step trace)."""
+    """Run one episode: (a row of the paper's metrics, labelled with what ran: controller,
+    checkpoint and its sha256, the scenario's every setting, filter, gearbox, action map and
+    truck; and the per-step trace)."""
+    from safeacc.pretrained import sha256_of
+
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     ctrl = make_controller(controller, env, checkpoint)
@@ -190,7 +194,11 @@ def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = 
     base = cast(TruckACCEnv, env.unwrapped)  # the env itself, or the one a wrapper holds
     sc = base.scenario
     filt = base.core.barrier
+    path = resolve_checkpoint(controller, checkpoint)
     row = {"scenario": base.scenario_name, "controller": controller,
+           "checkpoint": None if path is None else str(path),
+           "checkpoint_sha256": None if path is None else sha256_of(path),
+           "scenario_settings": sc.to_dict(), "action_map": base.core.torque_map.kind,
            "filter": filt.name if filt is not None else "none",
            "filter_settings": filt.settings() if filt is not None else {},
            "shift": base.core.shift, "gear_dwell_s": base.core.gear_dwell,
