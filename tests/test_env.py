@@ -136,6 +136,19 @@ def test_truncation_at_end_of_trace(cycle_env):
     assert env.t == pytest.approx(10.0)
 
 
+def test_a_long_trace_ends_at_its_last_agent_step(cycle_env):
+    """The clock sums 0.1 s steps; past ~2300 s its rounding error exceeded the old 1e-9
+    tolerance and the episode ran one agent step beyond the trace (the lead frozen)."""
+    env = cycle_env([20.0] * 3129, initial_gap_m=100.0, v_set_mps=20.0)  # 3128 s
+    env.reset(seed=0)
+    steps, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, _ = env.step(act(0.0))
+        steps += 1
+        assert not term and steps <= 6256
+    assert steps == 6256 and env.t == pytest.approx(3128.0)
+
+
 def test_out_of_range_observation(cycle_env):
     env = cycle_env([10.0] * 30, initial_gap_m=1500.0, v_set_mps=25.0)
     obs, info = env.reset(seed=0)

@@ -384,8 +384,8 @@ class ACCBatch:
                                             lambda t: self.torque_map.action(t, *start))
         return reward, collision, info
 
-    def truncated(self) -> np.ndarray:
-        return self.t >= self.lead.duration_s - 1e-9
+    def truncated(self) -> np.ndarray:  # t sums dt steps: its error passes 1e-9 after ~2300 s
+        return self.t >= self.lead.duration_s - 0.5 * self.dt
 
 
 def split_env_kwargs(kwargs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
