@@ -221,8 +221,30 @@ def test_grid_is_checked_before_the_reference_runs(snippet_scenario, monkeypatch
     import safeacc.bound.run as run
 
     monkeypatch.setattr(run, "run_reference", lambda *a, **k: pytest.fail("reference ran"))
-    with pytest.raises(ConfigError, match="dt_s must be a finite number > 0"):
+    with pytest.raises(ConfigError, match=r"dt_s must be a number in \(0, 60\]"):
         compute_bound(snippet_scenario, grid=Grid(dt_s=0.0))
+    # controls are multiples of da = dv / dt: a range without one traction (or braking) step
+    # gave a 0-MPG "bound" or a ZeroDivisionError; huge steps an OverflowError
+    for grid, msg in ((Grid(a_max_mps2=0.05), "a_max >= da"), (Grid(dv_mps=5.0), "a_max >= da"),
+                      (Grid(a_min_mps2=-0.05), "a_min <= -da"),
+                      (Grid(dt_s=1e308), "dt_s must be a number in"),
+                      (Grid(a_max_mps2=1e308), "a_max_mps2 must be within")):
+        with pytest.raises(ConfigError, match=msg):
+            compute_bound(snippet_scenario, grid=grid)
+    for kw, msg in (({"filter_name": "bogus"}, "reference filter must be 'none' or 'ecbf'"),
+                    ({"omega": -0.5}, "omega"), ({"omega": float("nan")}, "omega")):
+        with pytest.raises(ConfigError, match=msg):
+            compute_bound(snippet_scenario, grid=COARSE, **kw)
+
+
+def test_a_controller_object_reference_refuses_an_unknown_filter(snippet_scenario) -> None:
+    """It ran behind the ECBF for any name but 'none', while the DP was a plant bound."""
+    from safeacc.bound import run_reference
+    from safeacc.controllers.pid import PIDController
+    from safeacc.envs.acc import TruckACCEnv
+
+    with pytest.raises(ConfigError, match="reference filter"):
+        run_reference(snippet_scenario, PIDController(TruckACCEnv(snippet_scenario)), "bogus")
 
 
 def test_random_scenarios_are_refused() -> None:

@@ -14,6 +14,9 @@ import numpy as np
 from safeacc.errors import ConfigError
 from safeacc.truck import TruckModel
 
+# sanity caps on the grid (far beyond any useful grid; larger values overflow the arithmetic)
+MAX_DT_S, MAX_DV_MPS, MAX_DD_M, MAX_ACCEL_MPS2 = 60.0, 5.0, 100.0, 20.0
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -52,14 +55,22 @@ class Grid:
                               f"{dt_sim_s:g} s")
 
     def validate_steps(self) -> None:
-        """The checks that need no reference: finite positive steps, a_min < 0 < a_max."""
-        for name in ("dt_s", "dv_mps", "dd_m"):
+        """The checks that need no reference: finite positive steps of sane size, and a
+        control range holding at least one braking and one traction step (controls are whole
+        multiples of da = dv / dt: a_max < da would leave the DP no way to speed up)."""
+        for name, cap in (("dt_s", MAX_DT_S), ("dv_mps", MAX_DV_MPS), ("dd_m", MAX_DD_M)):
             x = getattr(self, name)
-            if not (math.isfinite(x) and x > 0):
-                raise ConfigError(f"grid {name} must be a finite number > 0, got {x}")
-        if not (self.a_min_mps2 < 0 < self.a_max_mps2):
-            raise ConfigError(f"grid needs a_min < 0 < a_max, got {self.a_min_mps2:g}, "
-                              f"{self.a_max_mps2:g}")
+            if not (math.isfinite(x) and 0 < x <= cap):
+                raise ConfigError(f"grid {name} must be a number in (0, {cap:g}], got {x}")
+        lo, hi, da = self.a_min_mps2, self.a_max_mps2, self.da_mps2
+        for name, a in (("a_min_mps2", lo), ("a_max_mps2", hi)):
+            if not (math.isfinite(a) and abs(a) <= MAX_ACCEL_MPS2):
+                raise ConfigError(f"grid {name} must be within +-{MAX_ACCEL_MPS2:g} m/s^2, "
+                                  f"got {a}")
+        if not (lo <= -da * (1 - 1e-9) and hi >= da * (1 - 1e-9)):
+            raise ConfigError(f"grid needs a_min <= -da and a_max >= da (da = dv / dt = "
+                              f"{da:g} m/s^2: no braking or no traction control otherwise), "
+                              f"got {lo:g}, {hi:g}")
 
 
 @dataclass(frozen=True)
@@ -86,7 +97,7 @@ class BoundProblem:
     v_ref_mps: np.ndarray | None = None  # reference speed at stage times: the speed cap is
     # max(v_set, v_ref(t)), never faster than both the set speed and the reference
     margin_z0_m: float = 1.0
-    margin_ref_m: float = 0.2
+    margin_ref_m: float = 0.0
     ecbf_gains: tuple[float, float] | None = (0.2, 5.0)
     penalty_g_per_m: float = 20.0
 

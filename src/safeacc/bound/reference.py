@@ -29,9 +29,16 @@ RL_NAMES = ("rl-ecbf",)
 
 def env_filter(filt: str, ecbf_gains: tuple[float, float] = (K1, K2)) -> Any:
     """The env's `filter` argument for a filter name: None, or the ECBF with `ecbf_gains`."""
+    check_filter_name(filt)
     if filt == "none":
         return None
     return {"barrier": "ecbf", "k1": float(ecbf_gains[0]), "k2": float(ecbf_gains[1])}
+
+
+def check_filter_name(filter_name: str | None) -> None:
+    """The bound's filter is 'none', 'ecbf' or None (the reference's usual one)."""
+    if filter_name not in (None, "none", "ecbf"):
+        raise ConfigError(f"reference filter must be 'none' or 'ecbf', got '{filter_name}'")
 
 
 @dataclass(frozen=True)
@@ -88,8 +95,7 @@ def reference_controller(reference: str | Path, scenario: Scenario,
     map and truck its policy was trained with; `truck` (a preset or JSON file) replaces the
     truck (the PID's default: the shipped preset)."""
     name = str(reference)
-    if filter_name not in (None, "none", "ecbf"):
-        raise ConfigError(f"reference filter must be 'none' or 'ecbf', got '{filter_name}'")
+    check_filter_name(filter_name)
     if name == "pid":
         from safeacc.controllers.pid import PIDController
 

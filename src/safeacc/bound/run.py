@@ -12,7 +12,7 @@ import numpy as np
 
 from safeacc.bound.dp import BoundProblem, BoundSolution, Grid, Progress, solve
 from safeacc.bound.model import price_trajectory
-from safeacc.bound.reference import ReferenceRun, run_reference
+from safeacc.bound.reference import ReferenceRun, check_filter_name, run_reference
 from safeacc.bound.resim import resimulate
 from safeacc.constants import K1, K2
 from safeacc.controllers import Controller
@@ -255,6 +255,10 @@ def compute_bound(scenario: str | Scenario, reference: str | Path | Controller =
         scenario_name = scenario_name or scenario
         scenario = get_scenario(scenario)
     check_scenario(scenario)
+    check_filter_name(filter_name)  # before the reference runs (a Controller object too)
+    if not (isinstance(omega, (int, float)) and math.isfinite(omega) and omega > 0):
+        raise ConfigError(f"omega (the re-simulation tracker's gain) must be finite and > 0, "
+                          f"got {omega!r}")
     if not all(math.isfinite(k) and k > 0 for k in ecbf_gains):
         raise ConfigError(f"ECBF gains must be finite and > 0, got k1={ecbf_gains[0]}, "
                           f"k2={ecbf_gains[1]}")

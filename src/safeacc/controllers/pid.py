@@ -23,7 +23,7 @@ from safeacc.envs.core import ACCBatch
 @dataclass(frozen=True)
 class PIDGains:
     """Documented choices (docs/pid.md): t_h 3.7 s plus a 5 m margin (102.5 m at 25 m/s)
-    gives the paper's ~95 m mean in-range gap on highway-eval (95 m measured). The gains
+    gives the paper's ~95 m mean in-range gap on highway-eval (93 m measured). The gains
     without an integrator are the "headway" action map's law (`HEADWAY_LAW`), defined there so
     that the two stay one law."""
 

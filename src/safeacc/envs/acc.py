@@ -54,11 +54,13 @@ class TruckACCEnv(gym.Env):
 
     Action: [torque, gear change] in [-1, 1]. The torque maps by `action_map`
     (`safeacc.envs.actions`): "truck" (default) 0 at the road load, +1 / -1 at the gear's full
-    traction / full braking; "fixed" onto [-`brake_range_nm`, `traction_range_nm`]. Gear
+    traction / full braking; "headway" the same about the PID's headway law's torque; "fixed"
+    onto [-`brake_range_nm`, `traction_range_nm`]. Gear
     change thirds map to -1, 0, +1; info["gear_mask"] says which of them the gearbox would
     carry out from the state the step ends in. Reward: `reward` names a variant
     of `safeacc.envs.reward` ("paper": equations (17)/(18); "shaping": the same plus -1 when
-    the gap falls below z0 and -10 on collision), `reward_weights` overrides its weights.
+    the gap falls below z0 and -10 on collision; "eco": fuel priced against the headway band,
+    SPEC 4), `reward_weights` overrides its weights. `truck` is a preset or a JSON file.
     `filter` installs a safety filter acting at every physics step (info["safety"] reports
     it); `obs_extras` appends SPEC 4's optional observation features (`envs.observation`);
     scenario fields (cycle, v_set_mps, mass_kg, ...) override the named scenario's.
