@@ -162,6 +162,18 @@ def test_reproduce_writes_tables_and_reuses_finished_units(tmp_path: Path, short
     assert third.stats == {"evaluated": 4, "reused": units - 4}
     assert json.loads((out / "results.json").read_text()) == first
 
+    entry = out / "cache" / "pid_urban-eval.json"  # readable, but a summary lost a key
+    bad = json.loads(entry.read_text())
+    del bad["summaries"][0]["mpg"]
+    entry.write_text(json.dumps(bad))
+    one = pretrained_sources(1)  # fewer seeds: the other seeds' figures must not survive
+    fourth = Reproduction(out, one, eval_overrides=short_lead, show_progress=False)
+    fourth.run()
+    assert fourth.stats["evaluated"] == 1
+    seeds = {s.seed for s in one if s.controller == "rl-ecbf"}
+    assert {p.name for p in out.glob("fig3_highway_seed*.png")} == {
+        f"fig3_highway_seed{k}.png" for k in seeds}
+
 
 def test_package_digest_tracks_code_and_data(tmp_path: Path, monkeypatch) -> None:
     """An edit to safeacc's code or data changes the cache fingerprint; checkpoints do not."""
@@ -201,6 +213,21 @@ def test_reproduce_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
                 "65", "--out", str(out), "--no-progress"]) == 2
     assert "--jobs must be in 1..64" in capsys.readouterr().err
     assert not (out / "runs").exists()
+    for args, msg in ((["--seeds", "101", "--profile", "quick"], "--seeds must be in 1..100"),
+                      (["--pretrained", "--steps", "5"], "--steps sets the training"),
+                      (["--pretrained", "--profile", "quick"], "--profile sets the training")):
+        assert cli(["reproduce", *args, "--out", str(out), "--no-progress"]) == 2
+        assert msg in capsys.readouterr().err
+        assert not (out / "runs").exists()
+    mine = tmp_path / "project"
+    mine.mkdir()
+    (mine / "README.md").write_text("# my notes\n")
+    assert cli(["reproduce", "--pretrained", "--out", str(mine)]) == 2
+    assert "did not write" in capsys.readouterr().err
+    assert (mine / "README.md").read_text() == "# my notes\n"
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere" / "sub")
+    assert cli(["reproduce", "--pretrained", "--out", str(tmp_path / "dangling")]) == 2
+    assert "dangling symlink" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -264,3 +291,14 @@ def test_bound_rows_give_the_plant_and_the_filtered_headroom(tmp_path: Path,
     # highway (8.5 - 7) / (9 - 7) = 75 %, urban (8 - 7) / (10 - 7) = 33 %
     assert "Behind the ECBF filter the bound on highway-eval is 8.50 MPG, 75 %" in text
     assert "Behind the ECBF filter the bound on urban-eval is 8.00 MPG, 33 %" in text
+
+
+def test_table_cells_say_when_a_seed_had_no_value() -> None:
+    """A seed never within sensor range has no mean in-range gap: the mean of the others is
+    shown, marked with how many seeds it is over, not as if it were all of them."""
+    from safeacc.report import _fmt, _stats
+
+    assert _fmt(*_stats([1.0, float("nan"), 3.0])) == "2.00 ± 1.41 (n=2)"
+    assert _fmt(*_stats([1.0, None, float("nan")]), 0) == "1 (n=1)"
+    assert _fmt(*_stats([1.0, 3.0])) == "2.00 ± 1.41"
+    assert _fmt(*_stats([float("nan")])) == "n/a"

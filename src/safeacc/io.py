@@ -162,6 +162,8 @@ def check_output_dir(path: str | Path, what: str = "--out") -> Path:
     p = Path(text)
     if p.exists() and not p.is_dir():
         raise OutputPathError(f"{what} {p}: exists and is not a directory")
+    if p.is_symlink() and not p.exists():
+        raise OutputPathError(f"{what} {p}: is a dangling symlink (to {os.readlink(p)})")
     _existing_ancestor(p, what)
     _probe(p, what, p)
     return p

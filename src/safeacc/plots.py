@@ -105,7 +105,8 @@ def plot_training(logs: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) ->
         ax.set_xlabel("env steps")
         ax.set_ylabel("episode MPG")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a scenario no run logged an episode of
+            ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_savefig(fig, out / "training_mpg.png")
     plt.close(fig)
@@ -123,7 +124,8 @@ def plot_training(logs: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) ->
         ax.set_ylabel(f"cumulative {key}")
         ax.set_yscale("symlog", linthresh=1.0)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     axes[0].set_title("safety while training")
     fig.tight_layout()
     atomic_savefig(fig, out / "training_violations.png")

@@ -49,17 +49,23 @@ PAPER_TABLE3 = {
 }
 
 
-def _stats(values: Iterable[float | None]) -> tuple[float, float, int]:
-    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+def _stats(values: Iterable[float | None]) -> tuple[float, float, int, int]:
+    """(mean, sample std, how many were finite, how many there were): an undefined value (a
+    seed never in sensor range) is left out of the mean, and `_fmt` says so."""
+    given = list(values)
+    v = np.array([x for x in given if x is not None and math.isfinite(x)], dtype=float)
     if v.size == 0:
-        return float("nan"), float("nan"), 0
-    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size)
+        return float("nan"), float("nan"), 0, len(given)
+    return (float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size),
+            len(given))
 
 
-def _fmt(mean: float, std: float, n: int, digits: int = 2) -> str:
+def _fmt(mean: float, std: float, n: int, total: int, digits: int = 2) -> str:
+    """mean ± std; "(n=k)" when only k of the seeds had a defined value."""
     if n == 0:
         return "n/a"
-    return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if n > 1 else "")
+    return (f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if n > 1 else "")
+            + (f" (n={n})" if n < total else ""))
 
 
 def _pick(rows: Sequence[dict[str, Any]], table: str, controller: str, scenario: str,
@@ -120,7 +126,9 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
         "standstill, no "
         "noise; RL acts with its mean torque and likeliest gear). RL+ECBF is evaluated with "
         "the ECBF filter, PID and RL with reward shaping without one, as in the paper's "
-        "Table 2. Cells: measured (paper); mean ± std over seeds.",
+        "Table 2. Cells: measured (paper); mean ± sample std over seeds, with n=k where only "
+        "k seeds had the value defined; violations and collisions: totals over seeds and both "
+        "scenarios.",
     ]
     if overrides:
         lines.append(f"\n**Custom evaluation overrides** {overrides}: not the paper's "
@@ -135,7 +143,7 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
               "than the PID behind it): what any controller behind that filter could win.", "",
               "| controller | safety layer | highway MPG | gain vs PID | headroom | "
               "highway Z_ir [m] | urban MPG | gain vs PID | headroom | urban Z_ir [m] | "
-              "return highway / urban | violations | collisions |",
+              "return highway / urban | violations (sum) | collisions (sum) |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in present:
         cells = [c, EVAL_FILTER.get(c) or "-"]
@@ -153,7 +161,7 @@ def report(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]],
             else:
                 p_gain = PAPER_GAIN2.get((sc, c))
                 cells.append(f"{g2.get((c, sc, TABLE2_MASS_KG), float('nan')):+.1f} %"
-                             + (f" ({p_gain:+.1f} %)" if p_gain else ""))
+                             + (f" ({p_gain:+g} %)" if p_gain else ""))
             share = h2.get((c, sc, TABLE2_MASS_KG))
             cells.append("0 %" if c == "pid" else "100 %" if c == BOUND else
                          "n/a" if share is None else f"{100 * share:.0f} %")
@@ -261,8 +269,8 @@ def comparison(rows: Sequence[dict[str, Any]], training: Sequence[dict[str, Any]
             p_gain = PAPER_GAIN2.get((sc, c))
             verdict = "beats" if g > 0 else "falls short of"
             paper = "" if p_gain is None else (
-                f" (paper {p_gain:+.1f} %, a shortfall of {p_gain - g:.1f} points)"
-                if g < p_gain else f" (paper {p_gain:+.1f} %)")
+                f" (paper {p_gain:+g} %, a shortfall of {p_gain - g:.1f} points)"
+                if g < p_gain else f" (paper {p_gain:+g} %)")
             share = h2.get((c, sc, TABLE2_MASS_KG))
             cap = "" if share is None else f", {100 * share:.0f} % of the bound's headroom"
             out.append(f"- {c} {verdict} the PID on {sc}: {g:+.1f} % MPG{paper}{cap}.")

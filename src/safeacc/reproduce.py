@@ -140,6 +140,9 @@ class Reproduction:
             # strict JSON wrote non-finite numbers as null: back to NaN, as evaluated
             summaries = [{k: float("nan") if v is None else v for k, v in row.items()}
                          for row in saved["summaries"]]
+            if len(summaries) != len(unit.masses) or not all(
+                    set(REPORT_KEYS) <= set(row) for row in summaries):
+                return None  # a damaged entry: evaluate again
         except (ValueError, KeyError, TypeError, AttributeError, OSError, zipfile.BadZipFile):
             return None  # unreadable or malformed entry: evaluate again
         return summaries, trace
@@ -180,6 +183,9 @@ class Reproduction:
         traces = {u.key: done[u.key][1] for u in units}
         training = [training_summary(s) for s in self.sources]
         self.out.mkdir(parents=True, exist_ok=True)
+        # README.md goes first and comes back last: a kill in between leaves no report that
+        # describes an earlier run's results
+        (self.out / "README.md").unlink(missing_ok=True)
         atomic_write_json(self.out / "results.json", rows)
         atomic_write_json(self.out / "training.json", training)
         self.figures(traces)
@@ -210,18 +216,25 @@ class Reproduction:
     def figures(self, traces: dict[str, dict[str, np.ndarray]]) -> None:
         """Fig. 3 analogue per RL+ECBF seed, training MPG and training violations vs steps."""
         pid = traces.get(Unit("pid", None, SWEEP_SCENARIO, ()).key)
+        written = set()
         for s in self.sources:
             if s.controller != "rl-ecbf":
                 continue
             rl = traces[Unit(s.controller, s.seed, SWEEP_SCENARIO, ()).key]
-            plot_trace(rl, self.out / f"fig3_highway_seed{s.seed}.png",
-                       f"highway-eval, 9 t: RL+ECBF (seed {s.seed}) and PID",
+            name = f"fig3_highway_seed{s.seed}.png"
+            plot_trace(rl, self.out / name, f"highway-eval, 9 t: RL+ECBF (seed {s.seed}) and PID",
                        others={"PID": pid} if pid is not None else None,
                        label=f"RL+ECBF seed {s.seed}")
+            written.add(name)
         logs = {f"{s.controller} seed {s.seed}": read_progress(s.progress)
                 for s in self.sources if s.progress}
-        if logs:
+        if any(logs.values()):  # no episode logged (a very short run): no empty figures
             plot_training(logs, self.out)
+            written |= {"training_mpg.png", "training_violations.png"}
+        for pattern in ("fig3_highway_seed*.png", "training_*.png"):  # an earlier run's
+            for old in self.out.glob(pattern):
+                if old.name not in written:
+                    old.unlink()
 
 
 def evaluate_unit(unit: Unit, overrides: dict[str, Any] | None = None
