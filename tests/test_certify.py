@@ -254,3 +254,25 @@ def test_certify_takes_a_truck_file(tmp_path) -> None:
     rec = _json.loads(out.read_text())
     assert rec["truck"]["name"] == "heavy" and rec["worst_case"]["mass_kg"] == 16000
     assert cli_main(["certify", "--truck", str(tmp_path / "nope.json")]) == 2
+
+
+def test_search_refuses_the_certificates_grid_and_other_barriers_and_passes_guard_options(
+        monkeypatch) -> None:
+    """--gap-step & co. and --barrier stopping were accepted and ignored by --search."""
+    import safeacc.safety.certify as certify_mod
+    from safeacc.cli import main as cli_main
+
+    base = ["certify", "--search", "--k1-grid", "0.2", "--k2-grid", "5"]
+    for extra in (["--gap-step", "1e-9"], ["--closing-step", "1"], ["--gap-max", "100"],
+                  ["--barrier", "stopping"]):
+        assert cli_main([*base, *extra]) == 2, extra
+    seen: list[dict] = []
+    real = certify_mod.ECBFFilter
+
+    def spy(*a, **kw):
+        seen.append(kw)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(certify_mod, "ECBFFilter", spy)
+    assert cli_main([*base, "--no-step-guard", "--margin", "0.5", "--horizon", "5"]) == 0
+    assert {"step_guard": False, "margin_m": 0.5} in seen

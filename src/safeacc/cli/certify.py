@@ -24,6 +24,7 @@ from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json
 from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
 
+GRID = {"gap_max": 200.0, "gap_step": 2.5, "closing_step": 1.0}  # the certificate's grid
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `safeacc certify`."""
@@ -44,9 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--z0", type=float, default=Z0_M, metavar="M",
                    help=f"minimum gap ({Z0_M:g} m)")
     p.add_argument("--dt", type=float, default=0.1, help="filter/physics step [s] (0.1)")
-    p.add_argument("--gap-max", type=float, default=200.0, help="grid: largest gap [m]")
-    p.add_argument("--gap-step", type=float, default=2.5, help="grid: gap step [m]")
-    p.add_argument("--closing-step", type=float, default=1.0, help="grid: closing step [m/s]")
+    p.add_argument("--gap-max", type=float, default=None,
+                   help=f"grid: largest gap [m] ({GRID['gap_max']:g}; not with --search)")
+    p.add_argument("--gap-step", type=float, default=None,
+                   help=f"grid: gap step [m] ({GRID['gap_step']:g}; not with --search)")
+    p.add_argument("--closing-step", type=float, default=None,
+                   help=f"grid: closing step [m/s] ({GRID['closing_step']:g}; not with "
+                   "--search, whose grid is 5 m x 4 m/s)")
     p.add_argument("--horizon", type=float, default=30.0,
                    help="plant: seconds simulated after the lead and host could have stopped")
     p.add_argument("--t-inf", type=float, default=60.0, help="Algorithm 1: t_inf [s]")
@@ -77,6 +82,8 @@ def _worst_case(args: argparse.Namespace) -> Any:
     check_number(args.dt, "--dt", FILTER_DT_MIN_S, FILTER_DT_MAX_S, " s")
     for name in ("gap_max", "gap_step", "closing_step", "horizon", "t_inf"):
         v = getattr(args, name)
+        if v is None:
+            continue
         if not (math.isfinite(v) and v > 0):
             raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
     check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
@@ -94,15 +101,20 @@ def certify_main(args: argparse.Namespace) -> int:
         raise ConfigError("--plot draws one certificate: it does not go with --search")
     check_json_and_plot(args)
     tm, wc = _worst_case(args)
-    if args.gap_max <= wc.z0_m:
-        raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
     if args.search:
         if args.k1 is not None or args.k2 is not None:
             raise ConfigError("--k1 / --k2 do not go with --search (give --k1-grid / --k2-grid)")
-        barrier_kwargs(args, "ecbf")  # the search is over ECBF gains: no stopping options
+        given = [f"--{k.replace('_', '-')}" for k in GRID if getattr(args, k) is not None]
+        if given:
+            raise ConfigError(f"{' / '.join(given)}: the single certificate's grid; --search "
+                              "runs on its own coarse grid (5 m x 4 m/s)")
+        if args.barrier != "ecbf":
+            raise ConfigError("--search is over ECBF gains: it does not go with --barrier "
+                              f"{args.barrier}")
         rows = gain_search(float_list(args.k1_grid, "--k1-grid"),
                            float_list(args.k2_grid, "--k2-grid"), wc, tm,
-                           horizon_s=args.horizon, t_inf_s=args.t_inf)
+                           horizon_s=args.horizon, t_inf_s=args.t_inf,
+                           **barrier_kwargs(args, "ecbf"))
         _print_search(rows, wc)
         if args.json is not None:
             ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
@@ -112,7 +124,10 @@ def certify_main(args: argparse.Namespace) -> int:
                                           "gains": rows,
                                           "certified": ok, "certified_zero_closing": ok0})
         return 0
-    gaps, closing = default_grid(wc, args.gap_max, args.gap_step, args.closing_step)
+    grid = {k: GRID[k] if getattr(args, k) is None else getattr(args, k) for k in GRID}
+    if grid["gap_max"] <= wc.z0_m:
+        raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
+    gaps, closing = default_grid(wc, grid["gap_max"], grid["gap_step"], grid["closing_step"])
     cert = certify(args.barrier, *ecbf_gains(args), wc, tm, gaps, closing,
                    horizon_s=args.horizon, t_inf_s=args.t_inf,
                    **barrier_kwargs(args, args.barrier))

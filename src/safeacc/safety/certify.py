@@ -315,11 +315,13 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
 def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
                 truck: TruckModel | None = None, gaps_m: np.ndarray | None = None,
                 closing_mps: np.ndarray | None = None, gears: tuple[int, ...] = (1, 4, 7, 10),
-                horizon_s: float = 30.0, t_inf_s: float = 60.0) -> list[dict[str, Any]]:
+                horizon_s: float = 30.0, t_inf_s: float = 60.0, **filter_kwargs: Any
+                ) -> list[dict[str, Any]]:
     """Which (k1, k2) on a grid are certified (Algorithm 1 and plant) for the worst case, over
     the admissible part of a coarse grid of initial (gap, closing) and on its zero-closing
     column alone (steady following: host and lead at top speed, then the lead brakes, the
-    paper's narrative); the plant runs every gain in one batch."""
+    paper's narrative); the plant runs every gain in one batch, behind an `ECBFFilter` with
+    `filter_kwargs` (step_guard, margin_m)."""
     tm = truck or TruckModel()
     wc = wc or default_worst_case(tm)
     gaps = np.asarray(np.arange(wc.z0_m, 150.0 + 1e-9, 5.0) if gaps_m is None else gaps_m,
@@ -342,7 +344,7 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
     shape = (len(K1), len(gaps), len(closing), len(gq))
     k1b = np.broadcast_to(K1[:, None, None, None], shape).ravel()
     k2b = np.broadcast_to(K2[:, None, None, None], shape).ravel()
-    filt = ECBFFilter(tm, wc.z0_m, k1b, k2b)
+    filt = ECBFFilter(tm, wc.z0_m, k1b, k2b, **filter_kwargs)
     roll = plant_rollout(filt, wc, np.broadcast_to(G[None, :, :, None], shape).ravel(),
                          np.broadcast_to(C[None, :, :, None], shape).ravel(),
                          np.broadcast_to(gq, shape).ravel(), horizon_s)
