@@ -40,7 +40,7 @@ def default_filter(controller: str, checkpoint: str | Path | None = None) -> Any
 
 def resolve_checkpoint(name: str, checkpoint: str | Path | None = None) -> Path | None:
     """The policy file a controller runs: None for the PID, the given one, or the shipped one
-    of `rl-ecbf` / `rl-reward-shaping`."""
+    of `rl-ecbf` / `rl-ecbf-eco` / `rl-reward-shaping`."""
     if name not in CONTROLLER_NAMES:
         raise ConfigError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")
     if name == "pid":
@@ -141,8 +141,8 @@ def checkpoint_env_kwargs(checkpoint: str | Path, check_truck: bool = True) -> d
 
 def make_controller(name: str, env: Any, checkpoint: str | Path | None = None) -> Controller:
     """A controller by name for `env`: the PID, `rl` (a checkpoint) or a shipped RL policy
-    (`rl-ecbf`, `rl-reward-shaping`; `checkpoint` replaces the shipped one). The env should
-    have the policy's `policy_env_kwargs`."""
+    (`rl-ecbf`, `rl-ecbf-eco`, `rl-reward-shaping`; `checkpoint` replaces the shipped one).
+    The env should have the policy's `policy_env_kwargs`."""
     path = resolve_checkpoint(name, checkpoint)
     if path is None:
         from safeacc.controllers.pid import PIDController

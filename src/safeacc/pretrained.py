@@ -1,7 +1,8 @@
 """Shipped policies (`safeacc/data/checkpoints`): actor-only files made by `safeacc train`, each
 with a manifest entry saying how it was made (command, seed, commit, date, training log).
 
-They are the defaults of `safeacc evaluate --controller rl-ecbf | rl-reward-shaping` and what
+They are the defaults of `safeacc evaluate --controller rl-ecbf | rl-ecbf-eco |
+rl-reward-shaping` and what
 `safeacc reproduce --pretrained` evaluates. The repository's `tools/ship_policy.py` adds one.
 """
 

@@ -24,7 +24,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="safeacc", description=(__doc__ or "").splitlines()[0])
+    parser = _Parser(prog="safeacc", description="Safe reinforcement learning for truck "
+                     "adaptive cruise control: evaluate controllers, certify and stress the "
+                     "safety filter, train and select agents, the fuel-optimal bound, the "
+                     "paper's tables, sweeps. `safeacc COMMAND --help` for each.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in COMMANDS:
         importlib.import_module(f"safeacc.cli.{name}").register(sub)

@@ -44,9 +44,10 @@ def main(args: argparse.Namespace) -> int:
         f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} "
         f"{r.mean_inrange_gap_m:6.1f} {r.violations:10d} {r.collisions:10d}", flush=True),
         on_skip=lambda path, why: print(f"{path.name:26s} skipped: {why}", flush=True))
-    print(f"pick: {best.checkpoint.name}")
+    print(f"pick: {best.checkpoint.name} ({best.checkpoint}: give it to evaluate --checkpoint)")
     if args.json is not None:
-        atomic_write_json(args.json, {"pick": best.checkpoint.name, "by": args.by,
+        atomic_write_json(args.json, {"pick": best.checkpoint.name,
+                                      "pick_path": str(best.checkpoint), "by": args.by,
                                       "episodes": args.episodes,
                                       "candidates": [r.to_dict() for r in results]})
     return 0

@@ -97,7 +97,8 @@ def add_env_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that builds an evaluation env."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), help="named scenario")
     p.add_argument("--cycle", action="append", metavar="NAME_OR_CSV",
-                   help="lead drive cycle (repeat to concatenate)")
+                   help="lead drive cycle (repeat to concatenate); the other settings are "
+                   "--scenario's, highway-eval's by default (v_set 25 m/s, 9 t, 1500 m gap)")
     p.add_argument("--v-set", type=finite_float, metavar="M_S", help="driver set speed")
     p.add_argument("--mass", type=finite_float, metavar="KG", help="truck mass")
     p.add_argument("--initial-gap", type=finite_float, metavar="M", help="initial gap")
