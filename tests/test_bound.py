@@ -196,7 +196,7 @@ def test_bad_ecbf_gains_are_refused(snippet_scenario, urban_snippet: str,
 @pytest.mark.parametrize("grid, msg", [
     (Grid(dt_s=0.3), "multiple of the agent period"),
     (Grid(dv_mps=-0.1), "dv_mps"),
-    (Grid(a_min_mps2=0.5), "a_min < 0 < a_max"),
+    (Grid(a_min_mps2=0.5), "a_min <= -da"),
 ])
 def test_bad_grid_is_a_config_error(snippet_scenario, grid: Grid, msg: str) -> None:
     ref = run_reference(snippet_scenario)

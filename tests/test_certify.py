@@ -252,7 +252,7 @@ def test_certify_takes_a_truck_file(tmp_path) -> None:
     assert cli_main(["certify", "--truck", str(truck), "--gap-step", "25", "--closing-step",
                      "5", "--horizon", "10", "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
-    assert rec["truck"]["name"] == "heavy" and rec["worst_case"]["mass_kg"] == 16000
+    assert rec["truck"]["name"] == str(truck.resolve()) and rec["worst_case"]["mass_kg"] == 16000
     assert cli_main(["certify", "--truck", str(tmp_path / "nope.json")]) == 2
 
 

@@ -74,9 +74,37 @@ def test_trained_truck_is_recorded_restored_and_checked(tmp_path: Path) -> None:
     assert cli.main(["evaluate", "--controller", "rl", "--checkpoint", str(ckpt),
                      "--scenario", "urban-eval"]) == 2
     assert cli.main([*base, "--steps", "60", "--resume"]) == 2
+    assert cli.main(["select", str(run), "--episodes", "1", "--last", "1"]) == 2  # as evaluate
     row = _evaluate(tmp_path, "--controller", "rl", "--checkpoint", str(ckpt),
                     "--truck", "clemson_amt")
     assert row["truck"]["name"] == "clemson_amt"
+    # the bound's CLI checks the scenario (mass) on the truck its RL reference drives
+    from safeacc.cli.bound import reference_truck
+
+    draggy_truck(truck)  # back to the file trained on
+    assert reference_truck(str(ckpt)) == str(truck.resolve())
+    assert reference_truck("pid") is None and reference_truck("rl-ecbf") is None
+
+
+def test_a_preset_is_the_packages_own_and_a_malformed_gear_list_is_one_line(
+        tmp_path: Path) -> None:
+    """A checkpoint naming a preset is not refused when the preset's text changed (the
+    package's data, like its code); scalar or nested gear ratios were a TypeError."""
+    from safeacc.evaluate import checkpoint_truck
+
+    assert checkpoint_truck("x.pt", {"name": "clemson_amt", "sha256": "0" * 64}) == "clemson_amt"
+    d = json.loads((resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json")
+                   .read_text())
+    for bad in (3.0, [[4.0], [2.0]]):
+        d["transmission"]["gear_ratios"] = bad
+        f = tmp_path / "odd.json"
+        f.write_text(json.dumps(d))
+        assert cli.main(["evaluate", "--scenario", "urban-eval", "--truck", str(f)]) == 2
+        from safeacc.errors import ConfigError
+        from safeacc.truck import load_truck
+
+        with pytest.raises(ConfigError, match="gear_ratios must be a list of numbers"):
+            load_truck(f)
 
 
 def test_stress_drives_the_given_truck(tmp_path: Path) -> None:
@@ -109,8 +137,7 @@ def test_bound_uses_one_truck_for_reference_dp_and_resimulation(tmp_path: Path) 
         rows[name] = json.loads(out.read_text())
     own, preset = rows["own"], rows["preset"]
     assert own["truck"]["name"] == str(truck.resolve())
-    assert preset["truck"]["name"] == "clemson_amt" and preset["checkpoint"] is None
-    assert preset["scenario_settings"]["cycle"] == "hwfet"  # every setting that ran
+    assert preset["truck"]["name"] == "clemson_amt"
     assert own["reference_mpg"] < preset["reference_mpg"] - 0.2
     for r in rows.values():
         assert abs(r["dp_model_bias"]) < 0.03

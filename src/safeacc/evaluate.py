@@ -84,14 +84,17 @@ def policy_env_kwargs(checkpoint: str | Path | None,
 
 def checkpoint_truck(checkpoint: str | Path, record: Any) -> str:
     """The `truck` keyword of the truck a checkpoint's env block records (a preset name or a
-    file), reloaded and compared by sha256: a file that is gone or has changed since training
-    is a CheckpointError, not a policy silently driven on another truck."""
+    file), a file reloaded and compared by sha256: one that is gone or has changed since
+    training is a CheckpointError, not a policy silently driven on another truck. A preset is
+    the package's own (its text may change with the package, as the physics code may)."""
     from safeacc.errors import CheckpointError, SafeACCError
-    from safeacc.truck import load_truck
+    from safeacc.truck import TRUCK_PRESETS, load_truck
 
     if not (isinstance(record, Mapping) and isinstance(record.get("name"), str)):
         raise CheckpointError(f"{checkpoint}: env block truck must name a truck, got {record!r}")
     name, sha = record["name"], record.get("sha256")
+    if name in TRUCK_PRESETS:
+        return name
     try:
         now = load_truck(name).sha256
     except SafeACCError:

@@ -66,7 +66,12 @@ def validate(path: Path, episodes: int = 3, seed: int = VALIDATION_SEED,
     """`episodes` validation episodes per training scenario of the checkpoint's run
     (`overrides` replace env settings or scenario fields, e.g. a short `cycle` for smoke
     tests or `shift` for a probe)."""
+    from safeacc.evaluate import checkpoint_truck
+
     data = load_checkpoint(path)
+    env = data.get("env")
+    if isinstance(env, Mapping) and "truck" in env:  # a truck file gone or changed: refused
+        checkpoint_truck(path, env["truck"])
     try:
         spec, scenarios = run_env_spec(data)
     except (KeyError, TypeError, ConfigError) as exc:  # a hand-made or truncated record

@@ -122,6 +122,8 @@ class TruckParams:
         return p
 
     def _validate(self) -> None:
+        if np.ndim(self.gear_ratios) != 1:  # before n_gears: a number or nested lists
+            raise ConfigError(f"truck preset {self.name}: gear_ratios must be a list of numbers")
         n = self.n_gears
         fields = [f for f in self.__dataclass_fields__ if f not in ("name", "provenance",
                                                                     "sha256", "extra")]

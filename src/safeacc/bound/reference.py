@@ -90,10 +90,11 @@ def reference_controller(reference: str | Path, scenario: Scenario,
     """(env to drive, controller, filter name) for a reference given by name or checkpoint.
 
     By default `pid` runs unfiltered (its standard evaluation), `rl-ecbf` and a checkpoint path
-    behind the ECBF filter, as `safeacc evaluate` runs them; `filter_name` ('ecbf' or 'none')
-    overrides that, `ecbf_gains` (k1, k2) are the filter's. An RL reference's env has the action
-    map and truck its policy was trained with; `truck` (a preset or JSON file) replaces the
-    truck (the PID's default: the shipped preset)."""
+    behind the ECBF filter with `ecbf_gains` (k1, k2), the gains the DP's condition and its
+    re-simulation use too, whatever filter a checkpoint was trained with (`safeacc evaluate`
+    takes a checkpoint's own); `filter_name` ('ecbf' or 'none') overrides that. An RL
+    reference's env has the action map and truck its policy was trained with; `truck` (a
+    preset or JSON file) replaces the truck (the PID's default: the shipped preset)."""
     name = str(reference)
     check_filter_name(filter_name)
     if name == "pid":

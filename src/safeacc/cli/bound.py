@@ -73,10 +73,29 @@ def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
     """The scenario the options name (a name, or cycles with highway-eval's conditions)."""
     from safeacc.evaluate import make_env
 
-    # validates mass, cycles and the overrides like `evaluate` does
+    # validates mass, cycles and the overrides like `evaluate` does, on the truck the bound
+    # drives: --truck, or an RL reference's own
+    truck = args.truck or reference_truck(args.reference)
     env = make_env(args.scenario, args.cycle or (), **env_overrides(args),
-                   **({"truck": args.truck} if args.truck is not None else {}))
+                   **({"truck": truck} if truck is not None else {}))
     return env.scenario, env.scenario_name
+
+
+def reference_truck(reference: str) -> str | None:
+    """The truck an RL reference (a shipped name or a checkpoint) was trained on, if not the
+    default preset; None for the PID or a name the bound will refuse."""
+    from pathlib import Path
+
+    from safeacc.bound.reference import RL_NAMES
+    from safeacc.evaluate import policy_env_kwargs, resolve_checkpoint
+
+    if reference in RL_NAMES:
+        path = resolve_checkpoint(reference)
+    elif reference != "pid" and Path(reference).is_file():
+        path = Path(reference)
+    else:
+        return None
+    return policy_env_kwargs(path).get("truck")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -120,8 +120,8 @@ def certify_main(args: argparse.Namespace) -> int:
             ok = [r for r in rows if r["algorithm1_certified"] and r["plant_certified"]]
             ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
                    and r["plant_certified_zero_closing"]]
-            atomic_write_json(args.json, {"truck": _truck_record(tm), "worst_case": wc.__dict__,
-                                          "gains": rows,
+            atomic_write_json(args.json, {"truck": _truck_record(args.truck, tm),
+                                          "worst_case": wc.__dict__, "gains": rows,
                                           "certified": ok, "certified_zero_closing": ok0})
         return 0
     grid = {k: GRID[k] if getattr(args, k) is None else getattr(args, k) for k in GRID}
@@ -131,7 +131,7 @@ def certify_main(args: argparse.Namespace) -> int:
     cert = certify(args.barrier, *ecbf_gains(args), wc, tm, gaps, closing,
                    horizon_s=args.horizon, t_inf_s=args.t_inf,
                    **barrier_kwargs(args, args.barrier))
-    d = {"truck": _truck_record(tm), **cert.to_dict()}
+    d = {"truck": _truck_record(args.truck, tm), **cert.to_dict()}
     _print_certificate(d)
     if args.json is not None:
         atomic_write_json(args.json, d)
@@ -140,9 +140,10 @@ def certify_main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _truck_record(tm: Any) -> dict[str, str]:
-    """Which truck the gains were certified for (preset or file name, sha256 of its JSON)."""
-    return {"name": tm.p.name, "sha256": tm.p.sha256}
+def _truck_record(name: str, tm: Any) -> dict[str, str]:
+    """Which truck the gains were certified for (preset name or the file's absolute path, as
+    evaluate and train record it; sha256 of its JSON)."""
+    return {"name": name, "sha256": tm.p.sha256}
 
 
 def _print_certificate(d: dict[str, Any]) -> None:
