@@ -113,7 +113,9 @@ def test_stress_drives_the_given_truck(tmp_path: Path) -> None:
     assert cli.main(["stress", "--quiet", "--episodes", "1", "--cycle", "udds", "--mass",
                      "9000", "--max-steps", "20", "--truck", str(truck), "--json",
                      str(out)]) == 0
-    assert json.loads(out.read_text())["config"]["truck"] == str(truck.resolve())
+    rec = json.loads(out.read_text())
+    assert rec["config"]["truck"] == rec["truck"]["name"] == str(truck.resolve())
+    assert len(rec["truck"]["sha256"]) == 64
 
 
 def test_bound_uses_one_truck_for_reference_dp_and_resimulation(tmp_path: Path) -> None:

@@ -247,6 +247,7 @@ def summarise(cfg: StressConfig, results: Sequence[EpisodeStats], wall_s: float
         return d
 
     out: dict[str, Any] = {"config": {k: v for k, v in asdict(cfg).items()},
+                           "truck": {"name": cfg.truck, "sha256": load_truck(cfg.truck).sha256},
                            "barrier": cfg.effective_barrier, **total(results)}
     out["wall_time_s"] = wall_s
     out["sim_steps_per_s"] = out["sim_steps"] / wall_s if wall_s > 0 else float("nan")
