@@ -276,3 +276,29 @@ def test_search_refuses_the_certificates_grid_and_other_barriers_and_passes_guar
     monkeypatch.setattr(certify_mod, "ECBFFilter", spy)
     assert cli_main([*base, "--no-step-guard", "--margin", "0.5", "--horizon", "5"]) == 0
     assert {"step_guard": False, "margin_m": 0.5} in seen
+
+
+def test_certificate_edge_cases_the_review_found(tmp_path) -> None:
+    """An empty admissible set certified (np.all of nothing); t_inf below dt simulated no step
+    and certified an underdamped gain; the JSON left out the filter's default settings; with a
+    closing step not dividing 5 m/s "zero closing" was the 1 m/s column."""
+    import json as _json
+
+    from safeacc.cli import main as cli_main
+    from safeacc.errors import ConfigError
+    from safeacc.safety.certify import algorithm1, default_grid, default_worst_case
+
+    out = tmp_path / "s.json"
+    assert cli_main(["certify", "--barrier", "stopping", "--gap-max", "60", "--horizon", "5",
+                     "--json", str(out)]) == 0
+    rec = _json.loads(out.read_text())
+    assert rec["certified"] is False and rec["plant"]["certified"] is False
+    assert rec["lead_decel_mps2"] == 5.0 and rec["alpha"] == 1.0  # the assumed lead, recorded
+    assert cli_main(["certify", "--search", "--k1-grid", "2", "--k2-grid", "0.5",
+                     "--t-inf", "1e-12"]) == 2
+    with pytest.raises(ConfigError, match="t_inf >= dt"):
+        algorithm1(2.0, 0.5, 10.0, 0.0, -5.0, -1.0, dt=0.1, t_inf=0.05)
+    _, closing = default_grid(default_worst_case(), 50.0, 5.0, 3.0)
+    assert 0.0 in closing and closing.min() >= -5.0 and np.all(np.diff(closing) > 0)
+    _, closing = default_grid(default_worst_case(), 50.0, 5.0, 1.0)
+    assert np.array_equal(closing, np.arange(-5.0, default_worst_case().v_max_mps + 1e-9, 1.0))

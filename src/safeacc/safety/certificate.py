@@ -135,8 +135,9 @@ class Region:
 
     @property
     def certified(self) -> bool:
-        """Every admissible grid point stays safe."""
-        return bool(np.all(self.safe[self.admissible]))
+        """Every admissible grid point stays safe, and there is one (an empty admissible set
+        certifies nothing: `np.all` of nothing is True)."""
+        return bool(self.admissible.any() and np.all(self.safe[self.admissible]))
 
     def worst(self) -> tuple[int, int]:
         """Index of the admissible point with the smallest min h."""
@@ -174,7 +175,7 @@ class Certificate:
     """Everything `safeacc certify` reports."""
 
     barrier: str
-    params: dict[str, float]
+    params: dict[str, Any]
     worst_case: WorstCase
     mu_tmax_xrm: float
     mu_tmin_xrm: float
@@ -217,7 +218,7 @@ class Certificate:
             d["algorithm1"] = {
                 "certified": a.certified,
                 "min_h_m": float(np.min(np.where(a.admissible, a.min_h_m, np.inf))),
-                "paper_criterion_h_final_positive": self.alg1_worst_trace["h_final_m"] > 0,
+                "worst_start_h_final_positive": self.alg1_worst_trace["h_final_m"] > 0,
                 "worst_initial": self.alg1_worst_trace["initial"],
                 "t_s": self.alg1_worst_trace["t_s"], "h_m": self.alg1_worst_trace["h_m"],
                 "region": a.to_dict()}

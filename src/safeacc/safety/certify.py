@@ -95,8 +95,8 @@ def algorithm1(k1: Any, k2: Any, h0: Any, h_dot0: Any, mu_tmax_xrm: float,
     mu starts at -K eta0 (mu_0); h and h' are recorded from t = 0 to t_inf."""
     if not mu_tmax_xrm <= mu_tmin_xrm:
         raise ConfigError(f"need mu_Tmax_xrm <= mu_Tmin_xrm, got {mu_tmax_xrm} > {mu_tmin_xrm}")
-    if not (dt > 0 and t_inf > 0):
-        raise ConfigError("dt and t_inf must be > 0")
+    if not (dt > 0 and t_inf >= dt):  # t_inf < dt simulated nothing and certified anything
+        raise ConfigError(f"need dt > 0 and t_inf >= dt, got dt {dt:g} s, t_inf {t_inf:g} s")
     check_duration(t_inf, T_INF_MAX_S, "t_inf")
     k1, k2, h, hd = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (k1, k2, h0, h_dot0)))
     phi, gam = double_integrator_zoh(dt)
@@ -238,7 +238,9 @@ def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.
     check_work(float(n_g) * n_c, GRID_MAX_POINTS, f"grid of {n_g:.3g} gaps x {n_c:.3g} "
                "closing speeds", "a coarser gap or closing step, or a smaller gap max")
     gaps = np.arange(wc.z0_m, gap_max_m + 1e-9, gap_step_m)
-    closing = np.arange(-5.0, wc.v_max_mps + 1e-9, closing_step_mps)
+    # anchored at 0, so that "zero closing speed" is a column of the grid whatever the step
+    closing = np.concatenate([-np.arange(closing_step_mps, 5.0 + 1e-9, closing_step_mps)[::-1],
+                              np.arange(0.0, wc.v_max_mps + 1e-9, closing_step_mps)])
     return gaps, closing
 
 
@@ -294,8 +296,7 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
         safe_trace = {"initial": {"gap_m": float(g_safe), "closing_mps": float(closing[j0]),
                                   "gear_request": int(gears[k])},
                       "t_s": np.round(ts_t, 3).tolist(), "h_m": np.round(ts_h[k], 4).tolist()}
-    params = {"k1": float(k1), "k2": float(k2)} if barrier == "ecbf" else {
-        k: float(v) for k, v in barrier_kwargs.items()}
+    params = filt.settings()  # every setting, the defaults too (the assumed lead deceleration)
     cert = Certificate(barrier, params, wc, mu_lo, mu_hi, plant, plant_trace)
     cert.plant_safe_trace = safe_trace
     if barrier == "ecbf":
