@@ -102,7 +102,8 @@ def checkpoint_truck(checkpoint: str | Path, record: Any) -> str:
     if now is None or (sha and now != sha):
         why = "is not there" if now is None else f"now has sha256 {now[:12]}"
         raise CheckpointError(f"{checkpoint}: trained on truck {name} (sha256 {str(sha)[:12]}), "
-                              f"which {why}; give --truck to evaluate it on another truck")
+                              f"which {why} (restore the file; evaluate --truck drives the "
+                              "policy on another truck)")
     return name
 
 
