@@ -83,6 +83,20 @@ class ReferenceRun:
         return self.v_mps[self._index(times)]
 
 
+def reference_checkpoint(reference: str | Path) -> Path:
+    """The policy file of an RL reference: a shipped name (`rl-ecbf`) or a checkpoint path
+    (ConfigError for anything else; the PID has none)."""
+    from safeacc.evaluate import resolve_checkpoint
+
+    name = str(reference)
+    if name not in RL_NAMES and not Path(name).is_file():
+        raise ConfigError(f"unknown reference '{name}': pid, rl-ecbf or a checkpoint file")
+    path = resolve_checkpoint(name if name in RL_NAMES else "rl",
+                              None if name in RL_NAMES else name)
+    assert path is not None  # an RL controller always has one
+    return path
+
+
 def reference_controller(reference: str | Path, scenario: Scenario,
                          filter_name: str | None = None,
                          ecbf_gains: tuple[float, float] = (K1, K2),
@@ -104,12 +118,9 @@ def reference_controller(reference: str | Path, scenario: Scenario,
         env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains),
                           truck=truck or "clemson_amt")
         return env, PIDController(env), filt
-    if name not in RL_NAMES and not Path(name).is_file():
-        raise ConfigError(f"unknown reference '{name}': pid, rl-ecbf or a checkpoint file")
-    from safeacc.evaluate import make_controller, policy_env_kwargs, resolve_checkpoint
+    from safeacc.evaluate import make_controller, policy_env_kwargs
 
-    path = resolve_checkpoint(name if name in RL_NAMES else "rl",
-                              None if name in RL_NAMES else name)
+    path = reference_checkpoint(name)
     filt = filter_name or "ecbf"
     env = TruckACCEnv(scenario, filter=env_filter(filt, ecbf_gains),
                       **policy_env_kwargs(path, {"truck": truck}))

@@ -84,17 +84,15 @@ def scenario_from_args(args: argparse.Namespace) -> tuple[Any, str]:
 def reference_truck(reference: str) -> str | None:
     """The truck an RL reference (a shipped name or a checkpoint) was trained on, if not the
     default preset; None for the PID or a name the bound will refuse."""
-    from pathlib import Path
+    from safeacc.bound.reference import reference_checkpoint
+    from safeacc.evaluate import policy_env_kwargs
 
-    from safeacc.bound.reference import RL_NAMES
-    from safeacc.evaluate import policy_env_kwargs, resolve_checkpoint
-
-    if reference in RL_NAMES:
-        path = resolve_checkpoint(reference)
-    elif reference != "pid" and Path(reference).is_file():
-        path = Path(reference)
-    else:
+    if reference == "pid":
         return None
+    try:
+        path = reference_checkpoint(reference)
+    except ConfigError:
+        return None  # compute_bound names the bad reference
     return policy_env_kwargs(path).get("truck")
 
 
