@@ -114,7 +114,7 @@ def test_defaults_and_admissible_set() -> None:
     assert default_worst_case(TM).lead_decel_mps2 == pytest.approx(worst, rel=1e-12)
     v_top = top_speed(TM, 10000.0)
     assert 30.0 < v_top < 45.0
-    wc = default_worst_case(TM)
+    wc = default_worst_case(TM, paper=True)  # the envelope: tests/test_certify_envelope.py
     assert wc.mass_kg == 10000.0 and wc.v_max_mps == pytest.approx(v_top)
     # s^2 + 5 s + 0.2: fast root 4.96 -> h' >= -4.96 h
     assert ecbf_admissible(0.2, 5.0, 10.0, -49.0)
@@ -289,8 +289,9 @@ def test_certificate_edge_cases_the_review_found(tmp_path) -> None:
     from safeacc.safety.certify import algorithm1, default_grid, default_worst_case
 
     out = tmp_path / "s.json"
+    # at the paper's point (10 t at 38.4 m/s) the stopping barrier admits no start below 90 m
     assert cli_main(["certify", "--barrier", "stopping", "--gap-max", "60", "--horizon", "5",
-                     "--json", str(out)]) == 0
+                     "--paper-worst-case", "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
     assert rec["certified"] is False and rec["plant"]["certified"] is False
     assert rec["lead_decel_mps2"] == 5.0 and rec["alpha"] == 1.0  # the assumed lead, recorded

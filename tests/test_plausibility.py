@@ -114,7 +114,10 @@ def test_certification_work_is_capped_before_it_starts(monkeypatch: pytest.Monke
     def no_rollout(*args: object, **kwargs: object) -> None:
         raise AssertionError("a plant rollout ran before the cap refused the work")
 
+    from safeacc.safety import plant as plant_module
+
     monkeypatch.setattr(certify_module, "plant_rollout", no_rollout)
+    monkeypatch.setattr(plant_module, "plant_rollout", no_rollout)
     wc = default_worst_case()
     for call, match in [
         (lambda: default_grid(wc, gap_step_m=1e-9), "grid of 1.95e\\+11 gaps"),

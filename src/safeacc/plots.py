@@ -147,7 +147,8 @@ def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None
     ini = tr["initial"]
     ax.plot(tr["t_s"], tr["h_m"], "C3", lw=1.4,
             label=f"plant, worst admissible start: gap {ini['gap_m']:g} m, closing "
-                  f"{ini['closing_mps']:g} m/s, gear req {ini['gear_request']}")
+                  f"{ini['closing_mps']:g} m/s, host {ini['v_host_mps']:g} m/s, "
+                  f"{ini['mass_kg']:g} kg, gear req {ini['gear_request']}")
     top = max(tr["h_m"])
     if cert.plant_safe_trace is not None:
         e = cert.plant_safe_trace
@@ -187,9 +188,12 @@ def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None
         ax.set_title(f"{title}\nblack: safe boundary, blue dashed: admissible set", fontsize=9)
         fig.colorbar(im, ax=ax, label=f"min h [m] (clipped at +-{clip_m:g})")
     wc = cert.worst_case
-    fig.suptitle(f"safeacc certify: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
-                 f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2, "
-                 f"dt {wc.dt_s:g} s", fontsize=10)
+    masses = " and ".join(f"{m:g}" for m in wc.masses_kg)
+    host = (f"host 0-{wc.v_max_mps:.1f} m/s (starts every {wc.speed_step_mps:g})"
+            if wc.envelope else f"host at v_max {wc.v_max_mps:.1f} m/s (the paper's point)")
+    fig.suptitle(f"safeacc certify: {masses} kg, grade {wc.grade:g}, {host}, lead decel "
+                 f"{wc.lead_decel_mps2:.2f} m/s^2, dt {wc.dt_s:g} s; plant map: worst over "
+                 "start speeds and masses", fontsize=9)
     fig.tight_layout()
     atomic_savefig(fig, path)
     plt.close(fig)

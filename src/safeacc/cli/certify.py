@@ -22,7 +22,12 @@ from safeacc.constants import (
 from safeacc.envs.scenarios import check_mass, check_number, check_range
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json
-from safeacc.safety.certificate import HORIZON_MAX_S, T_INF_MAX_S, check_duration
+from safeacc.safety.certificate import (
+    HORIZON_MAX_S,
+    SPEED_STEP_MPS,
+    T_INF_MAX_S,
+    check_duration,
+)
 
 GRID = {"gap_max": 200.0, "gap_step": 2.5, "closing_step": 1.0}  # the certificate's grid
 
@@ -35,11 +40,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "clemson_amt)")
     add_barrier_args(p)
     p.add_argument("--mass", type=float, default=None, metavar="KG",
-                   help="truck mass (default: heaviest, 10000 kg)")
+                   help="one truck mass (default: both ends of the truck's mass range; the "
+                   "heaviest with --paper-worst-case)")
     p.add_argument("--grade", type=float, default=-0.05, metavar="G",
                    help="steepest downhill grade, rise over run (default -0.05)")
     p.add_argument("--v-max", type=float, default=None, metavar="M_S",
-                   help="host top speed (default: flat-road top speed at that mass)")
+                   help="host top speed (default: the top speed on that grade, the highest "
+                   "over the masses; the flat-road one with --paper-worst-case)")
+    p.add_argument("--speed-step", type=float, default=SPEED_STEP_MPS, metavar="M_S",
+                   help="plant check: host start speeds 0, step, ... and v_max (default "
+                   f"{SPEED_STEP_MPS:g}; at least 0.5)")
+    p.add_argument("--paper-worst-case", action="store_true",
+                   help="the paper's worst case (eq. 11): the heaviest truck at its flat-road "
+                   "top speed only, not the envelope over start speeds and masses")
     p.add_argument("--lead-decel", type=float, default=None, metavar="M_S2",
                    help="lead's maximum deceleration (default: largest in the shipped cycles)")
     p.add_argument("--z0", type=float, default=Z0_M, metavar="M",
@@ -65,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _worst_case(args: argparse.Namespace) -> Any:
-    from safeacc.safety.certify import default_worst_case
+    from safeacc.safety.worstcase import default_worst_case
     from safeacc.truck import TruckModel, load_truck
 
     tm = TruckModel(load_truck(args.truck))  # an unknown name or a bad file: one line
@@ -88,8 +101,15 @@ def _worst_case(args: argparse.Namespace) -> Any:
             raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
     check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
     check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
+    if not (math.isfinite(args.speed_step) and args.speed_step >= 0.5):
+        raise ConfigError(f"--speed-step must be a finite number >= 0.5 m/s, got "
+                          f"{args.speed_step}")
+    if args.paper_worst_case and args.speed_step != SPEED_STEP_MPS:
+        raise ConfigError("--speed-step is the envelope's: it does not go with "
+                          "--paper-worst-case (the host starts at v_max alone)")
     return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
-                                  args.z0, args.dt)
+                                  args.z0, args.dt, paper=args.paper_worst_case,
+                                  speed_step_mps=args.speed_step)
 
 
 def certify_main(args: argparse.Namespace) -> int:
@@ -121,7 +141,7 @@ def certify_main(args: argparse.Namespace) -> int:
             ok0 = [r for r in rows if r["algorithm1_certified_zero_closing"]
                    and r["plant_certified_zero_closing"]]
             atomic_write_json(args.json, {"truck": _truck_record(args.truck, tm),
-                                          "worst_case": wc.__dict__, "gains": rows,
+                                          "worst_case": wc.to_dict(), "gains": rows,
                                           "certified": ok, "certified_zero_closing": ok0})
         return 0
     grid = {k: GRID[k] if getattr(args, k) is None else getattr(args, k) for k in GRID}
@@ -152,8 +172,7 @@ def _print_certificate(d: dict[str, Any]) -> None:
     con = Console()
     wc = d["worst_case"]
     gains = f"K=[{d['k1']:g}, {d['k2']:g}]" if d["barrier"] == "ecbf" else "stopping barrier"
-    con.print(f"[bold]safeacc certify[/bold] {gains}: mass {wc['mass_kg']:g} kg, grade "
-              f"{wc['grade']:g}, v_max {wc['v_max_mps']:.2f} m/s, lead decel "
+    con.print(f"[bold]safeacc certify[/bold] {gains}: {_envelope_text(wc)}, lead decel "
               f"{wc['lead_decel_mps2']:.3f} m/s^2, z0 {wc['z0_m']:g} m, dt {wc['dt_s']:g} s")
     con.print(f"  eq. (11) bounds: mu_Tmax_xrm = {wc['mu_tmax_xrm_mps2']:.3f}, "
               f"mu_Tmin_xrm = {wc['mu_tmin_xrm_mps2']:.3f} m/s^2")
@@ -164,12 +183,19 @@ def _print_certificate(d: dict[str, Any]) -> None:
                   f"{a['min_h_m']:.3f} m (worst admissible start: gap {ai['gap_m']:g} m, "
                   f"closing {ai['closing_mps']:g} m/s); safe on "
                   f"{a['region']['certified_fraction_of_admissible']:.1%} of admissible starts")
+        if a["undecided_at_t_inf"]:
+            con.print(f"  Algorithm 1: {a['undecided_at_t_inf']} admissible starts safe up to "
+                      "t_inf but still saturated or outside the cone there (undecided, not "
+                      "certified; a longer --t-inf may decide them)")
     p = d["plant"]
     pi = p["worst_initial"]
     con.print(f"  plant check: {'certified' if p['certified'] else 'NOT certified'}, min h "
               f"{p['min_h_m']:.3f} m (worst admissible start: gap {pi['gap_m']:g} m, closing "
-              f"{pi['closing_mps']:g} m/s, gear request {pi['gear_request']}); safe on "
+              f"{pi['closing_mps']:g} m/s, host {pi['v_host_mps']:g} m/s, "
+              f"{pi['mass_kg']:g} kg, gear request {pi['gear_request']}); safe on "
               f"{p['region']['certified_fraction_of_admissible']:.1%} of admissible starts")
+    if len(p["per_start_speed_and_mass"]) > 1:
+        _print_per_start(con, p["per_start_speed_and_mass"])
     reg = p["region"]
     j = int(np.argmin(np.abs(np.asarray(reg["closing_mps"]))))
     g0 = reg["min_safe_gap_m_per_closing"][j]
@@ -179,13 +205,38 @@ def _print_certificate(d: dict[str, Any]) -> None:
     con.print(f"  verdict: {verdict}, min h = {d['min_h_m']:.3f} m")
 
 
+def _envelope_text(wc: dict[str, Any]) -> str:
+    """The worst case in a few words: the paper's point or the envelope's ranges."""
+    masses = " and ".join(f"{m:g}" for m in wc["masses_kg"])
+    if not wc["envelope"]:
+        return (f"mass {masses} kg, grade {wc['grade']:g}, host at v_max {wc['v_max_mps']:.2f} "
+                "m/s (the paper's worst case)")
+    return (f"masses {masses} kg, grade {wc['grade']:g}, host from 0 to v_max "
+            f"{wc['v_max_mps']:.2f} m/s (start speeds every {wc['speed_step_mps']:g} m/s)")
+
+
+def _print_per_start(con: Any, rows: list[dict[str, Any]]) -> None:
+    from rich.table import Table
+
+    t = Table(title="plant check per start (admissible starts)")
+    for c in ("host [m/s]", "mass [kg]", "min h [m]", "safe", "min safe gap @0 [m]"):
+        t.add_column(c, justify="right")
+    for r in rows:
+        g = r["min_safe_gap_m_at_zero_closing"]
+        t.add_row(f"{r['v_host_mps']:g}", f"{r['mass_kg']:g}",
+                  "-" if r["min_h_m"] is None else f"{r['min_h_m']:.3f}",
+                  "-" if r["safe_fraction"] is None else f"{r['safe_fraction']:.0%}",
+                  "none" if g is None else f"{g:g}")
+    con.print(t)
+
+
 def _print_search(rows: list[dict[str, Any]], wc: Any) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"gain search: {wc.mass_kg:g} kg, grade {wc.grade:g}, v_max "
-                    f"{wc.v_max_mps:.1f} m/s, lead decel {wc.lead_decel_mps2:.2f} m/s^2 "
-                    "(grid: admissible starts; @0: zero closing speed only)")
+    t = Table(title=f"gain search: {_envelope_text(wc.to_dict())}, lead decel "
+                    f"{wc.lead_decel_mps2:.2f} m/s^2 (grid: admissible starts; @0: zero "
+                    "closing speed only)")
     for c in ("k1", "k2", "Alg.1 grid", "Alg.1 @0", "plant grid", "plant @0",
               "plant min h @0 [m]", "safe frac", "min safe gap @0 [m]"):
         t.add_column(c, justify="right")

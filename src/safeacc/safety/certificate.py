@@ -23,6 +23,7 @@ from safeacc.constants import (
 from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
+SPEED_STEP_MPS = 5.0  # the envelope's default step between the plant check's host start speeds
 
 # work caps of a certification (docs/safety.md section 2): estimated before anything is
 # allocated, so a fine step or a long horizon is refused at once instead of hanging or asking
@@ -30,7 +31,7 @@ H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
 GRID_MAX_POINTS = 20_000  # initial (gap, closing speed) points
 HORIZON_MAX_S = 600.0  # plant: seconds simulated after the lead and host could have stopped
 T_INF_MAX_S = 600.0  # Algorithm 1's t_inf
-PLANT_STEP_BUDGET = 2e8  # plant trajectories x physics steps (~10x the default's, minutes)
+PLANT_STEP_BUDGET = 1e9  # plant trajectories x physics steps (~4x the default envelope's, minutes)
 ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
 
 
@@ -69,6 +70,8 @@ class TraceStart(TypedDict):
 
 class PlantTraceStart(TraceStart):
     gear_request: int
+    v_host_mps: float
+    mass_kg: float
 
 
 class PlantTrace(TypedDict):
@@ -95,7 +98,12 @@ class Alg1Trace(TypedDict):
 
 @dataclass(frozen=True)
 class WorstCase:
-    """The certification's worst case (SI units; grade is rise over run, < 0 downhill)."""
+    """The certification's worst case (SI units; grade is rise over run, < 0 downhill).
+
+    With `speed_step_mps` None it is the paper's point (eq. 11): mass `mass_kg`, host at
+    `v_max_mps`. With a speed step it is an envelope: the plant starts at host speeds
+    0, step, ... and v_max and at masses `mass_min_kg` and `mass_kg`, and eq. (11)'s bounds are
+    the worst over every speed in [0, v_max] and both masses (docs/safety.md section 2)."""
 
     mass_kg: float
     grade: float
@@ -103,6 +111,36 @@ class WorstCase:
     lead_decel_mps2: float
     z0_m: float = Z0_M
     dt_s: float = DT_SIM_S
+    mass_min_kg: float | None = None  # None: mass_kg alone
+    speed_step_mps: float | None = None  # None: the host starts at v_max alone (the paper)
+
+    @property
+    def masses_kg(self) -> tuple[float, ...]:
+        """The masses the plant check starts at (the ends of the range: the per-step
+        acceleration at a fixed torque is monotone in mass, so its extremes are there)."""
+        lo = self.mass_min_kg
+        return (self.mass_kg,) if lo is None or lo >= self.mass_kg else (lo, self.mass_kg)
+
+    @property
+    def start_speeds_mps(self) -> tuple[float, ...]:
+        """Host speeds the plant check starts at: v_max alone, or 0, step, ... and v_max."""
+        if self.speed_step_mps is None:
+            return (self.v_max_mps,)
+        n = math.ceil(self.v_max_mps / self.speed_step_mps - 1e-9)
+        return tuple(float(k * self.speed_step_mps) for k in range(n)) + (self.v_max_mps,)
+
+    @property
+    def envelope(self) -> bool:
+        """Whether this is an envelope over host speeds (not the paper's point)."""
+        return self.speed_step_mps is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able fields plus the masses and start speeds they imply."""
+        return {"mass_kg": self.mass_kg, "mass_min_kg": self.mass_min_kg, "grade": self.grade,
+                "v_max_mps": self.v_max_mps, "lead_decel_mps2": self.lead_decel_mps2,
+                "z0_m": self.z0_m, "dt_s": self.dt_s, "speed_step_mps": self.speed_step_mps,
+                "envelope": self.envelope, "masses_kg": list(self.masses_kg),
+                "start_speeds_mps": [round(v, 6) for v in self.start_speeds_mps]}
 
     def __post_init__(self) -> None:
         checks = [(self.mass_kg > 0, "mass must be > 0"),
@@ -121,6 +159,14 @@ class WorstCase:
         for ok, msg in checks:
             if not ok:
                 raise ConfigError(msg)
+        if self.mass_min_kg is not None and not (np.isfinite(self.mass_min_kg)
+                                                 and 0 < self.mass_min_kg <= self.mass_kg):
+            raise ConfigError(f"the lightest mass must be in (0, {self.mass_kg:g}] kg, got "
+                              f"{self.mass_min_kg}")
+        if self.speed_step_mps is not None and not (np.isfinite(self.speed_step_mps)
+                                                    and 0.5 <= self.speed_step_mps):
+            raise ConfigError(f"the start-speed step must be a finite number >= 0.5 m/s, got "
+                              f"{self.speed_step_mps}")
 
 
 @dataclass
@@ -184,6 +230,8 @@ class Certificate:
     alg1: Region | None = None
     alg1_worst_trace: Alg1Trace | None = None
     plant_safe_trace: PlantTrace | None = None
+    plant_per_start: list[dict[str, Any]] = field(default_factory=list)
+    alg1_undecided: int = 0  # admissible starts safe up to t_inf but not settled there
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -203,14 +251,13 @@ class Certificate:
             "certified": self.certified,
             "min_h_m": self.min_h_m,
             "barrier": self.barrier, **self.params,
-            "worst_case": {"mass_kg": wc.mass_kg, "grade": wc.grade, "v_max_mps": wc.v_max_mps,
-                           "lead_decel_mps2": wc.lead_decel_mps2, "z0_m": wc.z0_m,
-                           "dt_s": wc.dt_s, "mu_tmax_xrm_mps2": self.mu_tmax_xrm,
+            "worst_case": {**wc.to_dict(), "mu_tmax_xrm_mps2": self.mu_tmax_xrm,
                            "mu_tmin_xrm_mps2": self.mu_tmin_xrm},
             "plant": {"certified": self.plant.certified, "min_h_m": self.min_h_m,
                       "worst_initial": self.plant_worst_trace["initial"],
                       "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
                       "region": self.plant.to_dict(),
+                      "per_start_speed_and_mass": self.plant_per_start,
                       "edge_trace": self.plant_safe_trace},
         }
         if self.alg1 is not None and self.alg1_worst_trace is not None:
@@ -219,6 +266,7 @@ class Certificate:
                 "certified": a.certified,
                 "min_h_m": float(np.min(np.where(a.admissible, a.min_h_m, np.inf))),
                 "worst_start_h_final_positive": self.alg1_worst_trace["h_final_m"] > 0,
+                "undecided_at_t_inf": self.alg1_undecided,
                 "worst_initial": self.alg1_worst_trace["initial"],
                 "t_s": self.alg1_worst_trace["t_s"], "h_m": self.alg1_worst_trace["h_m"],
                 "region": a.to_dict()}

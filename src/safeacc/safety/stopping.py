@@ -33,6 +33,16 @@ from safeacc.safety.barriers import (
 from safeacc.truck import ArrayLike, TruckModel
 
 
+def sample_speeds(tm: TruckModel, grid: np.ndarray) -> np.ndarray:
+    """`grid` (sorted speeds from 0) plus every speed in it where the valid-gear set or the
+    clutch state changes, and just either side: where the worst over gears jumps."""
+    edges = [tm.v_slip]
+    for ratio in tm.ratios:
+        edges += [tm.w_idle * tm.r_w / ratio, tm.w_max * tm.r_w / ratio]
+    e = np.asarray(edges)
+    extra = np.concatenate([e - 1e-7, e, e + 1e-7])
+    return np.unique(np.concatenate([grid, extra[(extra >= 0) & (extra <= grid[-1])]]))
+
 class _TableStore:
     """Stopping-distance tables of one dt, stacked in growing arrays (one row per (mass,
     grade) cell) so a batch gathers rows by index without copying tables.
@@ -138,14 +148,7 @@ class StoppingFilter(BarrierFilter):
     # ------------------------------------------------------------ worst-case deceleration
     def _sample_speeds(self) -> np.ndarray:
         """Grid speeds plus every speed where the valid-gear set or the clutch state changes."""
-        tm = self.truck
-        edges = [tm.v_slip]
-        for ratio in tm.ratios:
-            edges += [tm.w_idle * tm.r_w / ratio, tm.w_max * tm.r_w / ratio]
-        e = np.asarray(edges)
-        extra = np.concatenate([e - 1e-7, e, e + 1e-7])
-        s = np.concatenate([self.u, extra[(extra >= 0) & (extra <= self.u[-1])]])
-        return np.unique(s)
+        return sample_speeds(self.truck, self.u)
 
     def decel_at_tmin(self, v: ArrayLike, mass: float, grade: float) -> np.ndarray:
         """Smallest deceleration at full braking over the gears valid at each speed v [m/s^2]."""
