@@ -173,13 +173,17 @@ def test_certify_verdicts_coarse_grid() -> None:
     assert e2.plant.certified
 
 
-def test_gain_search_equals_certify_gain_by_gain() -> None:
+@pytest.mark.parametrize("envelope", [False, True])
+def test_gain_search_equals_certify_gain_by_gain(envelope: bool) -> None:
     """The gain search runs every gain in one batch; each row must be what `certify` finds for
     that gain alone on the same grid (plant and Algorithm 1, admissible grid and its
-    zero-closing column), and the verdicts must differ between gains (not all alike)."""
-    wc = WorstCase(10000.0, 0.0, 20.0, 1.5)
-    gaps, closing = np.array([10.0, 40.0]), np.array([0.0, 4.0])
-    kw = dict(gears=(10,), horizon_s=5.0, t_inf_s=30.0)
+    zero-closing column), and the verdicts must differ between gains (not all alike); at the
+    paper's point and over an envelope (start speeds 0..20 m/s, two masses, closing speeds
+    some start speeds cannot have)."""
+    wc = WorstCase(10000.0, 0.0, 20.0, 1.5, mass_min_kg=6000.0 if envelope else None,
+                   speed_step_mps=10.0 if envelope else None)
+    gaps, closing = np.array([10.0, 40.0]), np.array([0.0, 4.0] + ([15.0] if envelope else []))
+    kw = dict(gears=(1, 10) if envelope else (10,), horizon_s=5.0, t_inf_s=30.0)
     rows = gain_search([0.2, 1.0], [2.0, 5.0], wc, TM, gaps_m=gaps, closing_mps=closing, **kw)
     assert [(r["k1"], r["k2"]) for r in rows] == [(0.2, 2.0), (0.2, 5.0), (1.0, 2.0), (1.0, 5.0)]
     j0 = int(np.argmin(np.abs(closing)))
@@ -197,10 +201,15 @@ def test_gain_search_equals_certify_gain_by_gain() -> None:
         assert r["algorithm1_certified"] is alg1.certified
         assert r["plant_min_h_m_zero_closing"] == lowest(plant, j0)
         assert r["plant_certified_zero_closing"] is (lowest(plant, j0) >= -1e-9)
-        assert r["algorithm1_certified_zero_closing"] is (lowest(alg1, j0) >= -1e-9)
+        a0 = alg1.admissible[:, j0]
+        assert r["algorithm1_certified_zero_closing"] is bool(a0.any()
+                                                             and alg1.safe[:, j0][a0].all())
         assert r["plant_safe_fraction"] == float(plant.safe[plant.admissible].mean())
         g0 = plant.min_safe_gap()[j0]
         assert r["min_safe_gap_m_at_zero_closing"] == (None if np.isnan(g0) else float(g0))
+    if envelope:  # from 0-20 m/s, 15 m/s closing at 10 m: no gain holds; they differ in min h
+        assert len({r["plant_min_h_m"] for r in rows}) > 1
+        return
     assert {r["plant_certified"] for r in rows} == {True, False}
     # the fast gain (k1 = 1, k2 = 2: a double closed-loop pole at -1 /s) lets the truck close in
     # too late; the slow ones hold from both gaps
@@ -210,8 +219,8 @@ def test_gain_search_equals_certify_gain_by_gain() -> None:
 def test_cli_certify_json_and_plot(tmp_path, capsys) -> None:
     out, png = tmp_path / "c.json", tmp_path / "c.png"
     rc = main(["certify", "--k1", "0.2", "--k2", "5", "--gap-step", "25", "--closing-step",
-               "12", "--horizon", "5", "--t-inf", "30", "--json", str(out), "--plot",
-               str(png)])
+               "12", "--horizon", "5", "--t-inf", "30", "--paper-worst-case", "--json", str(out),
+               "--plot", str(png)])
     assert rc == 0
     d = json.loads(out.read_text())
     assert d["certified"] is False and d["min_h_m"] < 0 and "algorithm1" in d
@@ -253,6 +262,7 @@ def test_certify_takes_a_truck_file(tmp_path) -> None:
                      "5", "--horizon", "10", "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
     assert rec["truck"]["name"] == str(truck.resolve()) and rec["worst_case"]["mass_kg"] == 16000
+    assert rec["worst_case"]["masses_kg"] == [8000, 16000]  # the envelope: both ends
     assert cli_main(["certify", "--truck", str(tmp_path / "nope.json")]) == 2
 
 

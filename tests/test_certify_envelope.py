@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.linalg import expm
 
 from safeacc.cli import main
 from safeacc.safety import make_filter
@@ -18,6 +17,7 @@ from safeacc.safety.barriers import FollowState, mu
 from safeacc.safety.certificate import WorstCase
 from safeacc.safety.certify import (
     default_worst_case,
+    double_integrator_zoh,
     gain_search,
     mu_bounds,
     plant_rollout,
@@ -29,37 +29,52 @@ from safeacc.truck import TruckModel
 TM = TruckModel()
 
 
-def _exact(k1: float, k2: float, h: float, hd: float, t_end: float = 400.0,
-           dt: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-    """h(t) and mu(t) = -k1 h - k2 h' of the unsaturated loop, sampled on [0, t_end]."""
-    phi = expm(np.array([[0.0, 1.0], [-k1, -k2]]) * dt)
-    x = np.array([h, hd])
-    hs, mus = [], []
-    for _ in range(int(t_end / dt)):
-        hs.append(x[0])
-        mus.append(-k1 * x[0] - k2 * x[1])
-        x = phi @ x
-    return np.asarray(hs), np.asarray(mus)
+def _discrete_truth(k1, k2, h, hd, lo, hi, steps: int = 30000) -> np.ndarray:
+    """Whether Algorithm 1's unsaturated recursion from (h, h') keeps mu inside [lo, hi] and
+    h >= 0 over `steps` steps of 0.1 s (the truth `settled` must never contradict)."""
+    phi, gam = double_integrator_zoh(0.1)
+    H, HD = np.array(h, dtype=float), np.array(hd, dtype=float)
+    ok = np.ones(H.shape, dtype=bool)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(steps):
+            m = -k1 * H - k2 * HD
+            ok &= (m >= lo - 1e-9) & (m <= hi + 1e-9) & (H >= -1e-9)
+            H, HD = (phi[0, 0] * H + phi[0, 1] * HD + gam[0] * m,
+                     phi[1, 0] * H + phi[1, 1] * HD + gam[1] * m)
+    return ok
 
 
-@settings(max_examples=60, deadline=None)
-@given(k1=st.sampled_from([0.05, 0.2, 1.0, 2.0, 6.25]), k2=st.sampled_from([1.0, 5.0, 10.0]),
+@settings(max_examples=40, deadline=None)
+@given(k1=st.sampled_from([0.05, 0.2, 1.0, 2.0, 6.25]),
+       k2=st.sampled_from([0.5, 1.0, 5.0, 10.0, 19.9, 25.0]),
        h=st.floats(0.0, 60.0), hd=st.floats(-60.0, 20.0), lo=st.floats(-10.0, 0.0),
        hi=st.floats(-1.0, 5.0))
-def test_settled_is_the_exact_condition_on_the_unsaturated_continuation(
-        k1: float, k2: float, h: float, hd: float, lo: float, hi: float) -> None:
-    """settled() says h >= 0 for ever with mu inside the bounds exactly when the exact linear
-    solution does (sound: never settled when it is not; complete up to the sampling margin).
-    k1 = 6.25, k2 = 5 is the repeated root; k1 = 2 or 6.25 with k2 = 1 complex roots."""
-    hs, mus = _exact(k1, k2, h, hd)
-    real = k2**2 >= 4 * k1
-    ok = bool(settled(k1, k2, h, hd, lo, hi))
-    truth = hs.min() >= -1e-6 and mus.min() >= lo - 1e-6 and mus.max() <= hi + 1e-6
-    if ok:
-        assert truth
-    clear = hs.min() >= 1e-3 * max(h, 1.0) and mus.min() >= lo + 1e-3 and mus.max() <= hi - 1e-3
-    if real and clear and hs[-1] >= 0:
-        assert ok
+def test_settled_never_contradicts_the_recursion(k1: float, k2: float, h: float, hd: float,
+                                                  lo: float, hi: float) -> None:
+    """settled() is sound: when it says settled, Algorithm 1's own recursion never saturates
+    again and keeps h >= 0 (k2 = 25: the discrete loop oscillates, k2 * dt > 2; the
+    continuous-time test it replaced called some of those settled)."""
+    if settled(k1, k2, h, hd, lo, hi):
+        assert _discrete_truth(k1, k2, h, hd, lo, hi, steps=20000)
+
+
+def test_settled_decides_almost_every_settled_state() -> None:
+    """...and nearly complete: of random states the recursion keeps safe and unsaturated
+    for 3000 s, settled() recognises at least 95 %, and calls none of the others settled;
+    the review's two counterexamples to the continuous-time test are not settled."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    k1 = rng.choice([0.05, 0.2, 1.0, 2.0, 6.25], n)
+    k2 = rng.choice([0.5, 1.0, 5.0, 10.0, 19.9, 25.0], n)
+    h, hd = rng.uniform(0, 50, n), rng.uniform(-60, 20, n)
+    lo, hi = -rng.uniform(0, 10, n), rng.uniform(-1, 5, n)
+    got = settled(k1, k2, h, hd, lo, hi)
+    truth = _discrete_truth(k1, k2, h, hd, lo, hi)
+    assert truth.sum() >= 30
+    assert not np.any(got & ~truth)
+    assert got[truth].mean() >= 0.95
+    assert not settled(2.0, 10.0, 1.3943, 0.1523, -4.5, 0.05)  # mu_k peaks at 0.0708 > 0.05
+    assert not settled(1.0, 25.0, 0.01, 0.0, -4.5, 0.5)  # eigenvalue < 0: h_k oscillates
 
 
 def test_algorithm1_verdict_holds_for_all_time() -> None:
@@ -113,8 +128,9 @@ def test_default_worst_case_is_the_envelope_and_paper_is_the_point() -> None:
     assert wc.envelope and wc.masses_kg == (5000.0, 10000.0)
     assert wc.v_max_mps == pytest.approx(max(top_speed(TM, m, -0.05) for m in (5000, 10000)))
     assert wc.v_max_mps > top_speed(TM, 10000.0, 0.0) + 4.0  # 42.8 vs 38.4 m/s downhill
-    assert wc.start_speeds_mps[:3] == (0.0, 5.0, 10.0)
-    assert wc.start_speeds_mps[-1] == wc.v_max_mps
+    # every 1 m/s below 15 m/s (where braking is weakest), then every 5 m/s, then v_max
+    assert wc.start_speeds_mps == tuple(float(v) for v in range(16)) + (20.0, 25.0, 30.0, 35.0,
+                                                                         40.0, wc.v_max_mps)
     paper = default_worst_case(TM, paper=True)
     assert not paper.envelope and paper.masses_kg == (10000.0,)
     assert paper.start_speeds_mps == (top_speed(TM, 10000.0, 0.0),)
@@ -153,6 +169,12 @@ def test_the_envelope_finds_the_low_speed_failure_the_paper_point_misses() -> No
     env = WorstCase(10000.0, 0.0, v_top, 2.8, mass_min_kg=5000.0, speed_step_mps=5.0)
     row, = gain_search([0.2], [5.0], env, TM, **kw)
     assert not row["plant_certified_zero_closing"] and row["plant_min_h_m_zero_closing"] < -0.1
+    # the second review: with the lead at 2.4 m/s^2 only starts near 3 m/s fail (h -4.5 mm),
+    # which starts every 5 m/s missed; every 1 m/s below 15 m/s finds them
+    env = WorstCase(10000.0, 0.0, v_top, 2.4, mass_min_kg=5000.0, speed_step_mps=5.0)
+    assert 3.0 in env.start_speeds_mps
+    row, = gain_search([0.2], [5.0], env, TM, **kw)
+    assert not row["plant_certified_zero_closing"] and row["plant_min_h_m_zero_closing"] < 0
 
 
 def test_cli_envelope_options_and_json(tmp_path, capsys) -> None:
@@ -162,7 +184,8 @@ def test_cli_envelope_options_and_json(tmp_path, capsys) -> None:
     d = json.loads(out.read_text())
     wc = d["worst_case"]
     assert wc["envelope"] and wc["masses_kg"] == [5000.0, 10000.0]
-    assert wc["start_speeds_mps"] == [0.0, 20.0, 40.0, round(wc["v_max_mps"], 6)]
+    assert wc["start_speeds_mps"] == [float(v) for v in range(15)] + [15.0, 35.0,
+                                                                       round(wc["v_max_mps"], 6)]
     per = d["plant"]["per_start_speed_and_mass"]
     assert [(r["v_host_mps"], r["mass_kg"]) for r in per][:2] == [(0.0, 5000.0), (0.0, 10000.0)]
     assert {"v_host_mps", "mass_kg"} <= set(d["plant"]["worst_initial"])

@@ -47,9 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--v-max", type=float, default=None, metavar="M_S",
                    help="host top speed (default: the top speed on that grade, the highest "
                    "over the masses; the flat-road one with --paper-worst-case)")
-    p.add_argument("--speed-step", type=float, default=SPEED_STEP_MPS, metavar="M_S",
-                   help="plant check: host start speeds 0, step, ... and v_max (default "
-                   f"{SPEED_STEP_MPS:g}; at least 0.5)")
+    p.add_argument("--speed-step", type=float, default=None, metavar="M_S",
+                   help="plant check: host start speeds every STEP m/s from 15 m/s to v_max "
+                   f"(default {SPEED_STEP_MPS:g}; at least 0.5), every min(1, STEP) below")
     p.add_argument("--paper-worst-case", action="store_true",
                    help="the paper's worst case (eq. 11): the heaviest truck at its flat-road "
                    "top speed only, not the envelope over start speeds and masses")
@@ -101,15 +101,15 @@ def _worst_case(args: argparse.Namespace) -> Any:
             raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
     check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
     check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
-    if not (math.isfinite(args.speed_step) and args.speed_step >= 0.5):
-        raise ConfigError(f"--speed-step must be a finite number >= 0.5 m/s, got "
-                          f"{args.speed_step}")
-    if args.paper_worst_case and args.speed_step != SPEED_STEP_MPS:
+    step = SPEED_STEP_MPS if args.speed_step is None else args.speed_step
+    if not (math.isfinite(step) and step >= 0.5):
+        raise ConfigError(f"--speed-step must be a finite number >= 0.5 m/s, got {step}")
+    if args.paper_worst_case and args.speed_step is not None:
         raise ConfigError("--speed-step is the envelope's: it does not go with "
                           "--paper-worst-case (the host starts at v_max alone)")
     return tm, default_worst_case(tm, args.mass, args.grade, args.v_max, args.lead_decel,
                                   args.z0, args.dt, paper=args.paper_worst_case,
-                                  speed_step_mps=args.speed_step)
+                                  speed_step_mps=step)
 
 
 def certify_main(args: argparse.Namespace) -> int:

@@ -4,11 +4,11 @@ advanced with the exact discretisation; the ECBF's admissible starts; and the te
 its verdict one about all time, not only [0, t_inf].
 
 The paper asks for h > 0 "at infinity" from a finite run. Here a start is safe when h >= 0 on
-[0, t_inf] and the state at t_inf is *settled*: inside the cone h >= 0, h' + p h >= 0 (p the
-faster real root of s^2 + k2 s + k1), where the unsaturated linear dynamics keep h >= 0 for
-ever, and with mu along that exact continuation never leaving [mu_Tmax_xrm, mu_Tmin_xrm], so
-the dynamics stay unsaturated. A start still saturated at t_inf is undecided and not certified
-(a run certified over 60 s used to fail over 600 s)."""
+[0, t_inf] and the state at t_inf is *settled*: the recursion's unsaturated closed loop decays
+(two distinct real eigenvalues in (0, 1)) and the exact continuation of h and mu from there,
+sums of two geometric sequences, keeps h >= 0 and mu inside [mu_Tmax_xrm, mu_Tmin_xrm] for ever,
+so it never saturates again. A start not settled at t_inf is undecided and not certified (a run
+certified over 60 s used to fail over 600 s)."""
 
 from __future__ import annotations
 
@@ -115,37 +115,37 @@ def _extremes(a: np.ndarray, pa: np.ndarray, b: np.ndarray, pb: np.ndarray
 
 
 def settled(k1: Any, k2: Any, h: Any, h_dot: Any, mu_tmax_xrm: float, mu_tmin_xrm: float,
-            tol: float = 1e-9) -> np.ndarray:
-    """Whether from (h, h') the unsaturated closed loop h'' = -k1 h - k2 h' keeps h >= 0 for
-    ever and its mu never leaves [mu_Tmax_xrm, mu_Tmin_xrm] (so it is the true continuation of
-    Algorithm 1): real roots p1 >= p2 > 0, the state in the cone h >= 0, h' + p1 h >= 0, and
-    the exact extremes of mu(t) over t >= 0 inside the bounds. Complex roots: only the rest
-    state settles (h oscillates through 0 otherwise)."""
+            dt: float = DT_SIM_S, tol: float = 1e-9) -> np.ndarray:
+    """Whether from (h, h') Algorithm 1's own recursion never saturates again and keeps h >= 0
+    for ever: the unsaturated closed loop eta(k+1) = (e^{F dt} - Gamma K) eta(k) has two
+    distinct real eigenvalues in (0, 1), so h_k and mu_k = -K eta_k are sums of two decaying
+    geometric sequences; their continuous extensions a e^{-p1 t} + b e^{-p2 t} (t = k dt)
+    bound them, and their exact extremes over t >= 0 must keep h >= 0 and mu inside
+    [mu_Tmax_xrm, mu_Tmin_xrm]. Sound, slightly conservative between samples; complex,
+    negative, repeated or unstable eigenvalues settle only at the rest state."""
     k1, k2, h, hd = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (k1, k2, h, h_dot)))
-    disc = k2**2 - 4.0 * k1
-    sq = np.sqrt(np.maximum(disc, 0.0))
-    p1, p2 = 0.5 * (k2 + sq), 0.5 * (k2 - sq)
-    real = (disc >= 0) & (p2 > 0)
-    cone = (h >= -tol) & (hd + p1 * h >= -tol)
-    repeated = (p1 - p2) <= REPEATED_ROOT_RTOL * p1
+    phi, gam = double_integrator_zoh(dt)
+    a = np.empty(k1.shape + (2, 2))
+    a[..., 0, 0] = phi[0, 0] - gam[0] * k1
+    a[..., 0, 1] = phi[0, 1] - gam[0] * k2
+    a[..., 1, 0] = phi[1, 0] - gam[1] * k1
+    a[..., 1, 1] = phi[1, 1] - gam[1] * k2
+    lam, vec = np.linalg.eig(a)
+    real = np.all(np.abs(np.imag(lam)) <= 1e-12, axis=-1)
+    lam, vec = np.real(lam), np.real(vec)
+    l1, l2 = lam[..., 0], lam[..., 1]
+    ok = real & (l1 > 0) & (l1 < 1) & (l2 > 0) & (l2 < 1) \
+        & (np.abs(l1 - l2) > REPEATED_ROOT_RTOL * np.maximum(l1, l2))
+    vec = np.where(ok[..., None, None], vec, np.eye(2))  # a solvable basis where not used
+    eta = np.stack([h, hd], axis=-1)[..., None]
+    c = np.linalg.solve(vec, eta)[..., 0]  # eta = c1 v1 + c2 v2
+    coef_h = c * vec[..., 0, :]  # h_k = sum_i coef_h_i lambda_i^k
+    coef_mu = -c * (k1[..., None] * vec[..., 0, :] + k2[..., None] * vec[..., 1, :])
     with np.errstate(divide="ignore", invalid="ignore"):
-        # distinct roots: w1 = h' + p1 h ~ e^{-p2 t}, w2 = h' + p2 h ~ e^{-p1 t} and
-        # mu = h'' = (p2^2 w1 e^{-p2 t} - p1^2 w2 e^{-p1 t}) / (p1 - p2)
-        w1, w2 = hd + p1 * h, hd + p2 * h
-        d = np.where(repeated, 1.0, p1 - p2)
-        lo_d, hi_d = _extremes(p2**2 * w1 / d, p2, -(p1**2) * w2 / d, p1)
-    # repeated root p: h = (h0 + w t) e^{-pt}, w = h0' + p h0, mu = (a + b t) e^{-pt} with
-    # a = p^2 h0 - 2 p w, b = p^2 w; its stationary point is t* = 1/p - a/b
-    p = np.where(p1 > 0, p1, 1.0)
-    w = hd + p * h
-    a, b = p**2 * h - 2.0 * p * w, p**2 * w
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ts = np.where(b != 0, 1.0 / p - a / b, -1.0)
-        ft = np.where(ts > 0, (a + b * np.maximum(ts, 0.0)) * np.exp(-p * np.maximum(ts, 0.0)),
-                      0.0)
-    lo_r = np.minimum(np.minimum(a, 0.0), ft)
-    hi_r = np.maximum(np.maximum(a, 0.0), ft)
-    lo, hi = np.where(repeated, lo_r, lo_d), np.where(repeated, hi_r, hi_d)
-    in_bounds = (lo >= mu_tmax_xrm - tol) & (hi <= mu_tmin_xrm + tol)
+        p1 = -np.log(np.where(ok, l1, 0.5)) / dt
+        p2 = -np.log(np.where(ok, l2, 0.5)) / dt
+    h_lo, _ = _extremes(coef_h[..., 0], p1, coef_h[..., 1], p2)
+    mu_lo, mu_hi = _extremes(coef_mu[..., 0], p1, coef_mu[..., 1], p2)
+    in_bounds = (h_lo >= -tol) & (mu_lo >= mu_tmax_xrm - tol) & (mu_hi <= mu_tmin_xrm + tol)
     rest = (np.abs(h) <= tol) & (np.abs(hd) <= tol) & (mu_tmax_xrm <= 0.0) & (0.0 <= mu_tmin_xrm)
-    return (real & cone & in_bounds) | rest
+    return (ok & in_bounds) | rest

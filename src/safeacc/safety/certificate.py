@@ -24,6 +24,10 @@ from safeacc.errors import ConfigError
 
 H_TOL_M = 1e-9  # h >= -H_TOL_M counts as safe (floating-point noise only)
 SPEED_STEP_MPS = 5.0  # the envelope's default step between the plant check's host start speeds
+# below LOW_SPEED_MPS (gears 1-4, where braking is weakest) the starts are LOW_SPEED_STEP_MPS
+# apart (or the step, if finer): a review found failures between 0 and 5 m/s starts
+LOW_SPEED_MPS = 15.0
+LOW_SPEED_STEP_MPS = 1.0
 
 # work caps of a certification (docs/safety.md section 2): estimated before anything is
 # allocated, so a fine step or a long horizon is refused at once instead of hanging or asking
@@ -101,9 +105,10 @@ class WorstCase:
     """The certification's worst case (SI units; grade is rise over run, < 0 downhill).
 
     With `speed_step_mps` None it is the paper's point (eq. 11): mass `mass_kg`, host at
-    `v_max_mps`. With a speed step it is an envelope: the plant starts at host speeds
-    0, step, ... and v_max and at masses `mass_min_kg` and `mass_kg`, and eq. (11)'s bounds are
-    the worst over every speed in [0, v_max] and both masses (docs/safety.md section 2)."""
+    `v_max_mps`. With a speed step it is an envelope: the plant starts at the host speeds of
+    `start_speeds_mps` (0 to v_max) and at masses `mass_min_kg` and `mass_kg`, and eq. (11)'s
+    bounds are the worst over every speed in [0, v_max] and both masses (docs/safety.md
+    section 2)."""
 
     mass_kg: float
     grade: float
@@ -123,11 +128,17 @@ class WorstCase:
 
     @property
     def start_speeds_mps(self) -> tuple[float, ...]:
-        """Host speeds the plant check starts at: v_max alone, or 0, step, ... and v_max."""
-        if self.speed_step_mps is None:
+        """Host speeds the plant check starts at: v_max alone, or 0, 1, ... 14 m/s (every
+        min(1, step) below 15 m/s), then every `speed_step_mps` from 15, and v_max."""
+        step = self.speed_step_mps
+        if step is None:
             return (self.v_max_mps,)
-        n = math.ceil(self.v_max_mps / self.speed_step_mps - 1e-9)
-        return tuple(float(k * self.speed_step_mps) for k in range(n)) + (self.v_max_mps,)
+        fine = min(step, LOW_SPEED_STEP_MPS)
+        top = min(LOW_SPEED_MPS, self.v_max_mps)
+        low = [k * fine for k in range(math.ceil(top / fine - 1e-9))]
+        n_high = max(0, math.ceil((self.v_max_mps - LOW_SPEED_MPS) / step - 1e-9))
+        high = [LOW_SPEED_MPS + k * step for k in range(n_high)]
+        return tuple(float(v) for v in low + high) + (self.v_max_mps,)
 
     @property
     def envelope(self) -> bool:

@@ -137,7 +137,8 @@ def _per_start(min_h: np.ndarray, adm: np.ndarray, wc: WorstCase, gaps: np.ndarr
     for s, v in enumerate(wc.start_speeds_mps):
         for k, m in enumerate(wc.masses_kg):
             a, mh = adm[:, :, s, k], min_h[:, :, s, k]
-            reg = Region(gaps, closing, np.nan_to_num(mh, nan=np.inf), mh >= -H_TOL_M, a)
+            # a lead that would start below 0 m/s is no start: nothing unsafe there
+            reg = Region(gaps, closing, np.nan_to_num(mh, nan=np.inf), ~(mh < -H_TOL_M), a)
             g0 = reg.min_safe_gap()[j0]
             out.append({"v_host_mps": round(v, 6), "mass_kg": m,
                         "min_h_m": float(np.min(np.where(a, mh, np.inf))) if a.any() else None,
@@ -169,9 +170,12 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     adm4 = _admissible_starts(filt, wc, gaps, closing)
     min_h, adm = collapse(starts, adm4)
     plant = Region(gaps, closing, min_h, min_h >= -H_TOL_M, adm)
-    i, j, s, k = np.unravel_index(int(np.argmin(np.where(adm4, starts, np.inf))), starts.shape)
+    # the worst admissible start; with none admissible, the worst real one (never a lead
+    # starting below 0 m/s: those are NaN)
+    pick = adm4 if adm4.any() else ~np.isnan(starts)
+    i, j, s, k = np.unravel_index(int(np.argmin(np.where(pick, starts, np.inf))), starts.shape)
     v0, m0 = wc.start_speeds_mps[s], wc.masses_kg[k]
-    q = gears[int(worst_gear[i, j, s, k])]
+    q = gears[max(int(worst_gear[i, j, s, k]), 0)]
     tr = plant_rollout(filt, wc, gaps[i], closing[j], q, horizon_s, trace=True, v_host0=v0,
                        mass_kg=m0)
     t_s, h_m, v_host, v_lead = tr.traces()
@@ -181,16 +185,17 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
         "t_s": np.round(t_s, 3).tolist(), "h_m": np.round(h_m, 4).tolist(),
         "v_host_mps": np.round(v_host, 4).tolist(), "v_lead_mps": np.round(v_lead, 4).tolist()}
     # for the plot: the smallest safe start at zero closing speed (the edge of the region),
-    # from its lowest start speed and mass
+    # from the start speed and mass with the lowest min h there (admissible ones if any)
     j0 = int(np.argmin(np.abs(closing)))
     g_safe = plant.min_safe_gap()[j0]
     safe_trace: PlantTrace | None = None
     if np.isfinite(g_safe):
         ig = int(np.argmin(np.abs(gaps - g_safe)))
-        row = np.where(np.isnan(starts[ig, j0]), np.inf, starts[ig, j0])
+        a0 = adm4[ig, j0] if adm4[ig, j0].any() else ~np.isnan(starts[ig, j0])
+        row = np.where(a0, starts[ig, j0], np.inf)
         s, k = np.unravel_index(int(np.argmin(row)), row.shape)
         v0, m0 = wc.start_speeds_mps[s], wc.masses_kg[k]
-        q = gears[int(worst_gear[ig, j0, s, k])]
+        q = gears[max(int(worst_gear[ig, j0, s, k]), 0)]
         ts = plant_rollout(filt, wc, g_safe, closing[j0], q, horizon_s, trace=True,
                            v_host0=v0, mass_kg=m0)
         ts_t, ts_h, _, _ = ts.traces()
@@ -205,10 +210,13 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     if barrier == "ecbf":
         a1 = algorithm1(k1, k2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
         a_min = a1.min_h_m
-        done = settled(k1, k2, a1.h_m[..., -1], a1.h_dot_mps[..., -1], mu_lo, mu_hi)
+        done = settled(k1, k2, a1.h_m[..., -1], a1.h_dot_mps[..., -1], mu_lo, mu_hi,
+                       wc.dt_s)
         a_adm = ecbf_admissible(k1, k2, h0, hd0) & (wc.v_max_mps - C >= 0)
         reg = Region(gaps, closing, a_min, (a_min >= -H_TOL_M) & done, a_adm)
-        ai, aj = reg.worst()
+        failed = a_adm & ~reg.safe  # show a start that fails (or is undecided) if there is one
+        ai, aj = (np.unravel_index(int(np.argmin(np.where(failed, a_min, np.inf))), a_min.shape)
+                  if failed.any() else reg.worst())
         cert.alg1 = reg
         cert.alg1_undecided = int(np.sum(a_adm & (a_min >= -H_TOL_M) & ~done))
         cert.alg1_worst_trace = {
@@ -248,7 +256,7 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
     adm = ecbf_admissible(kk1, kk2, h0, hd0) & (wc.v_max_mps - C >= 0)
     a1 = algorithm1(kk1, kk2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
     a_safe = (a1.min_h_m >= -H_TOL_M) & settled(kk1, kk2, a1.h_m[..., -1],
-                                                a1.h_dot_mps[..., -1], mu_lo, mu_hi)
+                                                a1.h_dot_mps[..., -1], mu_lo, mu_hi, wc.dt_s)
 
     def gains_for(shape: tuple[int, ...]) -> ECBFFilter:
         pad = (slice(None),) + (None,) * (len(shape) - 1)

@@ -47,10 +47,11 @@ class PlantRollout:
 def plant_steps(truck: TruckModel, wc: WorstCase, v_lead_max: float, horizon_s: float,
                 v_host_max: float | None = None, masses_kg: Any = None) -> int:
     """Physics steps of a plant rollout: until a lead from `v_lead_max` and the host from
-    `v_host_max` (default v_max; at its weakest braking over `masses_kg`, default the worst
-    case's) could have stopped, plus `horizon_s` (at most HORIZON_MAX_S)."""
+    max(v_max, `v_host_max`) could have stopped (at its weakest braking over `masses_kg`,
+    default the worst case's: a host starting slower may speed up to v_max first), plus
+    `horizon_s` (at most HORIZON_MAX_S)."""
     check_duration(horizon_s, HORIZON_MAX_S, "horizon")
-    v_h = wc.v_max_mps if v_host_max is None else float(v_host_max)
+    v_h = max(wc.v_max_mps, 0.0 if v_host_max is None else float(v_host_max))
     ms = wc.masses_kg if masses_kg is None else np.unique(np.asarray(masses_kg, dtype=float))
     sf = StoppingFilter(truck)
     b_min = max(min(float(sf.decel_at_tmin(np.linspace(0.0, max(v_h, 0.1), 200), m,
