@@ -212,7 +212,8 @@ def _envelope_text(wc: dict[str, Any]) -> str:
         return (f"mass {masses} kg, grade {wc['grade']:g}, host at v_max {wc['v_max_mps']:.2f} "
                 "m/s (the paper's worst case)")
     return (f"masses {masses} kg, grade {wc['grade']:g}, host from 0 to v_max "
-            f"{wc['v_max_mps']:.2f} m/s (start speeds every {wc['speed_step_mps']:g} m/s)")
+            f"{wc['v_max_mps']:.2f} m/s ({len(wc['start_speeds_mps'])} start speeds, every "
+            f"{min(1.0, wc['speed_step_mps']):g} m/s below 15, {wc['speed_step_mps']:g} above)")
 
 
 def _print_per_start(con: Any, rows: list[dict[str, Any]]) -> None:
