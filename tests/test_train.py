@@ -620,3 +620,47 @@ def test_resume_to_fewer_steps_than_trained_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="has already trained 300 env steps"):
         _train(tmp_path, steps=200, resume=True)
     assert _train(tmp_path, steps=300, resume=True).env_steps == 300  # the same: fine
+
+
+def test_no_updates_leave_the_critic_alone_and_gamma_1_refuses_a_mean_reward_init(
+        tmp_path: Path) -> None:
+    """A review (2026-12-25): with updates_per_iteration = 0 the mean-reward shift, gated on
+    "no update yet", happened at every iteration; gamma = 1 with that init divided by zero
+    after min_replay steps. Now: no updates, no shift; gamma = 1 refused up front."""
+    from safeacc.errors import ConfigError
+
+    idle = _train(tmp_path / "idle", steps=200, critic_init="mean_reward",
+                  updates_per_iteration=0)
+    fresh = Trainer(tmp_path / "fresh", RunSettings(safety="ecbf", scenarios=SCENARIOS,
+                                                    profile="test", steps=200, seed=0),
+                    *configs(critic_init="mean_reward", updates_per_iteration=0),
+                    close_spec("ecbf"), show_progress=False)
+    for p, q in zip(idle.learner.critic.parameters(), fresh.learner.critic.parameters(),
+                    strict=True):
+        assert torch.equal(p, q)
+    with pytest.raises(ConfigError, match="gamma < 1"):
+        configs(critic_init="mean_reward", gamma=1.0)
+    configs(gamma=1.0)  # a zero init is fine
+
+
+def test_gear_probes_are_built_from_the_runs_env(tmp_path: Path) -> None:
+    """The probes used a default env whatever the run's truck, shifting or gear mask (a
+    review, 2026-12-25): now a truck whose mass range leaves out 9 t gets its range's middle,
+    an economy gearbox's masks are the ones its policy sees, and no mask means none."""
+    import json as _json
+    from importlib import resources
+
+    from safeacc.training.probes import GearProbes
+
+    d = _json.loads((resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json")
+                    .read_text())
+    d["body"]["mass_range_kg"] = [20000, 30000]
+    heavy = tmp_path / "heavy.json"
+    heavy.write_text(_json.dumps(d))
+    base = GearProbes()
+    other = GearProbes(EnvSpec.for_run("ecbf", SCENARIOS, truck=str(heavy)).env_kwargs())
+    assert other.names == base.names and not torch.equal(other.obs, base.obs)  # mass feature
+    eco = GearProbes(EnvSpec.for_run("ecbf", SCENARIOS, shift="economy").env_kwargs())
+    assert base.masks is not None and eco.masks is not None
+    assert not torch.equal(eco.masks, base.masks)
+    assert GearProbes(gear_mask=False).masks is None

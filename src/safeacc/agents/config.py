@@ -135,6 +135,9 @@ class HMPOConfig(Settings):
               f"got '{self.critic}'")
         _need(self.critic_init in ("zero", "mean_reward"),
               f"critic_init must be 'zero' or 'mean_reward', got '{self.critic_init}'")
+        _need(self.critic_init != "mean_reward" or self.gamma < 1.0,
+              "critic_init 'mean_reward' shifts the critic by mean_reward / (1 - gamma): it "
+              f"needs gamma < 1, got {self.gamma}")
         _need(self.retrace_correction in ("retrace", "none"),
               f"retrace_correction must be 'retrace' or 'none', got '{self.retrace_correction}'")
         _need(self.gear_prior in ("policy", "uniform"),

@@ -233,7 +233,10 @@ class HMPOLearner:
                 "kl/std": m["kl_std"].detach(), "kl/gear": m["kl_gear"].detach(),
                 "q/replayed": L.masked_mean(q.detach(), valid),
                 "q/retrace_target": L.masked_mean(targets, valid),
-                "q/sampled_mean": q_samples.mean(), "policy/std": L.masked_mean(std, mask),
+                # the target policy's value at the improvement states (padding, next-episode
+                # and post-termination rows and refused gears left out)
+                "q/sampled_mean": L.masked_mean(v.reshape(-1), mask),
+                "policy/std": L.masked_mean(std, mask),
                 "policy/gear_entropy": L.masked_mean(
                     -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1), mask),
                 "retrace/c_mean": L.masked_mean(torch.exp(torch.clamp(

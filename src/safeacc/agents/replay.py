@@ -1,9 +1,10 @@
 """Sequence replay for Retrace: a preallocated ring buffer per environment.
 
 Every row is one env step of one env: obs, the stored torque (the applied or the proposed one,
-see `HMPOConfig.replay_action`), the gear index, the behaviour policy's log-probability of that
+see `LoopConfig.replay_action`), the gear index, the behaviour policy's log-probability of that
 hybrid action, the reward, whether the step terminated (no bootstrap) and whether it ended the
-episode for any reason (termination, truncation, a cut at resume), and the next observation.
+episode for any reason (termination, truncation, or `mark_end`: the end of a warm start's
+demonstrations), and the next observation.
 Storing `next_obs` per row means a truncated episode still bootstraps from its last state.
 
 Environments step in lockstep, so all rings share one write pointer. A sampled window of T

@@ -66,7 +66,7 @@ class LoopConfig(Settings):
             v = getattr(self, name)
             _need(isinstance(v, int) and v >= 0, f"{name} must be an integer >= 0, got {v}")
         _need(self.replay_capacity <= MAX_REPLAY_CAPACITY,
-              f"replay_capacity must be <= {MAX_REPLAY_CAPACITY:,} transitions (88 bytes each), "
+              f"replay_capacity must be <= {MAX_REPLAY_CAPACITY:,} transitions (85 bytes each), "
               f"got {self.replay_capacity:,}")
         _need(self.num_envs <= MAX_NUM_ENVS,
               f"num_envs must be <= {MAX_NUM_ENVS}, got {self.num_envs}")

@@ -7,27 +7,42 @@ the collected rows near it (same v_set and gear, out of range, within VISIT_DV_M
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 import torch
 
 from safeacc.agents.networks import Actor
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import V_SCALE
+from safeacc.truck import load_truck
 
 PROBES = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
 CHANGES = ("down", "hold", "up")
+PROBE_MASS_KG = 9000.0  # the eval mass; a truck whose range leaves it out: its range's middle
 VISIT_DV_MPS = 1.5  # a collected row within this speed of a probe (and in its state) visits it
 
 
 class GearProbes:
-    """The probe observations and gear masks, built once from the env."""
+    """The probe observations and gear masks, built once from the run's env (its truck,
+    shifting, gear dwell, observation layout: `EnvSpec.env_kwargs()`); `gear_mask=False` reads
+    the head unmasked, as a run without the mask acts."""
 
-    def __init__(self, obs_extras: tuple[str, ...] = ()) -> None:
+    def __init__(self, env_kwargs: Mapping[str, Any] | None = None,
+                 gear_mask: bool = True) -> None:
+        kw = dict(env_kwargs or {})
+        truck = load_truck(kw.get("truck", "clemson_amt"))
+        lo, hi = truck.mass_range_kg
+        mass = PROBE_MASS_KG if lo <= PROBE_MASS_KG <= hi else 0.5 * (lo + hi)
         names, obs, masks = [], [], []
         for scenario, v, gears in PROBES:
-            env = TruckACCEnv(scenario, obs_extras=obs_extras)  # the run's observation layout
+            env = TruckACCEnv(scenario, mass_kg=mass, **kw)
             env.reset(seed=0)
-            for gear in gears:
+            # a truck with fewer gears: its own top four instead
+            top = [g for g in gears if g <= truck.n_gears] or list(
+                range(max(1, truck.n_gears - 3), truck.n_gears + 1))
+            for gear in top:
                 env.core.v[:] = v
                 env.core.gear[:] = gear
                 names.append(f"{scenario.split('-')[0]}_{v:g}mps_g{gear}")
@@ -35,7 +50,7 @@ class GearProbes:
                 masks.append(env.core.gear_mask()[0])
         self.names = names
         self.obs = torch.as_tensor(np.stack(obs))
-        self.masks = torch.as_tensor(np.stack(masks))
+        self.masks = torch.as_tensor(np.stack(masks)) if gear_mask else None
 
     def visits(self, obs: np.ndarray) -> np.ndarray:
         """[P] how many rows of `obs` [n, D] are near each probe: the same v_set and gear, out

@@ -92,7 +92,7 @@ class Trainer:
         self.totals = {"violations": 0, "collisions": 0, "interventions": 0}
         self.last_episode: dict[str, Any] = {}
         self.warm = WarmStart(self)
-        self.probes = GearProbes(self.env_spec.obs_extras)
+        self.probes = GearProbes(self.env_spec.env_kwargs(), self.agent.gear_mask)
         self.probe_visits, self.probe_rows = np.zeros(len(self.probes.names)), 0  # since last log
         self.stats_sum: dict[str, float] = {}
         self.stats_n = 0
@@ -199,8 +199,8 @@ class Trainer:
     # ------------------------------------------------------------------ learning
     def _learn(self) -> None:
         c = self.loop
-        if len(self.replay) < max(c.min_replay, 1):
-            return
+        if len(self.replay) < max(c.min_replay, 1) or c.updates_per_iteration == 0:
+            return  # (no updates: the critic's one-time shift below would repeat every time)
         if (self.learner.steps == 0 and self.agent.critic_init == "mean_reward"
                 and not c.critic_pretrain_updates):  # a pretrained critic has its scale
             self.learner.init_critic_value(float(self.replay.rows()["reward"].mean()))
