@@ -75,6 +75,9 @@ def test_settled_decides_almost_every_settled_state() -> None:
     assert got[truth].mean() >= 0.95
     assert not settled(2.0, 10.0, 1.3943, 0.1523, -4.5, 0.05)  # mu_k peaks at 0.0708 > 0.05
     assert not settled(1.0, 25.0, 0.01, 0.0, -4.5, 0.5)  # eigenvalue < 0: h_k oscillates
+    # hypothesis found it: "at rest" within a tolerance, where the loop is unstable
+    assert not settled(0.05, 25.0, 0.0, 3.866227692282065e-146, 0.0, 0.0)
+    assert settled(0.05, 25.0, 0.0, 0.0, 0.0, 0.0)  # exactly at rest stays there
 
 
 def test_algorithm1_verdict_holds_for_all_time() -> None:

@@ -188,10 +188,7 @@ def plot_certificate(cert: Certificate, path: str, clip_m: float = 50.0) -> None
         ax.set_title(f"{title}\nblack: safe boundary, blue dashed: admissible set", fontsize=9)
         fig.colorbar(im, ax=ax, label=f"min h [m] (clipped at +-{clip_m:g})")
     wc = cert.worst_case
-    masses = " and ".join(f"{m:g}" for m in wc.masses_kg)
-    host = (f"host 0-{wc.v_max_mps:.1f} m/s ({len(wc.start_speeds_mps)} start speeds)"
-            if wc.envelope else f"host at v_max {wc.v_max_mps:.1f} m/s (the paper's point)")
-    fig.suptitle(f"safeacc certify: {masses} kg, grade {wc.grade:g}, {host}, lead decel "
+    fig.suptitle(f"safeacc certify: {wc.describe()}, lead decel "
                  f"{wc.lead_decel_mps2:.2f} m/s^2, dt {wc.dt_s:g} s; plant map: worst over "
                  "start speeds and masses", fontsize=9)
     fig.tight_layout()

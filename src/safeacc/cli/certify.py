@@ -152,7 +152,7 @@ def certify_main(args: argparse.Namespace) -> int:
                    horizon_s=args.horizon, t_inf_s=args.t_inf,
                    **barrier_kwargs(args, args.barrier))
     d = {"truck": _truck_record(args.truck, tm), **cert.to_dict()}
-    _print_certificate(d)
+    _print_certificate({**d, "worst_case_text": wc.describe()})
     if args.json is not None:
         atomic_write_json(args.json, d)
     if args.plot is not None:
@@ -172,7 +172,7 @@ def _print_certificate(d: dict[str, Any]) -> None:
     con = Console()
     wc = d["worst_case"]
     gains = f"K=[{d['k1']:g}, {d['k2']:g}]" if d["barrier"] == "ecbf" else "stopping barrier"
-    con.print(f"[bold]safeacc certify[/bold] {gains}: {_envelope_text(wc)}, lead decel "
+    con.print(f"[bold]safeacc certify[/bold] {gains}: {d['worst_case_text']}, lead decel "
               f"{wc['lead_decel_mps2']:.3f} m/s^2, z0 {wc['z0_m']:g} m, dt {wc['dt_s']:g} s")
     con.print(f"  eq. (11) bounds: mu_Tmax_xrm = {wc['mu_tmax_xrm_mps2']:.3f}, "
               f"mu_Tmin_xrm = {wc['mu_tmin_xrm_mps2']:.3f} m/s^2")
@@ -205,17 +205,6 @@ def _print_certificate(d: dict[str, Any]) -> None:
     con.print(f"  verdict: {verdict}, min h = {d['min_h_m']:.3f} m")
 
 
-def _envelope_text(wc: dict[str, Any]) -> str:
-    """The worst case in a few words: the paper's point or the envelope's ranges."""
-    masses = " and ".join(f"{m:g}" for m in wc["masses_kg"])
-    if not wc["envelope"]:
-        return (f"mass {masses} kg, grade {wc['grade']:g}, host at v_max {wc['v_max_mps']:.2f} "
-                "m/s (the paper's worst case)")
-    return (f"masses {masses} kg, grade {wc['grade']:g}, host from 0 to v_max "
-            f"{wc['v_max_mps']:.2f} m/s ({len(wc['start_speeds_mps'])} start speeds, every "
-            f"{min(1.0, wc['speed_step_mps']):g} m/s below 15, {wc['speed_step_mps']:g} above)")
-
-
 def _print_per_start(con: Any, rows: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
@@ -235,7 +224,7 @@ def _print_search(rows: list[dict[str, Any]], wc: Any) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"gain search: {_envelope_text(wc.to_dict())}, lead decel "
+    t = Table(title=f"gain search: {wc.describe()}, lead decel "
                     f"{wc.lead_decel_mps2:.2f} m/s^2 (grid: admissible starts; @0: zero "
                     "closing speed only)")
     for c in ("k1", "k2", "Alg.1 grid", "Alg.1 @0", "plant grid", "plant @0",

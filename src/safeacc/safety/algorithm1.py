@@ -85,6 +85,15 @@ def algorithm1(k1: Any, k2: Any, h0: Any, h_dot0: Any, mu_tmax_xrm: float,
                       np.stack(mus, -1))
 
 
+def safe_for_all_time(result: Alg1Result, k1: Any, k2: Any, mu_tmax_xrm: float,
+                      mu_tmin_xrm: float, dt: float = DT_SIM_S, tol: float = 1e-9
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(safe, settled): h >= -tol up to t_inf and settled there (`settled`), per start."""
+    done = settled(k1, k2, result.h_final_m, result.h_dot_mps[..., -1], mu_tmax_xrm,
+                   mu_tmin_xrm, dt)
+    return (result.min_h_m >= -tol) & done, done
+
+
 def ecbf_admissible(k1: Any, k2: Any, h0: Any, h_dot0: Any) -> np.ndarray:
     """Initial states the certificate tests: h0 >= 0 and h0' + p h0 >= 0 (p the faster real
     root of s^2 + k2 s + k1), where the ECBF guarantee starts. With complex roots it covers no
@@ -147,5 +156,6 @@ def settled(k1: Any, k2: Any, h: Any, h_dot: Any, mu_tmax_xrm: float, mu_tmin_xr
     h_lo, _ = _extremes(coef_h[..., 0], p1, coef_h[..., 1], p2)
     mu_lo, mu_hi = _extremes(coef_mu[..., 0], p1, coef_mu[..., 1], p2)
     in_bounds = (h_lo >= -tol) & (mu_lo >= mu_tmax_xrm - tol) & (mu_hi <= mu_tmin_xrm + tol)
-    rest = (np.abs(h) <= tol) & (np.abs(hd) <= tol) & (mu_tmax_xrm <= 0.0) & (0.0 <= mu_tmin_xrm)
+    # exactly at rest (a tolerance would be unsound: an unstable loop grows from 1e-146)
+    rest = (h == 0.0) & (hd == 0.0) & (mu_tmax_xrm <= 0.0) & (0.0 <= mu_tmin_xrm)
     return (ok & in_bounds) | rest

@@ -31,11 +31,12 @@ LOW_SPEED_STEP_MPS = 1.0
 
 # work caps of a certification (docs/safety.md section 2): estimated before anything is
 # allocated, so a fine step or a long horizon is refused at once instead of hanging or asking
-# for TiB (the defaults use 3,476 grid points, 2.1e7 plant steps and 2.1e6 Alg. 1 samples)
+# for TiB (the default envelope uses 3,792 grid points, 4.2e8 plant steps and 2.3e6 Alg. 1
+# samples; the paper's point 2.1e7 plant steps)
 GRID_MAX_POINTS = 20_000  # initial (gap, closing speed) points
 HORIZON_MAX_S = 600.0  # plant: seconds simulated after the lead and host could have stopped
 T_INF_MAX_S = 600.0  # Algorithm 1's t_inf
-PLANT_STEP_BUDGET = 1e9  # plant trajectories x physics steps (~4x the default envelope's, minutes)
+PLANT_STEP_BUDGET = 1e9  # trajectories x physics steps (2.4x the default envelope's, ~13 min)
 ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
 
 
@@ -144,6 +145,17 @@ class WorstCase:
     def envelope(self) -> bool:
         """Whether this is an envelope over host speeds (not the paper's point)."""
         return self.speed_step_mps is not None
+
+    def describe(self) -> str:
+        """The worst case in a few words: the paper's point or the envelope's ranges."""
+        masses = " and ".join(f"{m:g}" for m in self.masses_kg)
+        if self.speed_step_mps is None:
+            return (f"mass {masses} kg, grade {self.grade:g}, host at v_max "
+                    f"{self.v_max_mps:.2f} m/s (the paper's worst case)")
+        return (f"masses {masses} kg, grade {self.grade:g}, host from 0 to v_max "
+                f"{self.v_max_mps:.2f} m/s ({len(self.start_speeds_mps)} start speeds, every "
+                f"{min(LOW_SPEED_STEP_MPS, self.speed_step_mps):g} m/s below "
+                f"{LOW_SPEED_MPS:g}, {self.speed_step_mps:g} above)")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able fields plus the masses and start speeds they imply."""

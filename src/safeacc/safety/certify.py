@@ -33,9 +33,14 @@ from typing import Any
 import numpy as np
 
 from safeacc.constants import K1, K2
-from safeacc.safety.algorithm1 import Alg1Result as Alg1Result  # re-exported
-from safeacc.safety.algorithm1 import algorithm1, ecbf_admissible, settled
-from safeacc.safety.algorithm1 import double_integrator_zoh as double_integrator_zoh
+from safeacc.safety.algorithm1 import (
+    Alg1Result,
+    algorithm1,
+    double_integrator_zoh,
+    ecbf_admissible,
+    safe_for_all_time,
+    settled,
+)
 from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, make_filter
 from safeacc.safety.certificate import (
     ALG1_SAMPLE_BUDGET,
@@ -46,6 +51,7 @@ from safeacc.safety.certificate import (
     T_INF_MAX_S,
     Certificate,
     PlantTrace,
+    PlantTraceStart,
     PlantWorstTrace,
     Region,
     WorstCase,
@@ -53,8 +59,14 @@ from safeacc.safety.certificate import (
     check_work,
     grid_count,
 )
-from safeacc.safety.plant import PlantRollout as PlantRollout  # re-exported
-from safeacc.safety.plant import collapse, plant_rollout, plant_starts, plant_steps, real_starts
+from safeacc.safety.plant import (
+    PlantRollout,
+    collapse,
+    plant_rollout,
+    plant_starts,
+    plant_steps,
+    real_starts,
+)
 from safeacc.safety.stopping import StoppingFilter
 from safeacc.safety.worstcase import default_worst_case, mu_bounds
 from safeacc.safety.worstcase import max_lead_decel as max_lead_decel  # re-exported
@@ -116,7 +128,7 @@ def _admissible_starts(filt: BarrierFilter, wc: WorstCase, gaps: np.ndarray,
     tm = filt.truck
     G, C, V, M = np.meshgrid(gaps, closing, np.asarray(wc.start_speeds_mps),
                              np.asarray(wc.masses_kg), indexing="ij")
-    real = V - C >= -1e-9
+    real = real_starts(wc, closing)[None, :, :, None]
     if isinstance(filt, ECBFFilter):
         adm = ecbf_admissible(filt.k1, filt.k2, G - wc.z0_m, -C)
     elif isinstance(filt, StoppingFilter):
@@ -126,6 +138,19 @@ def _admissible_starts(filt: BarrierFilter, wc: WorstCase, gaps: np.ndarray,
     else:
         adm = G - wc.z0_m >= 0
     return adm & real
+
+
+def _trace(filt: BarrierFilter, wc: WorstCase, gap: float, closing: float, s: int, k: int,
+           gears: tuple[int, ...], gear_index: int, horizon_s: float
+           ) -> tuple[PlantRollout, PlantTraceStart]:
+    """One traced plant rollout from a start (start speed index s, mass index k, the gear
+    request's index; -1, no request recorded, takes the first) and its `initial` record."""
+    v0, m0 = wc.start_speeds_mps[s], wc.masses_kg[k]
+    q = gears[max(gear_index, 0)]
+    tr = plant_rollout(filt, wc, gap, closing, q, horizon_s, trace=True, v_host0=v0,
+                       mass_kg=m0)
+    return tr, {"gap_m": gap, "closing_mps": closing, "gear_request": int(q),
+                "v_host_mps": round(v0, 6), "mass_kg": m0}
 
 
 def _per_start(min_h: np.ndarray, adm: np.ndarray, wc: WorstCase, gaps: np.ndarray,
@@ -174,15 +199,11 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     # starting below 0 m/s: those are NaN)
     pick = adm4 if adm4.any() else ~np.isnan(starts)
     i, j, s, k = np.unravel_index(int(np.argmin(np.where(pick, starts, np.inf))), starts.shape)
-    v0, m0 = wc.start_speeds_mps[s], wc.masses_kg[k]
-    q = gears[max(int(worst_gear[i, j, s, k]), 0)]
-    tr = plant_rollout(filt, wc, gaps[i], closing[j], q, horizon_s, trace=True, v_host0=v0,
-                       mass_kg=m0)
+    tr, initial = _trace(filt, wc, float(gaps[i]), float(closing[j]), int(s), int(k), gears,
+                         int(worst_gear[i, j, s, k]), horizon_s)
     t_s, h_m, v_host, v_lead = tr.traces()
     plant_trace: PlantWorstTrace = {
-        "initial": {"gap_m": float(gaps[i]), "closing_mps": float(closing[j]),
-                    "gear_request": int(q), "v_host_mps": round(v0, 6), "mass_kg": m0},
-        "t_s": np.round(t_s, 3).tolist(), "h_m": np.round(h_m, 4).tolist(),
+        "initial": initial, "t_s": np.round(t_s, 3).tolist(), "h_m": np.round(h_m, 4).tolist(),
         "v_host_mps": np.round(v_host, 4).tolist(), "v_lead_mps": np.round(v_lead, 4).tolist()}
     # for the plot: the smallest safe start at zero closing speed (the edge of the region),
     # from the start speed and mass with the lowest min h there (admissible ones if any)
@@ -194,15 +215,11 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
         a0 = adm4[ig, j0] if adm4[ig, j0].any() else ~np.isnan(starts[ig, j0])
         row = np.where(a0, starts[ig, j0], np.inf)
         s, k = np.unravel_index(int(np.argmin(row)), row.shape)
-        v0, m0 = wc.start_speeds_mps[s], wc.masses_kg[k]
-        q = gears[max(int(worst_gear[ig, j0, s, k]), 0)]
-        ts = plant_rollout(filt, wc, g_safe, closing[j0], q, horizon_s, trace=True,
-                           v_host0=v0, mass_kg=m0)
+        ts, initial = _trace(filt, wc, float(g_safe), float(closing[j0]), int(s), int(k), gears,
+                             int(worst_gear[ig, j0, s, k]), horizon_s)
         ts_t, ts_h, _, _ = ts.traces()
-        safe_trace = {"initial": {"gap_m": float(g_safe), "closing_mps": float(closing[j0]),
-                                  "gear_request": int(q), "v_host_mps": round(v0, 6),
-                                  "mass_kg": m0},
-                      "t_s": np.round(ts_t, 3).tolist(), "h_m": np.round(ts_h, 4).tolist()}
+        safe_trace = {"initial": initial, "t_s": np.round(ts_t, 3).tolist(),
+                      "h_m": np.round(ts_h, 4).tolist()}
     params = filt.settings()  # every setting, the defaults too (the assumed lead deceleration)
     cert = Certificate(barrier, params, wc, mu_lo, mu_hi, plant, plant_trace)
     cert.plant_safe_trace = safe_trace
@@ -210,10 +227,9 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     if barrier == "ecbf":
         a1 = algorithm1(k1, k2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
         a_min = a1.min_h_m
-        done = settled(k1, k2, a1.h_m[..., -1], a1.h_dot_mps[..., -1], mu_lo, mu_hi,
-                       wc.dt_s)
-        a_adm = ecbf_admissible(k1, k2, h0, hd0) & (wc.v_max_mps - C >= 0)
-        reg = Region(gaps, closing, a_min, (a_min >= -H_TOL_M) & done, a_adm)
+        a_safe, done = safe_for_all_time(a1, k1, k2, mu_lo, mu_hi, wc.dt_s, H_TOL_M)
+        a_adm = adm  # the ECBF's cone, where a start with a real lead exists (v_max is one)
+        reg = Region(gaps, closing, a_min, a_safe, a_adm)
         failed = a_adm & ~reg.safe  # show a start that fails (or is undecided) if there is one
         ai, aj = (np.unravel_index(int(np.argmin(np.where(failed, a_min, np.inf))), a_min.shape)
                   if failed.any() else reg.worst())
@@ -255,8 +271,8 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
     kk1, kk2 = K1[:, None, None], K2[:, None, None]
     adm = ecbf_admissible(kk1, kk2, h0, hd0) & (wc.v_max_mps - C >= 0)
     a1 = algorithm1(kk1, kk2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
-    a_safe = (a1.min_h_m >= -H_TOL_M) & settled(kk1, kk2, a1.h_m[..., -1],
-                                                a1.h_dot_mps[..., -1], mu_lo, mu_hi, wc.dt_s)
+    a_safe, _ = safe_for_all_time(a1, kk1, kk2, mu_lo, mu_hi, wc.dt_s, H_TOL_M)
+    a1_min = a1.min_h_m
 
     def gains_for(shape: tuple[int, ...]) -> ECBFFilter:
         pad = (slice(None),) + (None,) * (len(shape) - 1)
@@ -271,9 +287,9 @@ def gain_search(k1s: Any, k2s: Any, wc: WorstCase | None = None,
     for n in range(len(K1)):
         a = adm[n]
         p_min = float(np.min(np.where(a, plant_min[n], np.inf)))
-        a_min = float(np.min(np.where(a, a1.min_h_m[n], np.inf)))
+        a_min = float(np.min(np.where(a, a1_min[n], np.inf)))
         p0 = float(np.min(np.where(a[:, j0], plant_min[n][:, j0], np.inf)))
-        a0 = float(np.min(np.where(a[:, j0], a1.min_h_m[n][:, j0], np.inf)))
+        a0 = float(np.min(np.where(a[:, j0], a1_min[n][:, j0], np.inf)))
         reg = Region(gaps, closing, plant_min[n], plant_min[n] >= -H_TOL_M, a)
         rows.append({"k1": float(K1[n]), "k2": float(K2[n]),
                      "algorithm1_certified": bool(a.any() and np.all(a_safe[n][a])),

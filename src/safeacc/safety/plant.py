@@ -21,7 +21,7 @@ from safeacc.safety.certificate import (
     check_duration,
     check_work,
 )
-from safeacc.safety.stopping import StoppingFilter
+from safeacc.safety.stopping import decel_at_tmin
 from safeacc.truck import TruckModel
 
 
@@ -53,9 +53,8 @@ def plant_steps(truck: TruckModel, wc: WorstCase, v_lead_max: float, horizon_s: 
     check_duration(horizon_s, HORIZON_MAX_S, "horizon")
     v_h = max(wc.v_max_mps, 0.0 if v_host_max is None else float(v_host_max))
     ms = wc.masses_kg if masses_kg is None else np.unique(np.asarray(masses_kg, dtype=float))
-    sf = StoppingFilter(truck)
-    b_min = max(min(float(sf.decel_at_tmin(np.linspace(0.0, max(v_h, 0.1), 200), m,
-                                           wc.grade).min()) for m in ms), 0.1)
+    speeds = np.linspace(0.0, max(v_h, 0.1), 200)
+    b_min = max(min(float(decel_at_tmin(truck, speeds, m, wc.grade).min()) for m in ms), 0.1)
     t_end = v_lead_max / wc.lead_decel_mps2 + v_h / b_min + horizon_s
     return int(math.ceil(t_end / wc.dt_s))
 

@@ -43,6 +43,18 @@ def sample_speeds(tm: TruckModel, grid: np.ndarray) -> np.ndarray:
     extra = np.concatenate([e - 1e-7, e, e + 1e-7])
     return np.unique(np.concatenate([grid, extra[(extra >= 0) & (extra <= grid[-1])]]))
 
+def decel_at_tmin(tm: TruckModel, v: ArrayLike, mass: float, grade: float) -> np.ndarray:
+    """Smallest deceleration at full braking over the gears valid at each speed v [m/s^2]."""
+    v = np.asarray(v, dtype=float)
+    gears = np.arange(1, tm.p.n_gears + 1)
+    lo, hi = tm.valid_gear_range(v)
+    vv = v[..., None]
+    t_min, _ = tm.traction_limits(vv, gears, mass)
+    dec = -tm.acceleration(vv, gears, mass, grade, t_min)
+    valid = (gears >= lo[..., None]) & (gears <= hi[..., None])
+    return np.where(valid, dec, np.inf).min(axis=-1)
+
+
 class _TableStore:
     """Stopping-distance tables of one dt, stacked in growing arrays (one row per (mass,
     grade) cell) so a batch gathers rows by index without copying tables.
@@ -152,15 +164,7 @@ class StoppingFilter(BarrierFilter):
 
     def decel_at_tmin(self, v: ArrayLike, mass: float, grade: float) -> np.ndarray:
         """Smallest deceleration at full braking over the gears valid at each speed v [m/s^2]."""
-        tm = self.truck
-        v = np.asarray(v, dtype=float)
-        gears = np.arange(1, tm.p.n_gears + 1)
-        lo, hi = tm.valid_gear_range(v)
-        vv = v[..., None]
-        t_min, _ = tm.traction_limits(vv, gears, mass)
-        dec = -tm.acceleration(vv, gears, mass, grade, t_min)
-        valid = (gears >= lo[..., None]) & (gears <= hi[..., None])
-        return np.where(valid, dec, np.inf).min(axis=-1)
+        return decel_at_tmin(self.truck, v, mass, grade)
 
     def _corner(self, im: int, ig: int) -> np.ndarray:
         """Non-decreasing lower bound b(u_i) on each grid cell for one (mass, grade) node."""

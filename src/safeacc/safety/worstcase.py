@@ -6,7 +6,8 @@ envelope (a review, 2026-12-24): braking is weakest at low speed in gear 1, wher
 truck brakes worse, and downhill the truck exceeds its flat-road top speed. So the default
 worst case is an envelope: eq. (11)'s bounds are the worst over every host speed in
 [0, v_max] and both ends of the mass range, v_max is the top speed on the downhill, and the
-plant check starts at host speeds 0, 5, ... m/s and v_max at both masses. `paper=True` gives
+plant check starts at host speeds 0, 1, ..., 14 m/s, every 5 m/s from 15 and v_max at both
+masses (`WorstCase.start_speeds_mps`). `paper=True` gives
 the paper's point. `safeacc.safety.certify` re-exports these."""
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ def default_worst_case(truck: TruckModel | None = None, mass_kg: float | None = 
                        dt_s: float = DT_SIM_S, paper: bool = False,
                        speed_step_mps: float = SPEED_STEP_MPS) -> WorstCase:
     """The envelope (default): the preset's mass range (or `mass_kg` alone), host start speeds
-    0, `speed_step_mps`, ... and v_max = the highest top speed over those masses on `grade`
+    every 1 m/s below 15 m/s, every `speed_step_mps` from there and v_max = the highest top
+    speed over those masses on `grade`
     (a downhill: faster than on the flat). `paper=True`: the paper's point, the heaviest mass
     (or `mass_kg`) at its flat-road top speed. Either way the lead brakes as hard as the
     hardest of the six shipped cycles unless `lead_decel_mps2` says otherwise."""

@@ -14,13 +14,14 @@ import numpy as np
 import torch
 
 from safeacc.agents.networks import Actor
+from safeacc.constants import EVAL_MASS_KG
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.core import V_SCALE
 from safeacc.truck import load_truck
 
 PROBES = (("highway-eval", 25.0, (7, 8, 9, 10)), ("urban-eval", 15.0, (6, 7, 8, 9)))
 CHANGES = ("down", "hold", "up")
-PROBE_MASS_KG = 9000.0  # the eval mass; a truck whose range leaves it out: its range's middle
+PROBE_MASS_KG = EVAL_MASS_KG  # Table 2's; a truck whose range leaves it out: its range's middle
 VISIT_DV_MPS = 1.5  # a collected row within this speed of a probe (and in its state) visits it
 
 
