@@ -259,7 +259,7 @@ def test_certify_takes_a_truck_file(tmp_path) -> None:
     truck.write_text(_json.dumps(d))
     out = tmp_path / "c.json"
     assert cli_main(["certify", "--truck", str(truck), "--gap-step", "25", "--closing-step",
-                     "5", "--horizon", "10", "--json", str(out)]) == 0
+                     "5", "--horizon", "10", "--v-max", "10", "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
     assert rec["truck"]["name"] == str(truck.resolve()) and rec["worst_case"]["mass_kg"] == 16000
     assert rec["worst_case"]["masses_kg"] == [8000, 16000]  # the envelope: both ends
@@ -284,7 +284,8 @@ def test_search_refuses_the_certificates_grid_and_other_barriers_and_passes_guar
         return real(*a, **kw)
 
     monkeypatch.setattr(certify_mod, "ECBFFilter", spy)
-    assert cli_main([*base, "--no-step-guard", "--margin", "0.5", "--horizon", "5"]) == 0
+    assert cli_main([*base, "--no-step-guard", "--margin", "0.5", "--horizon", "5",
+                     "--paper-worst-case"]) == 0  # (the point: fast; the options are the test)
     assert {"step_guard": False, "margin_m": 0.5} in seen
 
 

@@ -169,12 +169,13 @@ def test_the_envelope_finds_the_low_speed_failure_the_paper_point_misses() -> No
         r = plant_rollout(f, WorstCase(m, 0.0, v_top, 2.8), 5.0, 0.0, np.arange(1, 11), 30.0,
                           v_host0=v0, mass_kg=m)
         assert r.min_h_m.min() < -0.05
-    env = WorstCase(10000.0, 0.0, v_top, 2.8, mass_min_kg=5000.0, speed_step_mps=5.0)
+    # (an envelope up to 15 m/s: the failures are at low speed; the test stays quick)
+    env = WorstCase(10000.0, 0.0, 15.0, 2.8, mass_min_kg=5000.0, speed_step_mps=5.0)
     row, = gain_search([0.2], [5.0], env, TM, **kw)
     assert not row["plant_certified_zero_closing"] and row["plant_min_h_m_zero_closing"] < -0.1
     # the second review: with the lead at 2.4 m/s^2 only starts near 3 m/s fail (h -4.5 mm),
     # which starts every 5 m/s missed; every 1 m/s below 15 m/s finds them
-    env = WorstCase(10000.0, 0.0, v_top, 2.4, mass_min_kg=5000.0, speed_step_mps=5.0)
+    env = WorstCase(10000.0, 0.0, 15.0, 2.4, mass_min_kg=5000.0, speed_step_mps=5.0)
     assert 3.0 in env.start_speeds_mps
     row, = gain_search([0.2], [5.0], env, TM, **kw)
     assert not row["plant_certified_zero_closing"] and row["plant_min_h_m_zero_closing"] < 0
