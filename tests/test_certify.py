@@ -154,8 +154,10 @@ def test_plant_rollout_matches_the_env(barrier: str, write_cycle) -> None:
 
 def test_certify_verdicts_coarse_grid() -> None:
     wc = default_worst_case(TM)
-    ecbf = certify("ecbf", 0.2, 5.0, wc, TM, GAPS, CLOSING, gears=(1, 10), horizon_s=10.0)
+    ecbf = certify("ecbf", 0.2, 5.0, wc, TM, GAPS, CLOSING, gears=(1, 10), horizon_s=10.0,
+                   off_grid=200)
     d = ecbf.to_dict()
+    assert d["plant"]["off_grid"]["samples"] == 200 and d["plant"]["off_grid"]["unsafe"] > 0
     # the lead out-brakes the loaded truck on a downhill: the paper's gains are not certified
     assert d["certified"] is False and d["min_h_m"] < 0
     assert d["algorithm1"]["certified"] is False
@@ -163,13 +165,14 @@ def test_certify_verdicts_coarse_grid() -> None:
     assert 0 < d["plant"]["region"]["certified_fraction_of_admissible"] < 1
     json.dumps(d)  # JSON-able
     stop = certify("stopping", wc=wc, truck=TM, gaps_m=GAPS, closing_mps=CLOSING,
-                   gears=(1, 10), horizon_s=10.0)
+                   gears=(1, 10), horizon_s=10.0, off_grid=1000)
     assert stop.certified and stop.min_h_m >= -1e-9
+    assert stop.off_grid is not None and stop.off_grid["samples"] == 1000
     # a lead that brakes less than the truck: the ECBF holds from every admissible start at
     # zero closing speed
     easy = WorstCase(10000.0, 0.0, 25.0, 1.5)
     e2 = certify("ecbf", 0.2, 5.0, easy, TM, GAPS, np.array([0.0]), gears=(1, 10),
-                 horizon_s=10.0)
+                 horizon_s=10.0, off_grid=0)
     assert e2.plant.certified
 
 
@@ -188,7 +191,7 @@ def test_gain_search_equals_certify_gain_by_gain(envelope: bool) -> None:
     assert [(r["k1"], r["k2"]) for r in rows] == [(0.2, 2.0), (0.2, 5.0), (1.0, 2.0), (1.0, 5.0)]
     j0 = int(np.argmin(np.abs(closing)))
     for r in rows:
-        cert = certify("ecbf", r["k1"], r["k2"], wc, TM, gaps, closing, **kw)
+        cert = certify("ecbf", r["k1"], r["k2"], wc, TM, gaps, closing, off_grid=0, **kw)
         plant, alg1 = cert.plant, cert.alg1
         assert alg1 is not None
 
@@ -219,7 +222,8 @@ def test_gain_search_equals_certify_gain_by_gain(envelope: bool) -> None:
 def test_cli_certify_json_and_plot(tmp_path, capsys) -> None:
     out, png = tmp_path / "c.json", tmp_path / "c.png"
     rc = main(["certify", "--k1", "0.2", "--k2", "5", "--gap-step", "25", "--closing-step",
-               "12", "--horizon", "5", "--t-inf", "30", "--paper-worst-case", "--json", str(out),
+               "12", "--horizon", "5", "--t-inf", "30", "--paper-worst-case", "--off-grid", "100",
+               "--json", str(out),
                "--plot", str(png)])
     assert rc == 0
     d = json.loads(out.read_text())
@@ -259,7 +263,8 @@ def test_certify_takes_a_truck_file(tmp_path) -> None:
     truck.write_text(_json.dumps(d))
     out = tmp_path / "c.json"
     assert cli_main(["certify", "--truck", str(truck), "--gap-step", "25", "--closing-step",
-                     "5", "--horizon", "10", "--v-max", "10", "--json", str(out)]) == 0
+                     "5", "--horizon", "10", "--v-max", "10", "--off-grid", "50",
+                     "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
     assert rec["truck"]["name"] == str(truck.resolve()) and rec["worst_case"]["mass_kg"] == 16000
     assert rec["worst_case"]["masses_kg"] == [8000, 16000]  # the envelope: both ends
@@ -302,7 +307,7 @@ def test_certificate_edge_cases_the_review_found(tmp_path) -> None:
     out = tmp_path / "s.json"
     # at the paper's point (10 t at 38.4 m/s) the stopping barrier admits no start below 90 m
     assert cli_main(["certify", "--barrier", "stopping", "--gap-max", "60", "--horizon", "5",
-                     "--paper-worst-case", "--json", str(out)]) == 0
+                     "--paper-worst-case", "--off-grid", "0", "--json", str(out)]) == 0
     rec = _json.loads(out.read_text())
     assert rec["certified"] is False and rec["plant"]["certified"] is False
     assert rec["lead_decel_mps2"] == 5.0 and rec["alpha"] == 1.0  # the assumed lead, recorded

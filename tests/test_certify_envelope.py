@@ -184,7 +184,8 @@ def test_the_envelope_finds_the_low_speed_failure_the_paper_point_misses() -> No
 def test_cli_envelope_options_and_json(tmp_path, capsys) -> None:
     out = tmp_path / "c.json"
     assert main(["certify", "--gap-step", "40", "--closing-step", "15", "--speed-step", "20",
-                 "--horizon", "5", "--t-inf", "20", "--json", str(out)]) == 0
+                 "--horizon", "5", "--t-inf", "20", "--off-grid", "100", "--json",
+                 str(out)]) == 0
     d = json.loads(out.read_text())
     wc = d["worst_case"]
     assert wc["envelope"] and wc["masses_kg"] == [5000.0, 10000.0]
@@ -196,7 +197,7 @@ def test_cli_envelope_options_and_json(tmp_path, capsys) -> None:
     assert "undecided_at_t_inf" in d["algorithm1"]
     assert "plant check per start" in capsys.readouterr().out
     assert main(["certify", "--paper-worst-case", "--gap-step", "40", "--closing-step", "15",
-                 "--horizon", "5", "--t-inf", "20", "--json", str(out)]) == 0
+                 "--horizon", "5", "--t-inf", "20", "--off-grid", "0", "--json", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["worst_case"]["envelope"] is False and d["worst_case"]["masses_kg"] == [10000.0]
     for bad in (["--speed-step", "0.1"], ["--speed-step", "nan"],

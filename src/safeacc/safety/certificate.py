@@ -37,6 +37,10 @@ GRID_MAX_POINTS = 20_000  # initial (gap, closing speed) points
 HORIZON_MAX_S = 600.0  # plant: seconds simulated after the lead and host could have stopped
 T_INF_MAX_S = 600.0  # Algorithm 1's t_inf
 PLANT_STEP_BUDGET = 1e9  # trajectories x physics steps (2.4x the default envelope's, ~13 min)
+# random admissible plant starts between the grid's points (a sampled check, not a proof: a
+# review found a failing start between two grid points; the default costs ~15 s)
+OFF_GRID_STARTS = 20_000
+OFF_GRID_MAX = 1_000_000
 ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
 
 
@@ -79,6 +83,13 @@ class PlantTraceStart(TraceStart):
     mass_kg: float
 
 
+def describe_start(ini: PlantTraceStart) -> str:
+    """A plant start in a few words (gap, closing, host speed, mass, gear request)."""
+    return (f"gap {ini['gap_m']:.4g} m, closing {ini['closing_mps']:.4g} m/s, host "
+            f"{ini['v_host_mps']:.4g} m/s, {ini['mass_kg']:.0f} kg, gear request "
+            f"{ini['gear_request']}")
+
+
 class PlantTrace(TypedDict):
     """One plant rollout: its start and h(t) (rounded lists)."""
 
@@ -90,6 +101,17 @@ class PlantTrace(TypedDict):
 class PlantWorstTrace(PlantTrace):
     v_host_mps: list[float]
     v_lead_mps: list[float]
+
+
+class OffGrid(TypedDict):
+    """The plant check from random starts between the grid's points (`samples` admissible
+    ones drawn with `seed`): how many ended unsafe, and the worst one."""
+
+    samples: int
+    seed: int
+    unsafe: int
+    min_h_m: float | None
+    worst_initial: PlantTraceStart | None
 
 
 class Alg1Trace(TypedDict):
@@ -255,17 +277,30 @@ class Certificate:
     plant_safe_trace: PlantTrace | None = None
     plant_per_start: list[dict[str, Any]] = field(default_factory=list)
     alg1_undecided: int = 0  # admissible starts safe up to t_inf but not settled there
+    off_grid: OffGrid | None = None  # the plant check from random starts between grid points
     extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def plant_certified(self) -> bool:
+        """Every admissible grid start stays safe, and every random off-grid one too."""
+        return self.plant.certified and (self.off_grid is None or self.off_grid["unsafe"] == 0)
 
     @property
     def certified(self) -> bool:
         """Plant check and (ECBF) Algorithm 1 both certified on their admissible sets."""
-        return self.plant.certified and (self.alg1 is None or self.alg1.certified)
+        return self.plant_certified and (self.alg1 is None or self.alg1.certified)
+
+    @property
+    def grid_min_h_m(self) -> float:
+        """Smallest min h of the plant check over the grid's admissible starts [m]."""
+        return float(np.min(np.where(self.plant.admissible, self.plant.min_h_m, np.inf)))
 
     @property
     def min_h_m(self) -> float:
-        """Smallest min h of the plant check over the admissible starts [m]."""
-        return float(np.min(np.where(self.plant.admissible, self.plant.min_h_m, np.inf)))
+        """Smallest min h of the plant check over the admissible starts, the grid's and the
+        off-grid ones [m]."""
+        off = self.off_grid["min_h_m"] if self.off_grid is not None else None
+        return self.grid_min_h_m if off is None else min(self.grid_min_h_m, off)
 
     def to_dict(self) -> dict[str, Any]:
         """Everything as JSON-able values (keys: certified, min_h_m, plant, algorithm1...)."""
@@ -276,7 +311,9 @@ class Certificate:
             "barrier": self.barrier, **self.params,
             "worst_case": {**wc.to_dict(), "mu_tmax_xrm_mps2": self.mu_tmax_xrm,
                            "mu_tmin_xrm_mps2": self.mu_tmin_xrm},
-            "plant": {"certified": self.plant.certified, "min_h_m": self.min_h_m,
+            "plant": {"certified": self.plant_certified, "grid_certified": self.plant.certified,
+                      "off_grid": self.off_grid, "min_h_m": self.min_h_m,
+                      "grid_min_h_m": self.grid_min_h_m,
                       "worst_initial": self.plant_worst_trace["initial"],
                       "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
                       "region": self.plant.to_dict(),

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from safeacc.constants import K1, K2
+from safeacc.errors import ConfigError
 from safeacc.safety.algorithm1 import (
     Alg1Result,
     algorithm1,
@@ -47,9 +48,12 @@ from safeacc.safety.certificate import (
     GRID_MAX_POINTS,
     H_TOL_M,
     HORIZON_MAX_S,
+    OFF_GRID_MAX,
+    OFF_GRID_STARTS,
     PLANT_STEP_BUDGET,
     T_INF_MAX_S,
     Certificate,
+    OffGrid,
     PlantTrace,
     PlantTraceStart,
     PlantWorstTrace,
@@ -91,15 +95,19 @@ def plant_work(truck: TruckModel, wc: WorstCase, gaps_n: int, closing: np.ndarra
 
 
 def check_budgets(truck: TruckModel, wc: WorstCase, gaps_n: int, closing: np.ndarray,
-                  gears: int, gains: int, horizon_s: float, t_inf_s: float | None) -> None:
+                  gears: int, gains: int, horizon_s: float, t_inf_s: float | None,
+                  off_grid: int = 0) -> None:
     """Refuse (ConfigError) a certification whose grid, plant steps or Algorithm 1 samples
     exceed their caps, before anything is computed (`t_inf_s` None: no Algorithm 1)."""
     grid_points = gaps_n * len(closing)
     check_work(float(grid_points), GRID_MAX_POINTS, "grid points", "a coarser grid")
     check_duration(horizon_s, HORIZON_MAX_S, "horizon")
-    check_work(plant_work(truck, wc, gaps_n, closing, gears, gains, horizon_s),
-               PLANT_STEP_BUDGET, "plant steps (trajectories x physics steps)",
-               "a coarser grid, a larger start-speed step or a shorter horizon")
+    v_top = wc.v_max_mps + max(0.0, -float(np.min(closing)))
+    work = plant_work(truck, wc, gaps_n, closing, gears, gains, horizon_s)
+    work += off_grid * plant_steps(truck, wc, v_top, horizon_s, wc.v_max_mps)
+    check_work(work, PLANT_STEP_BUDGET, "plant steps (trajectories x physics steps)",
+               "a coarser grid, a larger start-speed step, fewer off-grid starts or a "
+               "shorter horizon")
     if t_inf_s is not None:
         check_duration(t_inf_s, T_INF_MAX_S, "t_inf")
         steps = math.ceil(t_inf_s / wc.dt_s - 1e-9) + 1
@@ -122,22 +130,98 @@ def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.
     return gaps, closing
 
 
-def _admissible_starts(filt: BarrierFilter, wc: WorstCase, gaps: np.ndarray,
-                       closing: np.ndarray) -> np.ndarray:
-    """(gap, closing, start speed, mass): real starts where the barrier's guarantee starts."""
-    tm = filt.truck
-    G, C, V, M = np.meshgrid(gaps, closing, np.asarray(wc.start_speeds_mps),
-                             np.asarray(wc.masses_kg), indexing="ij")
-    real = real_starts(wc, closing)[None, :, :, None]
+def _admissible(filt: BarrierFilter, wc: WorstCase, G: np.ndarray, C: np.ndarray,
+                V: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Starts (gap, closing, start speed, mass; broadcast) whose lead is real (v - closing
+    >= 0) and where the barrier's guarantee starts."""
+    real = C <= V + 1e-9
     if isinstance(filt, ECBFFilter):
         adm = ecbf_admissible(filt.k1, filt.k2, G - wc.z0_m, -C)
     elif isinstance(filt, StoppingFilter):
-        s0 = FollowState(G, V, np.maximum(V - C, 0.0), 0.0, M, wc.grade, tm.p.n_gears,
-                         wc.dt_s)
+        s0 = FollowState(G, V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
+                         filt.truck.p.n_gears, wc.dt_s)
         adm = filt.barrier(s0) >= 0
     else:
         adm = G - wc.z0_m >= 0
     return adm & real
+
+
+def _admissible_starts(filt: BarrierFilter, wc: WorstCase, gaps: np.ndarray,
+                       closing: np.ndarray) -> np.ndarray:
+    """(gap, closing, start speed, mass): real starts where the barrier's guarantee starts."""
+    G, C, V, M = np.meshgrid(gaps, closing, np.asarray(wc.start_speeds_mps),
+                             np.asarray(wc.masses_kg), indexing="ij")
+    return _admissible(filt, wc, G, C, V, M)
+
+
+def _edge_gap(filt: BarrierFilter, wc: WorstCase, C: np.ndarray, V: np.ndarray,
+              M: np.ndarray) -> np.ndarray:
+    """The smallest admissible gap of each start (the admissible set's boundary, where the
+    failures lie): z0 + max(0, closing / p) for the ECBF (p its faster real root), the gap at
+    which h_s = 0 for the stopping barrier (h_s is the gap plus a function of the rest)."""
+    z0 = wc.z0_m
+    if isinstance(filt, ECBFFilter):
+        k1, k2 = float(filt.k1), float(filt.k2)
+        disc = k2**2 - 4.0 * k1
+        if disc < 0:
+            return np.full(C.shape, z0)
+        return z0 + np.maximum(0.0, C / (0.5 * (k2 + math.sqrt(disc))))
+    if isinstance(filt, StoppingFilter):
+        s0 = FollowState(np.zeros_like(C), V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
+                         filt.truck.p.n_gears, wc.dt_s)
+        return np.maximum(z0, -filt.barrier(s0))
+    return np.full(C.shape, z0)
+
+
+def off_grid_starts(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
+                    closing_min_mps: float, gears: tuple[int, ...], seed: int = 0
+                    ) -> dict[str, np.ndarray]:
+    """`n` random admissible starts between the grid's points: start speed and mass uniform
+    over the worst case's ranges (its one point for the paper's), closing speed uniform from
+    `closing_min_mps` to the start speed, one gear request each; the gap uniform over
+    [z0, `gap_max_m`] for half of them and within 5 m of the admissible edge for the other half
+    (where the grid's failures lie). Drawn in rounds until `n` are admissible (at most 50)."""
+    rng = np.random.default_rng(seed)
+    lo_v, hi_v = (0.0, wc.v_max_mps) if wc.envelope else (wc.v_max_mps, wc.v_max_mps)
+    lo_m, hi_m = wc.masses_kg[0], wc.masses_kg[-1]
+    keep: dict[str, list[np.ndarray]] = {k: [] for k in ("gap", "closing", "v", "mass", "gear")}
+    got = 0
+    for _ in range(50):
+        m = max(2 * (n - got), 64)
+        v, mass = rng.uniform(lo_v, hi_v, m), rng.uniform(lo_m, hi_m, m)
+        c = rng.uniform(closing_min_mps, np.maximum(v, closing_min_mps))
+        edge = _edge_gap(filt, wc, c, v, mass)
+        near = rng.random(m) < 0.5
+        gap = np.where(near, edge + rng.uniform(0.0, 5.0, m),
+                       rng.uniform(wc.z0_m, gap_max_m, m))
+        ok = _admissible(filt, wc, gap, c, v, mass) & (gap <= gap_max_m)
+        for k, x in zip(keep, (gap, c, v, mass, rng.choice(np.asarray(gears), m)),
+                        strict=True):
+            keep[k].append(x[ok])
+        got += int(ok.sum())
+        if got >= n:
+            break
+    return {k: np.concatenate(x)[:n] for k, x in keep.items()}
+
+
+def _off_grid(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
+              closing_min_mps: float, gears: tuple[int, ...], horizon_s: float, seed: int
+              ) -> OffGrid:
+    """The plant check from `off_grid_starts`: how many end unsafe, and the worst start."""
+    st = off_grid_starts(filt, wc, n, gap_max_m, closing_min_mps, gears, seed)
+    if st["gap"].size == 0:
+        return {"samples": 0, "seed": seed, "unsafe": 0, "min_h_m": None,
+                "worst_initial": None}
+    mh = plant_rollout(filt, wc, st["gap"], st["closing"], st["gear"], horizon_s,
+                       v_host0=st["v"], mass_kg=st["mass"]).min_h_m
+    i = int(np.argmin(mh))
+    return {"samples": int(mh.size), "seed": seed, "unsafe": int(np.sum(mh < -H_TOL_M)),
+            "min_h_m": float(mh[i]),
+            "worst_initial": {"gap_m": float(st["gap"][i]),
+                              "closing_mps": float(st["closing"][i]),
+                              "gear_request": int(st["gear"][i]),
+                              "v_host_mps": float(st["v"][i]),
+                              "mass_kg": float(st["mass"][i])}}
 
 
 def _trace(filt: BarrierFilter, wc: WorstCase, gap: float, closing: float, s: int, k: int,
@@ -176,16 +260,22 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
             wc: WorstCase | None = None, truck: TruckModel | None = None,
             gaps_m: np.ndarray | None = None, closing_mps: np.ndarray | None = None,
             gears: tuple[int, ...] | None = None, horizon_s: float = 30.0,
-            t_inf_s: float = 60.0, **barrier_kwargs: Any) -> Certificate:
-    """Run Algorithm 1 (ECBF only) and the plant check over a grid of initial conditions."""
+            t_inf_s: float = 60.0, off_grid: int = OFF_GRID_STARTS, seed: int = 0,
+            **barrier_kwargs: Any) -> Certificate:
+    """Run Algorithm 1 (ECBF only) and the plant check over a grid of initial conditions,
+    then the plant check from `off_grid` random admissible starts between the grid's points
+    (drawn with `seed`; 0: none), which must stay safe too."""
     tm = truck or TruckModel()
     wc = wc or default_worst_case(tm)
     g_def, c_def = default_grid(wc)
     gaps = np.asarray(g_def if gaps_m is None else gaps_m, dtype=float)
     closing = np.asarray(c_def if closing_mps is None else closing_mps, dtype=float)
     gears = tuple(range(1, tm.p.n_gears + 1)) if gears is None else tuple(gears)
+    if not (isinstance(off_grid, int) and 0 <= off_grid <= OFF_GRID_MAX):
+        raise ConfigError(f"off-grid starts must be an integer in [0, {OFF_GRID_MAX}], got "
+                          f"{off_grid!r}")
     check_budgets(tm, wc, gaps.size, closing, len(gears), 1, horizon_s,
-                  t_inf_s if barrier == "ecbf" else None)
+                  t_inf_s if barrier == "ecbf" else None, off_grid)
     filt = make_filter(barrier, tm, wc.z0_m, k1, k2, **barrier_kwargs)
     mu_lo, mu_hi = mu_bounds(tm, wc)
     G, C = np.meshgrid(gaps, closing, indexing="ij")
@@ -224,6 +314,9 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     cert = Certificate(barrier, params, wc, mu_lo, mu_hi, plant, plant_trace)
     cert.plant_safe_trace = safe_trace
     cert.plant_per_start = _per_start(starts, adm4, wc, gaps, closing)
+    if off_grid:
+        cert.off_grid = _off_grid(filt, wc, off_grid, float(gaps.max()), float(closing.min()),
+                                  gears, horizon_s, seed)
     if barrier == "ecbf":
         a1 = algorithm1(k1, k2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)
         a_min = a1.min_h_m
