@@ -11,13 +11,8 @@ import pytest
 from safeacc.cli import main
 from safeacc.safety import make_filter
 from safeacc.safety.certificate import WorstCase
-from safeacc.safety.certify import (
-    _admissible,
-    _edge_gap,
-    certify,
-    default_worst_case,
-    off_grid_starts,
-)
+from safeacc.safety.certify import certify, default_worst_case
+from safeacc.safety.plant import _edge_gap, admissible, off_grid_starts
 from safeacc.truck import TruckModel
 
 TM = TruckModel()
@@ -30,7 +25,7 @@ def test_off_grid_starts_are_admissible_in_range_and_half_at_the_edge(barrier: s
     st = off_grid_starts(filt, wc, 2000, 200.0, -5.0, (1, 4, 10), seed=3)
     g, c, v, m, q = (st[k] for k in ("gap", "closing", "v", "mass", "gear"))
     assert g.size == 2000
-    assert np.all(_admissible(filt, wc, g, c, v, m))
+    assert np.all(admissible(filt, wc, g, c, v, m))
     assert (g >= wc.z0_m).all() and (g <= 200.0).all()
     assert (c >= -5.0).all() and (c <= v + 1e-9).all()  # the lead starts at >= 0 m/s
     assert (v >= 0).all() and (v <= wc.v_max_mps).all() and v.max() > 0.9 * wc.v_max_mps
@@ -41,7 +36,7 @@ def test_off_grid_starts_are_admissible_in_range_and_half_at_the_edge(barrier: s
     near = g - edge <= 5.0
     assert 0.4 < near.mean() < 0.9  # ... and about half the starts lie within 5 m of it
     # just below the edge a start is not admissible
-    assert not _admissible(filt, wc, edge - 0.05, c, v, m)[edge - 0.05 >= wc.z0_m].any()
+    assert not admissible(filt, wc, edge - 0.05, c, v, m)[edge - 0.05 >= wc.z0_m].any()
     again = off_grid_starts(filt, wc, 2000, 200.0, -5.0, (1, 4, 10), seed=3)
     assert all(np.array_equal(st[k], again[k]) for k in st)
     other = off_grid_starts(filt, wc, 2000, 200.0, -5.0, (1, 4, 10), seed=4)

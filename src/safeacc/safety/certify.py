@@ -42,7 +42,7 @@ from safeacc.safety.algorithm1 import (
     safe_for_all_time,
     settled,
 )
-from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, make_filter
+from safeacc.safety.barriers import BarrierFilter, ECBFFilter, make_filter
 from safeacc.safety.certificate import (
     ALG1_SAMPLE_BUDGET,
     GRID_MAX_POINTS,
@@ -53,7 +53,6 @@ from safeacc.safety.certificate import (
     PLANT_STEP_BUDGET,
     T_INF_MAX_S,
     Certificate,
-    OffGrid,
     PlantTrace,
     PlantTraceStart,
     PlantWorstTrace,
@@ -65,13 +64,14 @@ from safeacc.safety.certificate import (
 )
 from safeacc.safety.plant import (
     PlantRollout,
+    admissible,
     collapse,
+    off_grid_check,
     plant_rollout,
     plant_starts,
     plant_steps,
     real_starts,
 )
-from safeacc.safety.stopping import StoppingFilter
 from safeacc.safety.worstcase import default_worst_case, mu_bounds
 from safeacc.safety.worstcase import max_lead_decel as max_lead_decel  # re-exported
 from safeacc.safety.worstcase import top_speed as top_speed  # re-exported
@@ -130,98 +130,12 @@ def default_grid(wc: WorstCase, gap_max_m: float = 200.0, gap_step_m: float = 2.
     return gaps, closing
 
 
-def _admissible(filt: BarrierFilter, wc: WorstCase, G: np.ndarray, C: np.ndarray,
-                V: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """Starts (gap, closing, start speed, mass; broadcast) whose lead is real (v - closing
-    >= 0) and where the barrier's guarantee starts."""
-    real = C <= V + 1e-9
-    if isinstance(filt, ECBFFilter):
-        adm = ecbf_admissible(filt.k1, filt.k2, G - wc.z0_m, -C)
-    elif isinstance(filt, StoppingFilter):
-        s0 = FollowState(G, V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
-                         filt.truck.p.n_gears, wc.dt_s)
-        adm = filt.barrier(s0) >= 0
-    else:
-        adm = G - wc.z0_m >= 0
-    return adm & real
-
-
 def _admissible_starts(filt: BarrierFilter, wc: WorstCase, gaps: np.ndarray,
                        closing: np.ndarray) -> np.ndarray:
     """(gap, closing, start speed, mass): real starts where the barrier's guarantee starts."""
     G, C, V, M = np.meshgrid(gaps, closing, np.asarray(wc.start_speeds_mps),
                              np.asarray(wc.masses_kg), indexing="ij")
-    return _admissible(filt, wc, G, C, V, M)
-
-
-def _edge_gap(filt: BarrierFilter, wc: WorstCase, C: np.ndarray, V: np.ndarray,
-              M: np.ndarray) -> np.ndarray:
-    """The smallest admissible gap of each start (the admissible set's boundary, where the
-    failures lie): z0 + max(0, closing / p) for the ECBF (p its faster real root), the gap at
-    which h_s = 0 for the stopping barrier (h_s is the gap plus a function of the rest)."""
-    z0 = wc.z0_m
-    if isinstance(filt, ECBFFilter):
-        k1, k2 = float(filt.k1), float(filt.k2)
-        disc = k2**2 - 4.0 * k1
-        if disc < 0:
-            return np.full(C.shape, z0)
-        return z0 + np.maximum(0.0, C / (0.5 * (k2 + math.sqrt(disc))))
-    if isinstance(filt, StoppingFilter):
-        s0 = FollowState(np.zeros_like(C), V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
-                         filt.truck.p.n_gears, wc.dt_s)
-        return np.maximum(z0, -filt.barrier(s0))
-    return np.full(C.shape, z0)
-
-
-def off_grid_starts(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
-                    closing_min_mps: float, gears: tuple[int, ...], seed: int = 0
-                    ) -> dict[str, np.ndarray]:
-    """`n` random admissible starts between the grid's points: start speed and mass uniform
-    over the worst case's ranges (its one point for the paper's), closing speed uniform from
-    `closing_min_mps` to the start speed, one gear request each; the gap uniform over
-    [z0, `gap_max_m`] for half of them and within 5 m of the admissible edge for the other half
-    (where the grid's failures lie). Drawn in rounds until `n` are admissible (at most 50)."""
-    rng = np.random.default_rng(seed)
-    lo_v, hi_v = (0.0, wc.v_max_mps) if wc.envelope else (wc.v_max_mps, wc.v_max_mps)
-    lo_m, hi_m = wc.masses_kg[0], wc.masses_kg[-1]
-    keep: dict[str, list[np.ndarray]] = {k: [] for k in ("gap", "closing", "v", "mass", "gear")}
-    got = 0
-    for _ in range(50):
-        m = max(2 * (n - got), 64)
-        v, mass = rng.uniform(lo_v, hi_v, m), rng.uniform(lo_m, hi_m, m)
-        c = rng.uniform(closing_min_mps, np.maximum(v, closing_min_mps))
-        edge = _edge_gap(filt, wc, c, v, mass)
-        near = rng.random(m) < 0.5
-        gap = np.where(near, edge + rng.uniform(0.0, 5.0, m),
-                       rng.uniform(wc.z0_m, gap_max_m, m))
-        ok = _admissible(filt, wc, gap, c, v, mass) & (gap <= gap_max_m)
-        for k, x in zip(keep, (gap, c, v, mass, rng.choice(np.asarray(gears), m)),
-                        strict=True):
-            keep[k].append(x[ok])
-        got += int(ok.sum())
-        if got >= n:
-            break
-    return {k: np.concatenate(x)[:n] for k, x in keep.items()}
-
-
-def _off_grid(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
-              closing_min_mps: float, gears: tuple[int, ...], horizon_s: float, seed: int
-              ) -> OffGrid:
-    """The plant check from `off_grid_starts`: how many end unsafe, and the worst start."""
-    st = off_grid_starts(filt, wc, n, gap_max_m, closing_min_mps, gears, seed)
-    if st["gap"].size == 0:
-        return {"samples": 0, "seed": seed, "unsafe": 0, "min_h_m": None,
-                "worst_initial": None}
-    mh = plant_rollout(filt, wc, st["gap"], st["closing"], st["gear"], horizon_s,
-                       v_host0=st["v"], mass_kg=st["mass"]).min_h_m
-    i = int(np.argmin(mh))
-    return {"samples": int(mh.size), "seed": seed, "unsafe": int(np.sum(mh < -H_TOL_M)),
-            "min_h_m": float(mh[i]),
-            "worst_initial": {"gap_m": float(st["gap"][i]),
-                              "closing_mps": float(st["closing"][i]),
-                              "gear_request": int(st["gear"][i]),
-                              "v_host_mps": float(st["v"][i]),
-                              "mass_kg": float(st["mass"][i])}}
+    return admissible(filt, wc, G, C, V, M)
 
 
 def _trace(filt: BarrierFilter, wc: WorstCase, gap: float, closing: float, s: int, k: int,
@@ -315,7 +229,7 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     cert.plant_safe_trace = safe_trace
     cert.plant_per_start = _per_start(starts, adm4, wc, gaps, closing)
     if off_grid:
-        cert.off_grid = _off_grid(filt, wc, off_grid, float(gaps.max()), float(closing.min()),
+        cert.off_grid = off_grid_check(filt, wc, off_grid, float(gaps.max()), float(closing.min()),
                                   gears, horizon_s, seed)
     if barrier == "ecbf":
         a1 = algorithm1(k1, k2, h0, hd0, mu_lo, mu_hi, wc.dt_s, t_inf_s)

@@ -1,7 +1,8 @@
 """The plant-level check's simulation (SPEC 5): `TruckModel` and a barrier filter at the
 physics step, batched over initial (gap, closing speed), start speed, mass and gear request,
 the host proposing full traction (the worst explorer), the lead braking at the worst case's
-deceleration until it stops. `safeacc.safety.certify` turns these into a verdict."""
+deceleration until it stops; the admissible starts and the random off-grid ones.
+`safeacc.safety.certify` turns these into a verdict."""
 
 from __future__ import annotations
 
@@ -13,15 +14,18 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.safety.barriers import BarrierFilter, FollowState, lead_step
+from safeacc.safety.algorithm1 import ecbf_admissible
+from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, lead_step
 from safeacc.safety.certificate import (
+    H_TOL_M,
     HORIZON_MAX_S,
     PLANT_STEP_BUDGET,
+    OffGrid,
     WorstCase,
     check_duration,
     check_work,
 )
-from safeacc.safety.stopping import decel_at_tmin
+from safeacc.safety.stopping import StoppingFilter, decel_at_tmin
 from safeacc.truck import TruckModel
 
 
@@ -157,3 +161,87 @@ def collapse(min_h: np.ndarray, adm: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return np.where(any_adm, on_adm, on_real), any_adm
 
 
+def admissible(filt: BarrierFilter, wc: WorstCase, G: np.ndarray, C: np.ndarray,
+                V: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Starts (gap, closing, start speed, mass; broadcast) whose lead is real (v - closing
+    >= 0) and where the barrier's guarantee starts."""
+    real = C <= V + 1e-9
+    if isinstance(filt, ECBFFilter):
+        adm = ecbf_admissible(filt.k1, filt.k2, G - wc.z0_m, -C)
+    elif isinstance(filt, StoppingFilter):
+        s0 = FollowState(G, V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
+                         filt.truck.p.n_gears, wc.dt_s)
+        adm = filt.barrier(s0) >= 0
+    else:
+        adm = G - wc.z0_m >= 0
+    return adm & real
+
+
+def _edge_gap(filt: BarrierFilter, wc: WorstCase, C: np.ndarray, V: np.ndarray,
+              M: np.ndarray) -> np.ndarray:
+    """The smallest admissible gap of each start (the admissible set's boundary, where the
+    failures lie): z0 + max(0, closing / p) for the ECBF (p its faster real root), the gap at
+    which h_s = 0 for the stopping barrier (h_s is the gap plus a function of the rest)."""
+    z0 = wc.z0_m
+    if isinstance(filt, ECBFFilter):
+        k1, k2 = float(filt.k1), float(filt.k2)
+        disc = k2**2 - 4.0 * k1
+        if disc < 0:
+            return np.full(C.shape, z0)
+        return z0 + np.maximum(0.0, C / (0.5 * (k2 + math.sqrt(disc))))
+    if isinstance(filt, StoppingFilter):
+        s0 = FollowState(np.zeros_like(C), V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
+                         filt.truck.p.n_gears, wc.dt_s)
+        return np.maximum(z0, -filt.barrier(s0))
+    return np.full(C.shape, z0)
+
+
+def off_grid_starts(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
+                    closing_min_mps: float, gears: tuple[int, ...], seed: int = 0
+                    ) -> dict[str, np.ndarray]:
+    """`n` random admissible starts between the grid's points: start speed and mass uniform
+    over the worst case's ranges (its one point for the paper's), closing speed uniform from
+    `closing_min_mps` to the start speed, one gear request each; the gap uniform over
+    [z0, `gap_max_m`] for half of them and within 5 m of the admissible edge for the other half
+    (where the grid's failures lie). Drawn in rounds until `n` are admissible (at most 50)."""
+    rng = np.random.default_rng(seed)
+    lo_v, hi_v = (0.0, wc.v_max_mps) if wc.envelope else (wc.v_max_mps, wc.v_max_mps)
+    lo_m, hi_m = wc.masses_kg[0], wc.masses_kg[-1]
+    keep: dict[str, list[np.ndarray]] = {k: [] for k in ("gap", "closing", "v", "mass", "gear")}
+    got = 0
+    for _ in range(50):
+        m = max(2 * (n - got), 64)
+        v, mass = rng.uniform(lo_v, hi_v, m), rng.uniform(lo_m, hi_m, m)
+        c = rng.uniform(closing_min_mps, np.maximum(v, closing_min_mps))
+        edge = _edge_gap(filt, wc, c, v, mass)
+        near = rng.random(m) < 0.5
+        gap = np.where(near, edge + rng.uniform(0.0, 5.0, m),
+                       rng.uniform(wc.z0_m, gap_max_m, m))
+        ok = admissible(filt, wc, gap, c, v, mass) & (gap <= gap_max_m)
+        for k, x in zip(keep, (gap, c, v, mass, rng.choice(np.asarray(gears), m)),
+                        strict=True):
+            keep[k].append(x[ok])
+        got += int(ok.sum())
+        if got >= n:
+            break
+    return {k: np.concatenate(x)[:n] for k, x in keep.items()}
+
+
+def off_grid_check(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
+              closing_min_mps: float, gears: tuple[int, ...], horizon_s: float, seed: int
+              ) -> OffGrid:
+    """The plant check from `off_grid_starts`: how many end unsafe, and the worst start."""
+    st = off_grid_starts(filt, wc, n, gap_max_m, closing_min_mps, gears, seed)
+    if st["gap"].size == 0:
+        return {"samples": 0, "seed": seed, "unsafe": 0, "min_h_m": None,
+                "worst_initial": None}
+    mh = plant_rollout(filt, wc, st["gap"], st["closing"], st["gear"], horizon_s,
+                       v_host0=st["v"], mass_kg=st["mass"]).min_h_m
+    i = int(np.argmin(mh))
+    return {"samples": int(mh.size), "seed": seed, "unsafe": int(np.sum(mh < -H_TOL_M)),
+            "min_h_m": float(mh[i]),
+            "worst_initial": {"gap_m": float(st["gap"][i]),
+                              "closing_mps": float(st["closing"][i]),
+                              "gear_request": int(st["gear"][i]),
+                              "v_host_mps": float(st["v"][i]),
+                              "mass_kg": float(st["mass"][i])}}
