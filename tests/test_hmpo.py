@@ -663,3 +663,9 @@ def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: st
     assert torch.equal(learner.target_critic.all_gears(obs, u), after)
     with pytest.raises(ConfigError, match="critic_init"):
         _tiny_config(critic_init="mc")
+
+
+def test_the_actors_default_initial_std_is_the_configs() -> None:
+    """Actor(...) built directly started at std 0.5 where the config (SPEC 4) says 0.2."""
+    _, std, _ = Actor(4, (8, 8))(torch.zeros(3, 4))
+    assert torch.allclose(std, torch.full_like(std, HMPOConfig().init_std + 1e-3), atol=1e-4)

@@ -51,7 +51,7 @@ class Actor(nn.Module):
     log pi as its logits (0 = the plain softmax, bit for bit)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], activation: str = "elu",
-                 init_std: float = 0.5, min_std: float = 1e-3,
+                 init_std: float = 0.2, min_std: float = 1e-3,
                  min_gear_prob: float = 0.0) -> None:
         super().__init__()
         self.torso = LayerNormMLP(obs_dim, hidden, activation)
@@ -62,7 +62,7 @@ class Actor(nn.Module):
             nn.init.uniform_(head.weight, -1e-3, 1e-3)
             nn.init.zeros_(head.bias)
         # std = softplus(x) * init_std / softplus(0) + min_std, so std = init_std + min_std at 0
-        self.std_scale = (init_std) / math.log(2.0)
+        self.std_scale = init_std / math.log(2.0)
         self.min_std = min_std
         self.min_gear_prob = min_gear_prob
         # while True the gear head is bypassed: uniform over the three gear changes (the
