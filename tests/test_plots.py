@@ -110,6 +110,11 @@ def test_trace_figure_draws_a_collision_and_z0(tmp_path, saved) -> None:
     assert any(ln.get_label() == "z0 = 5 m" for ln in ax.get_lines())
     with pytest.raises(ValueError, match="both"):
         plots.plot_trace(tr, tmp_path / "t.png", "x", others={"host": tr})
+    from safeacc.errors import OutputPathError
+
+    with pytest.raises(OutputPathError, match="suffix"):  # was "Format 'tmp' is not supported"
+        plots.plot_trace(tr, tmp_path / "t", "x")
+    assert plt.get_fignums() == []
 
 
 def test_training_figure_skips_a_half_written_last_line(tmp_path: Path) -> None:

@@ -98,7 +98,11 @@ def atomic_write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Non
 
 
 def atomic_savefig(fig: Any, path: str | Path, dpi: int = 110) -> None:
-    """Save a matplotlib figure atomically (the temp name keeps the suffix: it picks the format)."""
+    """Save a matplotlib figure atomically (the temp name keeps the suffix: it picks the format,
+    so a path without one is refused rather than written as an unknown '.tmp' format)."""
+    if not Path(path).suffix:
+        raise OutputPathError(f"figure {path}: give a file name with a format suffix (.png, "
+                              ".pdf, .svg, ...)")
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi))
 
 
