@@ -230,3 +230,21 @@ def test_cycle_edges(tmp_path: Path) -> None:
     assert load_cycle(plus).duration_s == 2.0
     with pytest.raises(ConfigError, match="with '\\+' in its name can only be the one"):
         make_env(cycles=[str(plus), "hwfet"])
+
+
+def test_evaluate_reports_the_mass_driven_not_the_scenarios_range(write_cycle) -> None:
+    """On a training scenario (mass drawn from 5-10 t, changed within the episode) the row's
+    mass_kg was the range [5000, 10000]; it is the mass driven at the start, with the range
+    the episode went through when it changed (session 29)."""
+    from safeacc.envs.acc import TruckACCEnv
+    from safeacc.evaluate import evaluate
+
+    lead = write_cycle([15.0] * 200)
+    env = TruckACCEnv("highway-train", cycle=str(lead), mass_change_interval_s=30.0)
+    row, _ = evaluate("pid", env, seed=3)
+    assert isinstance(row["mass_kg"], float) and 5000.0 <= row["mass_kg"] <= 10000.0
+    lo, hi = row["mass_kg_range_driven"]
+    assert 5000.0 <= lo <= row["mass_kg"] <= hi <= 10000.0 and lo < hi
+    assert row["scenario_settings"]["mass_kg"] == [5000.0, 10000.0]
+    fixed, _ = evaluate("pid", TruckACCEnv("highway-train", cycle=str(lead), mass_kg=9000.0))
+    assert fixed["mass_kg"] == 9000.0 and "mass_kg_range_driven" not in fixed

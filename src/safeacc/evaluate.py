@@ -187,14 +187,17 @@ def make_env(scenario: str | None = None, cycles: Sequence[str] = (), *,
 def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = None,
              seed: int = 0) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Run one episode: (a row of the paper's metrics, labelled with what ran: controller,
-    checkpoint and its sha256, the scenario's every setting, filter, gearbox, action map and
-    truck; and the per-step trace)."""
+    checkpoint and its sha256, the scenario's every setting, filter, gearbox, action map,
+    truck and the mass driven (a mass range's draw at the start; `mass_kg_range_driven` when
+    it changed within the episode); and the per-step trace)."""
     from safeacc.pretrained import sha256_of
 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     ctrl = make_controller(controller, env, checkpoint)
-    summary, trace = run_episode(env, ctrl, seed=seed)
+    masses: list[float] = []  # the mass driven (a range's draw, changes within the episode)
+    summary, trace = run_episode(env, ctrl, seed=seed, on_step=lambda info: masses.append(
+        float(np.asarray(info["mass_kg"]).ravel()[0])))
     base = cast(TruckACCEnv, env.unwrapped)  # the env itself, or the one a wrapper holds
     sc = base.scenario
     filt = base.core.barrier
@@ -207,6 +210,8 @@ def evaluate(controller: str, env: TruckACCEnv, checkpoint: str | Path | None = 
            "filter_settings": filt.settings() if filt is not None else {},
            "shift": base.core.shift, "gear_dwell_s": base.core.gear_dwell,
            "truck": {"name": base.core.truck_name, "sha256": base.core.truck.p.sha256},
-           "mass_kg": sc.mass_kg if not isinstance(sc.mass_kg, tuple) else list(sc.mass_kg),
-           "seed": seed, **summary}
+           "mass_kg": sc.mass_kg if not isinstance(sc.mass_kg, tuple) or not masses
+           else masses[0], "seed": seed, **summary}
+    if masses and max(masses) > min(masses):
+        row["mass_kg_range_driven"] = [min(masses), max(masses)]
     return row, trace
