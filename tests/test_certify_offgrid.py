@@ -77,13 +77,31 @@ def test_off_grid_needs_a_feasible_count() -> None:
     wc = WorstCase(10000.0, 0.0, 20.0, 1.5)
     from safeacc.errors import ConfigError
 
-    for bad in (-1, 2.5, 10**7):
-        with pytest.raises(ConfigError, match="off-grid"):
+    for bad in (-1, 2.5, 10**7, True):
+        with pytest.raises(ConfigError, match="off-grid starts"):
             certify("ecbf", wc=wc, truck=TM, off_grid=bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="off-grid seed"):  # numpy's error came after the grid
+        certify("ecbf", wc=wc, truck=TM, off_grid=5, seed=-1)
 
 
-@pytest.mark.parametrize("argv", [["--off-grid", "-1"], ["--off-grid", "x"],
-                                  ["--search", "--off-grid", "10"], ["--search", "--seed", "3"]])
+def test_a_small_admissible_set_still_gets_the_starts_asked_for() -> None:
+    """Rounds of 2 (n - got) candidates reached 1,164 of 20,000 where 2 % of them are
+    admissible (the stopping barrier at the paper's point, gaps up to 88 m); they are sized by
+    the acceptance seen now, and the result says how many it got of how many asked."""
+    wc = default_worst_case(TM, paper=True)
+    filt = make_filter("stopping", TM, wc.z0_m)
+    st = off_grid_starts(filt, wc, 5000, 88.0, -5.0, (10,), seed=0)
+    assert st["gap"].size == 5000
+    cert = certify("stopping", wc=wc, truck=TM, gaps_m=np.array([60.0, 88.0]),
+                   closing_mps=np.array([-5.0, 0.0]), gears=(10,), horizon_s=5.0,
+                   off_grid=50, seed=np.int64(2))
+    assert cert.off_grid is not None
+    assert cert.off_grid["requested"] == 50 and cert.off_grid["samples"] == 50
+
+
+@pytest.mark.parametrize("argv", [["--off-grid", "-1"], ["--off-grid", "x"], ["--seed", "-1"],
+                                  ["--search", "--off-grid", "10"], ["--search", "--seed", "3"],
+                                  ["--search", "--off-grid", "20000"]])
 def test_cli_off_grid_bad_input(argv: list[str], capsys) -> None:
     assert main(["certify", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()

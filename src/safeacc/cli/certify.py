@@ -71,11 +71,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--horizon", type=float, default=30.0,
                    help="plant: seconds simulated after the lead and host could have stopped")
     p.add_argument("--t-inf", type=float, default=60.0, help="Algorithm 1: t_inf [s]")
-    p.add_argument("--off-grid", type=int, default=OFF_GRID_STARTS, metavar="N",
+    p.add_argument("--off-grid", type=int, default=None, metavar="N",
                    help="plant: also N random admissible starts between the grid's points, "
                    f"half near the admissible edge (default {OFF_GRID_STARTS}; 0: none; not "
                    "with --search)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the off-grid starts (0)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the off-grid starts (default 0; an integer >= 0)")
     p.add_argument("--search", action="store_true",
                    help="gain search: which (k1, k2) on a grid are certified")
     p.add_argument("--k1-grid", default="0.05,0.1,0.2,0.5,1,2", help="search grid for k1")
@@ -109,8 +110,10 @@ def _worst_case(args: argparse.Namespace) -> Any:
             raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
     check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
     check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
-    if not 0 <= args.off_grid <= OFF_GRID_MAX:
+    if args.off_grid is not None and not 0 <= args.off_grid <= OFF_GRID_MAX:
         raise ConfigError(f"--off-grid must be in [0, {OFF_GRID_MAX}], got {args.off_grid}")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
     step = SPEED_STEP_MPS if args.speed_step is None else args.speed_step
     if not (math.isfinite(step) and step >= 0.5):
         raise ConfigError(f"--speed-step must be a finite number >= 0.5 m/s, got {step}")
@@ -135,7 +138,7 @@ def certify_main(args: argparse.Namespace) -> int:
         if args.k1 is not None or args.k2 is not None:
             raise ConfigError("--k1 / --k2 do not go with --search (give --k1-grid / --k2-grid)")
         given = [f"--{k.replace('_', '-')}" for k in GRID if getattr(args, k) is not None]
-        if args.off_grid != OFF_GRID_STARTS or args.seed != 0:
+        if args.off_grid is not None or args.seed is not None:
             raise ConfigError("--off-grid / --seed: the single certificate's; --search runs "
                               "on its grid alone (certify the gain it picks without --search)")
         if given:
@@ -162,8 +165,9 @@ def certify_main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
     gaps, closing = default_grid(wc, grid["gap_max"], grid["gap_step"], grid["closing_step"])
     cert = certify(args.barrier, *ecbf_gains(args), wc, tm, gaps, closing,
-                   horizon_s=args.horizon, t_inf_s=args.t_inf, off_grid=args.off_grid,
-                   seed=args.seed, **barrier_kwargs(args, args.barrier))
+                   horizon_s=args.horizon, t_inf_s=args.t_inf,
+                   off_grid=OFF_GRID_STARTS if args.off_grid is None else args.off_grid,
+                   seed=args.seed or 0, **barrier_kwargs(args, args.barrier))
     d = {"truck": _truck_record(args.truck, tm), **cert.to_dict()}
     _print_certificate({**d, "worst_case_text": wc.describe()})
     if args.json is not None:
@@ -213,6 +217,9 @@ def _print_certificate(d: dict[str, Any]) -> None:
         con.print(f"  plant check off the grid: {off['unsafe']} of {off['samples']} random "
                   f"admissible starts unsafe (seed {off['seed']}), min h {off['min_h_m']:.3f} m "
                   f"(worst: {describe_start(off['worst_initial'])})")
+    if off is not None and off["samples"] < off["requested"]:
+        con.print(f"  plant check off the grid: only {off['samples']} of the {off['requested']} "
+                  "starts asked for are admissible in the grid's ranges")
     reg = p["region"]
     j = int(np.argmin(np.abs(np.asarray(reg["closing_mps"]))))
     g0 = reg["min_safe_gap_m_per_closing"][j]

@@ -110,6 +110,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from safeacc.plots import plot_trace
 
-        plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}",
-                   z_sr=cast(TruckACCEnv, env.unwrapped).z_sr)
+        base = cast(TruckACCEnv, env.unwrapped)
+        plot_trace(trace, args.plot, f"{args.controller} on {row['scenario']}", z_sr=base.z_sr,
+                   z0=base.z0)
     return 0

@@ -41,6 +41,8 @@ PLANT_STEP_BUDGET = 1e9  # trajectories x physics steps (2.4x the default envelo
 # review found a failing start between two grid points; the default costs ~15 s)
 OFF_GRID_STARTS = 20_000
 OFF_GRID_MAX = 1_000_000
+OFF_GRID_ROUNDS = 50  # rejection rounds of the off-grid sampler ...
+OFF_GRID_ROUND_MAX = 2_000_000  # ... each at most this many candidates (~100 MB)
 ALG1_SAMPLE_BUDGET = 1e7  # gains x grid points x time steps Algorithm 1 keeps (~0.5 GB)
 
 
@@ -105,8 +107,9 @@ class PlantWorstTrace(PlantTrace):
 
 class OffGrid(TypedDict):
     """The plant check from random starts between the grid's points (`samples` admissible
-    ones drawn with `seed`): how many ended unsafe, and the worst one."""
+    ones of the `requested`, drawn with `seed`): how many ended unsafe, and the worst one."""
 
+    requested: int
     samples: int
     seed: int
     unsafe: int
@@ -313,7 +316,7 @@ class Certificate:
                            "mu_tmin_xrm_mps2": self.mu_tmin_xrm},
             "plant": {"certified": self.plant_certified, "grid_certified": self.plant.certified,
                       "off_grid": self.off_grid, "min_h_m": self.min_h_m,
-                      "grid_min_h_m": self.grid_min_h_m,
+                      "grid_min_h_m": self.grid_min_h_m,  # worst_initial, t_s, h_m: its start
                       "worst_initial": self.plant_worst_trace["initial"],
                       "t_s": self.plant_worst_trace["t_s"], "h_m": self.plant_worst_trace["h_m"],
                       "region": self.plant.to_dict(),

@@ -28,6 +28,7 @@ live in `safeacc.safety.worstcase` and are re-exported here.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import numpy as np
@@ -185,9 +186,11 @@ def certify(barrier: str = "ecbf", k1: float = K1, k2: float = K2,
     gaps = np.asarray(g_def if gaps_m is None else gaps_m, dtype=float)
     closing = np.asarray(c_def if closing_mps is None else closing_mps, dtype=float)
     gears = tuple(range(1, tm.p.n_gears + 1)) if gears is None else tuple(gears)
-    if not (isinstance(off_grid, int) and 0 <= off_grid <= OFF_GRID_MAX):
-        raise ConfigError(f"off-grid starts must be an integer in [0, {OFF_GRID_MAX}], got "
-                          f"{off_grid!r}")
+    for what, x, top in (("off-grid starts", off_grid, OFF_GRID_MAX),
+                         ("the off-grid seed", seed, 2**63 - 1)):
+        if isinstance(x, bool) or not isinstance(x, numbers.Integral) or not 0 <= x <= top:
+            raise ConfigError(f"{what} must be an integer in [0, {top}], got {x!r}")
+    off_grid, seed = int(off_grid), int(seed)
     check_budgets(tm, wc, gaps.size, closing, len(gears), 1, horizon_s,
                   t_inf_s if barrier == "ecbf" else None, off_grid)
     filt = make_filter(barrier, tm, wc.z0_m, k1, k2, **barrier_kwargs)

@@ -19,6 +19,8 @@ from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, lead
 from safeacc.safety.certificate import (
     H_TOL_M,
     HORIZON_MAX_S,
+    OFF_GRID_ROUND_MAX,
+    OFF_GRID_ROUNDS,
     PLANT_STEP_BUDGET,
     OffGrid,
     WorstCase,
@@ -84,8 +86,9 @@ def plant_rollout(filt: BarrierFilter, wc: WorstCase, gap0: Any, closing0: Any, 
     v_l = np.maximum(v_h - c0, 0.0)
     z = g0.copy()
     b_l = wc.lead_decel_mps2
+    # the weakest braking is at an end of the mass range (monotone in mass): the ends suffice
     n = plant_steps(tm, wc, float(v_l.max(initial=0.0)), horizon_s,
-                    float(v_h.max(initial=0.0)), m if m.size else None)
+                    float(v_h.max(initial=0.0)), (m.min(), m.max()) if m.size else None)
     check_work(float(g0.size) * n, PLANT_STEP_BUDGET, "plant steps (trajectories x physics "
                "steps)", "a coarser grid, fewer gear requests or a shorter horizon")
     min_h = z - wc.z0_m
@@ -199,18 +202,20 @@ def _edge_gap(filt: BarrierFilter, wc: WorstCase, C: np.ndarray, V: np.ndarray,
 def off_grid_starts(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
                     closing_min_mps: float, gears: tuple[int, ...], seed: int = 0
                     ) -> dict[str, np.ndarray]:
-    """`n` random admissible starts between the grid's points: start speed and mass uniform
-    over the worst case's ranges (its one point for the paper's), closing speed uniform from
-    `closing_min_mps` to the start speed, one gear request each; the gap uniform over
-    [z0, `gap_max_m`] for half of them and within 5 m of the admissible edge for the other half
-    (where the grid's failures lie). Drawn in rounds until `n` are admissible (at most 50)."""
+    """`n` random admissible starts over the grid's ranges, between its points: start speed
+    and mass uniform over the worst case's ranges (its one point for the paper's), closing
+    speed uniform from `closing_min_mps` to the start speed, one gear request each; the gap
+    uniform over [z0, `gap_max_m`] for half of them and within 5 m of the admissible edge for
+    the other half (where the grid's failures lie). Drawn in rounds sized by the acceptance
+    seen so far; fewer than `n` only if the admissible set is a tiny part of the ranges."""
     rng = np.random.default_rng(seed)
     lo_v, hi_v = (0.0, wc.v_max_mps) if wc.envelope else (wc.v_max_mps, wc.v_max_mps)
     lo_m, hi_m = wc.masses_kg[0], wc.masses_kg[-1]
     keep: dict[str, list[np.ndarray]] = {k: [] for k in ("gap", "closing", "v", "mass", "gear")}
-    got = 0
-    for _ in range(50):
-        m = max(2 * (n - got), 64)
+    got, drawn = 0, 0
+    for _ in range(OFF_GRID_ROUNDS):
+        rate = max(got / drawn if drawn else 0.5, 1e-3)
+        m = int(min(max(math.ceil(1.2 * (n - got) / rate), 64), OFF_GRID_ROUND_MAX))
         v, mass = rng.uniform(lo_v, hi_v, m), rng.uniform(lo_m, hi_m, m)
         c = rng.uniform(closing_min_mps, np.maximum(v, closing_min_mps))
         edge = _edge_gap(filt, wc, c, v, mass)
@@ -221,24 +226,25 @@ def off_grid_starts(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float
         for k, x in zip(keep, (gap, c, v, mass, rng.choice(np.asarray(gears), m)),
                         strict=True):
             keep[k].append(x[ok])
-        got += int(ok.sum())
+        got, drawn = got + int(ok.sum()), drawn + m
         if got >= n:
             break
     return {k: np.concatenate(x)[:n] for k, x in keep.items()}
 
 
 def off_grid_check(filt: BarrierFilter, wc: WorstCase, n: int, gap_max_m: float,
-              closing_min_mps: float, gears: tuple[int, ...], horizon_s: float, seed: int
-              ) -> OffGrid:
+                   closing_min_mps: float, gears: tuple[int, ...], horizon_s: float, seed: int
+                   ) -> OffGrid:
     """The plant check from `off_grid_starts`: how many end unsafe, and the worst start."""
     st = off_grid_starts(filt, wc, n, gap_max_m, closing_min_mps, gears, seed)
     if st["gap"].size == 0:
-        return {"samples": 0, "seed": seed, "unsafe": 0, "min_h_m": None,
+        return {"requested": n, "samples": 0, "seed": seed, "unsafe": 0, "min_h_m": None,
                 "worst_initial": None}
     mh = plant_rollout(filt, wc, st["gap"], st["closing"], st["gear"], horizon_s,
                        v_host0=st["v"], mass_kg=st["mass"]).min_h_m
     i = int(np.argmin(mh))
-    return {"samples": int(mh.size), "seed": seed, "unsafe": int(np.sum(mh < -H_TOL_M)),
+    return {"requested": n, "samples": int(mh.size), "seed": seed,
+            "unsafe": int(np.sum(mh < -H_TOL_M)),
             "min_h_m": float(mh[i]),
             "worst_initial": {"gap_m": float(st["gap"][i]),
                               "closing_mps": float(st["closing"][i]),
