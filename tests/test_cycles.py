@@ -193,6 +193,9 @@ MALFORMED = {
     "time_decreasing": ("time_s,speed_mps\n0,0\n2,1\n1,2\n", 4, "not after"),
     "nan_value": ("time_s,speed_mps\n0,0\n1,nan\n", 3, "not finite"),
     "short_row": ("time_s,speed_mps\n0,0\n1\n2,1\n", 3, "columns"),
+    # two speed columns (e.g. km/h and m/s both renamed): the first was taken silently
+    "two_speed_columns": ("time_s,speed_mps,speed_mps\n0,0,0\n1,1,3.6\n", 1,
+                          "'speed_mps' appears 2 times"),
 }
 
 

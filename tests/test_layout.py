@@ -13,7 +13,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "safeacc"
 FLOORS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("safeacc", "safeacc.errors", "safeacc.constants", "safeacc.settings",
               "safeacc.io", "safeacc.console")),
-    ("physics", ("safeacc.truck", "safeacc.cycles", "safeacc.shifting")),
+    ("physics", ("safeacc.truck", "safeacc.truck_params", "safeacc.cycles", "safeacc.shifting")),
     ("safety maths", ("safeacc.safety.admissible", "safeacc.safety.barriers",
                       "safeacc.safety.stopping",
                       "safeacc.safety.certificate", "safeacc.safety.algorithm1")),

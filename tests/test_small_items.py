@@ -103,8 +103,9 @@ def test_truck_preset_with_nan_or_wrong_types(tmp_path: Path) -> None:
     text = (resources.files("safeacc") / "data" / "trucks" / "clemson_amt.json").read_text()
     good = json.loads(text)
     for edit, match in ((lambda d: d["body"].update(frontal_area_m2=float("nan")), "frontal"),
-                        (lambda d: d.update(body=[1, 2]), "malformed"),
-                        (lambda d: d["body"].update(drag_coefficient="x"), "malformed"),
+                        (lambda d: d.update(body=[1, 2]), "'body' must be a JSON object"),
+                        (lambda d: d["body"].update(drag_coefficient="x"),
+                         "drag_coefficient must be a number"),
                         (lambda d: d["transmission"].update(final_drive_efficiency=1.5),
                          "final_drive_efficiency")):
         d = json.loads(text)
@@ -195,7 +196,7 @@ def test_select_names_a_missing_run_or_a_file(tmp_path) -> None:
      "fuel_map_g_s"),
     (lambda d: d["body"].update(mass_range_kg=[9000, 9000]), "mass range must be"),
     (lambda d: d["transmission"].update(gear_ratios=[3.0]), "fewer than 2 gears"),
-    (lambda d: d["body"].update(wheel_radius_m=10**400), "malformed"),
+    (lambda d: d["body"].update(wheel_radius_m=10**400), "wheel_radius_m is out of range$"),
 ])
 def test_truck_tables_are_checked(tmp_path: Path, edit, match: str) -> None:
     """A truck file whose maps would interpolate to garbage (reversed or one-point axes,

@@ -503,3 +503,52 @@ def test_load_truck_errors(tmp_path, preset):
     ok = tmp_path / "copy.json"
     ok.write_text(json.dumps(preset))
     assert TruckModel(load_truck(ok)).fuel_max_g_s == TruckModel().fuel_max_g_s
+
+
+@pytest.mark.parametrize("path, value, message", [
+    (("body", "drag_coefficient"), True, "body.drag_coefficient must be a number, got True"),
+    (("body", "drag_coefficient"), "0.8", "body.drag_coefficient must be a number, got '0.8'"),
+    (("engine", "idle_speed_rpm"), None, "engine.idle_speed_rpm must be a number"),
+    (("transmission", "gear_ratios"), [14.8, "10.9", 8.1], "gear_ratios must be a number"),
+    (("engine", "fuel_map", "engine_speed_rpm"), [600, False, 1000], "must be a number"),
+    (("engine", "fuel_map", "fuel_rate_g_s_by_torque_then_speed"), [[1.0, 2.0], [1.0]],
+     "rectangular"),
+    (("body", "mass_range_kg"), [5000, 7000, 10000], "mass_range_kg must be \\[low, high\\]"),
+    (("body", "drag_coeficient"), 0.8, "unknown key 'body.drag_coeficient'"),
+    (("engine", "fuel_map", "units"), "g/s", "unknown key 'engine.fuel_map.units'"),
+    (("colour",), "red", "unknown key 'colour'"),
+    (("engine", "accessory_torque_nm", "fan"), "0.006*w**2", "fan must be the model's"),
+    (("engine", "accessory_torque_nm", "alternator"), "2000/w", "alternator must be the"),
+    (("engine", "torque_response_time_constant_s"), "abc", "time_constant_s must be a number"),
+    (("engine", "torque_response_time_constant_s"), -0.2, "time_constant_s must be a number >="),
+    (("body", "drag_coefficient"), list(range(1000)), "got \\[0, 1, 2.*\\.\\.\\.$"),
+])
+def test_a_truck_file_is_read_strictly(tmp_path, preset, path, value, message) -> None:
+    """A value that is not a JSON number was converted (true -> 1.0, "0.8" -> 0.8), a key the
+    model does not read was ignored, and an accessory formula other than the model's was
+    silently not used: each is one ConfigError naming the key (session 29)."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match=message):
+        load_truck(f)
+
+
+def test_a_truck_file_may_carry_notes_and_reformat_the_formulas(tmp_path, preset) -> None:
+    import copy
+
+    d = copy.deepcopy(preset)
+    d["notes"] = "my copy"
+    acc = d["engine"]["accessory_torque_nm"]
+    acc["fan"] = "  " + acc["fan"].replace(" + ", "  +  ")  # whitespace only
+    del acc["alternator"]  # the model's formula applies; the key is optional
+    del d["engine"]["torque_response_time_constant_s"]
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    assert TruckModel(load_truck(f)).fuel_max_g_s == TruckModel().fuel_max_g_s

@@ -27,10 +27,10 @@ from safeacc.io import atomic_write_json
 SHIPPED = "dp_bound.json"
 # what the bound depends on: its own code and this module's cases and settings, the plant,
 # the env, the reference (PID), the data
-INPUTS = ("bound", "boundtable.py", "truck.py", "cycles.py", "constants.py", "envs/core.py",
-          "envs/acc.py", "envs/actions.py", "envs/observation.py", "envs/scenarios.py",
-          "shifting.py", "controllers", "rollout.py", "metrics.py", "safety/barriers.py",
-          "safety/admissible.py", "data/cycles", "data/trucks")
+INPUTS = ("bound", "boundtable.py", "truck.py", "truck_params.py", "cycles.py", "constants.py",
+          "envs/core.py", "envs/acc.py", "envs/actions.py", "envs/observation.py",
+          "envs/scenarios.py", "shifting.py", "controllers", "rollout.py", "metrics.py",
+          "safety/barriers.py", "safety/admissible.py", "data/cycles", "data/trucks")
 # (scenario, mass, filter) of Table 2 (both scenarios at 9 t, plant and behind the ECBF) and
 # Table 3 (highway-eval, 5-10 t, plant)
 CASES = (tuple(("highway-eval", m, "none") for m in EVAL_MASSES_KG)

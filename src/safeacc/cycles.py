@@ -137,6 +137,9 @@ def read_cycle_csv(source: str | Path, text: str | None = None, name: str | None
     for col in ("time_s", "speed_mps"):
         if col not in header:
             raise CycleFormatError(f"{label}: row 1: missing column '{col}' (header: {header})")
+        if header.count(col) > 1:  # which one is the cycle? not the first by silent choice
+            raise CycleFormatError(f"{label}: row 1: column '{col}' appears "
+                                   f"{header.count(col)} times (header: {header})")
     it, iv = header.index("time_s"), header.index("speed_mps")
     if len(rows) < 3:
         raise CycleFormatError(f"{label}: needs at least two data rows, found {len(rows) - 1}")

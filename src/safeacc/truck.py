@@ -7,17 +7,14 @@ Equations are SPEC section 2; `docs/physics.md` lists the choices the SPEC leave
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
-from safeacc.constants import MASS_TOLERANCE
-from safeacc.errors import ConfigError, UnknownNameError
+from safeacc.truck_params import TRUCK_PRESETS, TruckParams, load_truck
+
+__all__ = ["TRUCK_PRESETS", "ArrayLike", "OperatingPoint", "TruckModel", "TruckParams",
+           "load_truck"]
 
 G = 9.81  # m/s^2
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
@@ -28,166 +25,6 @@ ArrayLike = np.ndarray | float | int
 def _clip(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> np.ndarray:
     """np.clip without its per-call overhead (4 us on scalars; this is the physics hot path)."""
     return np.minimum(np.maximum(x, lo), hi)
-
-
-@dataclass(frozen=True)
-class TruckParams:
-    """Every number of one truck preset (SI; engine maps in rpm, N m, g/s as in the JSON)."""
-
-    name: str
-    frontal_area_m2: float
-    drag_coefficient: float
-    rolling_resistance_coefficient: float
-    air_density_kg_m3: float
-    wheel_radius_m: float
-    wheel_inertia_kg_m2: float
-    mass_range_kg: tuple[float, float]
-    gear_ratios: np.ndarray
-    final_drive_ratio: float
-    final_drive_efficiency: float
-    gear_eff_speed_rpm: np.ndarray
-    gear_eff_table: np.ndarray  # (speed, gear)
-    idle_speed_rpm: float
-    max_speed_rpm: float
-    engine_inertia_kg_m2: float
-    torque_curve_rpm: np.ndarray
-    max_torque_nm: np.ndarray
-    closed_throttle_torque_nm: np.ndarray
-    fuel_map_rpm: np.ndarray
-    fuel_map_torque_nm: np.ndarray
-    fuel_map_g_s: np.ndarray  # (torque, speed)
-    accessory_other_nm: float
-    service_brake_max_decel_g: float
-    diesel_density_kg_per_l: float
-    litres_per_us_gallon: float
-    metres_per_mile: float
-    provenance: str = ""
-    sha256: str = ""  # of the preset's JSON text (recorded with a training run)
-    extra: dict[str, Any] = field(default_factory=dict, compare=False)
-
-    @property
-    def n_gears(self) -> int:
-        return len(self.gear_ratios)
-
-    @property
-    def plausible_mass_kg(self) -> tuple[float, float]:
-        """The masses this preset can mean: its mass range widened by MASS_TOLERANCE
-        (`safeacc.envs.scenarios.check_mass` refuses others)."""
-        lo, hi = self.mass_range_kg
-        return lo * (1.0 - MASS_TOLERANCE), hi * (1.0 + MASS_TOLERANCE)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
-                  ) -> TruckParams:
-        """Build from the JSON layout of `data/trucks/*.json`; a missing key names itself."""
-        try:
-            b, t, e = d["body"], d["transmission"], d["engine"]
-            ge, tc, fm = t["gear_efficiency"], e["torque_curve"], e["fuel_map"]
-            p = cls(
-                name=name or d.get("name", "truck"),
-                frontal_area_m2=float(b["frontal_area_m2"]),
-                drag_coefficient=float(b["drag_coefficient"]),
-                rolling_resistance_coefficient=float(b["rolling_resistance_coefficient"]),
-                air_density_kg_m3=float(b["air_density_kg_m3"]),
-                wheel_radius_m=float(b["wheel_radius_m"]),
-                wheel_inertia_kg_m2=float(b["wheel_inertia_kg_m2"]),
-                mass_range_kg=(float(b["mass_range_kg"][0]), float(b["mass_range_kg"][1])),
-                gear_ratios=np.asarray(t["gear_ratios"], dtype=float),
-                final_drive_ratio=float(t["final_drive_ratio"]),
-                final_drive_efficiency=float(t["final_drive_efficiency"]),
-                gear_eff_speed_rpm=np.asarray(ge["engine_speed_rpm"], dtype=float),
-                gear_eff_table=np.asarray(ge["efficiency_by_speed_then_gear"], dtype=float),
-                idle_speed_rpm=float(e["idle_speed_rpm"]),
-                max_speed_rpm=float(e["max_speed_rpm"]),
-                engine_inertia_kg_m2=float(e["inertia_kg_m2"]),
-                torque_curve_rpm=np.asarray(tc["engine_speed_rpm"], dtype=float),
-                max_torque_nm=np.asarray(tc["max_torque_nm"], dtype=float),
-                closed_throttle_torque_nm=np.asarray(tc["closed_throttle_torque_nm"], dtype=float),
-                fuel_map_rpm=np.asarray(fm["engine_speed_rpm"], dtype=float),
-                fuel_map_torque_nm=np.asarray(fm["engine_torque_nm"], dtype=float),
-                fuel_map_g_s=np.asarray(fm["fuel_rate_g_s_by_torque_then_speed"], dtype=float),
-                accessory_other_nm=float(e["accessory_torque_nm"]["other"]),
-                service_brake_max_decel_g=float(d["brakes"]["service_brake_max_deceleration_g"]),
-                diesel_density_kg_per_l=float(d["fuel"]["diesel_density_kg_per_l"]),
-                litres_per_us_gallon=float(d["fuel"]["litres_per_us_gallon"]),
-                metres_per_mile=float(d["fuel"]["metres_per_mile"]),
-                provenance=str(d.get("provenance", "")),
-                sha256=sha256,
-            )
-        except KeyError as exc:
-            raise ConfigError(f"truck preset {name or ''}: missing key {exc}") from None
-        except (TypeError, ValueError, IndexError, OverflowError) as exc:  # e.g. text, 1e400
-            raise ConfigError(f"truck preset {name or ''}: malformed ({exc})") from None
-        p._validate()
-        return p
-
-    def _validate(self) -> None:
-        if np.ndim(self.gear_ratios) != 1:  # before n_gears: a number or nested lists
-            raise ConfigError(f"truck preset {self.name}: gear_ratios must be a list of numbers")
-        n = self.n_gears
-        fields = [f for f in self.__dataclass_fields__ if f not in ("name", "provenance",
-                                                                    "sha256", "extra")]
-        bad = [f for f in fields if not np.all(np.isfinite(getattr(self, f)))]  # JSON has NaN
-        bad += [f for f in ("frontal_area_m2", "drag_coefficient", "air_density_kg_m3",
-                            "final_drive_ratio", "final_drive_efficiency", "gear_ratios",
-                            "gear_eff_table", "service_brake_max_decel_g", "metres_per_mile",
-                            "diesel_density_kg_per_l", "litres_per_us_gallon")
-                if not np.all(np.asarray(getattr(self, f)) > 0)]
-        bad += [f for f in ("rolling_resistance_coefficient", "wheel_inertia_kg_m2",
-                            "engine_inertia_kg_m2", "accessory_other_nm") if getattr(self, f) < 0]
-        bad += [f for f in ("final_drive_efficiency", "gear_eff_table")
-                if np.any(np.asarray(getattr(self, f)) > 1)]
-        bad += ["fuel_map_g_s"] if np.any(self.fuel_map_g_s < 0) else []
-        if bad or n < 2:
-            raise ConfigError(f"truck preset {self.name}: not finite or out of range: "
-                              f"{', '.join(dict.fromkeys(bad)) or 'fewer than 2 gears'}")
-        checks = [  # the interpolation tables' axes: >= 2 points, strictly increasing
-            (v.ndim == 1 and len(v) >= 2 and bool(np.all(np.diff(v) > 0)),
-             f"{k} must be >= 2 strictly increasing values") for k, v in (
-                ("gear_efficiency.engine_speed_rpm", self.gear_eff_speed_rpm),
-                ("torque_curve.engine_speed_rpm", self.torque_curve_rpm),
-                ("fuel_map.engine_speed_rpm", self.fuel_map_rpm),
-                ("fuel_map.engine_torque_nm", self.fuel_map_torque_nm))] + [
-            (self.max_torque_nm.shape == self.closed_throttle_torque_nm.shape
-             == self.torque_curve_rpm.shape,
-             "torque curve must give each torque at every engine_speed_rpm"),
-            (self.gear_eff_table.shape == (len(self.gear_eff_speed_rpm), n),
-             "gear_efficiency table must be (speeds, gears)"),
-            (self.fuel_map_g_s.shape == (len(self.fuel_map_torque_nm), len(self.fuel_map_rpm)),
-             "fuel map must be (torques, speeds)"),
-            (bool(np.all(np.diff(self.gear_ratios) < 0)), "gear ratios must decrease"),
-            (self.wheel_radius_m > 0 and self.mass_range_kg[0] > 0, "radius and mass must be > 0"),
-            (self.mass_range_kg[0] < self.mass_range_kg[1], "mass range must be (low, high)"),
-            (0 < self.idle_speed_rpm < self.max_speed_rpm, "need 0 < idle speed < max speed"),
-        ]
-        for ok, msg in checks:
-            if not ok:
-                raise ConfigError(f"truck preset {self.name}: {msg}")
-
-
-TRUCK_PRESETS = {"clemson_amt": "clemson_amt.json"}
-
-
-def load_truck(name_or_path: str | Path = "clemson_amt") -> TruckParams:
-    """Load a shipped preset by name (`clemson_amt`) or a JSON file of the same layout."""
-    key = str(name_or_path)
-    if key in TRUCK_PRESETS:
-        text = (resources.files("safeacc") / "data" / "trucks" / TRUCK_PRESETS[key]).read_text()
-        return TruckParams.from_dict(json.loads(text), name=key, sha256=_sha256(text))
-    path = Path(key)
-    if not path.is_file():
-        raise UnknownNameError(
-            f"unknown truck '{key}': not a preset ({', '.join(TRUCK_PRESETS)}) nor a JSON file")
-    try:
-        text = path.read_text()
-        data = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"truck file {path}: not valid JSON ({exc})") from None
-    return TruckParams.from_dict(data, name=path.stem, sha256=_sha256(text))
-
-
-def _sha256(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
