@@ -667,5 +667,7 @@ def test_critic_value_init_shifts_every_output_by_the_mean_reward_value(kind: st
 
 def test_the_actors_default_initial_std_is_the_configs() -> None:
     """Actor(...) built directly started at std 0.5 where the config (SPEC 4) says 0.2."""
-    _, std, _ = Actor(4, (8, 8))(torch.zeros(3, 4))
-    assert torch.allclose(std, torch.full_like(std, HMPOConfig().init_std + 1e-3), atol=1e-4)
+    torch.manual_seed(0)
+    _, std, _ = Actor(4, (8, 8))(torch.randn(64, 4))
+    # the std head starts at weights within +-1e-3 of zero: std within ~1 % of init + min
+    assert torch.allclose(std, torch.full_like(std, HMPOConfig().init_std + 1e-3), rtol=0.02)
