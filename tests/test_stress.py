@@ -96,8 +96,21 @@ def test_v_set_and_config_errors() -> None:
                                   ["stress", "--episodes", "0"], ["stress", "--mass", "-5"],
                                   ["stress", "--policy", "random", "--workers", "0"],
                                   ["stress", "--filter", "none", "--k1", "0.3"],
-                                  ["stress", "--barrier", "stopping", "--no-step-guard"]])
+                                  ["stress", "--barrier", "stopping", "--no-step-guard"],
+                                  # contradictory: it ran with the stopping barrier
+                                  ["stress", "--filter", "stopping", "--barrier", "ecbf"],
+                                  ["stress", "--filter", "none", "--barrier", "ecbf"]])
 def test_cli_stress_bad_input(argv: list[str], capsys) -> None:
     assert main(argv + ["--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("safeacc: error:")
+
+
+def test_repeated_cycle_and_mass_options_add_tasks(write_cycle, tmp_path, capsys) -> None:
+    """`--cycle a --cycle b` kept only b (and `--mass` likewise), silently."""
+    a = str(write_cycle([10.0] * 30, name="a.csv"))
+    b = str(write_cycle([12.0] * 30, name="b.csv"))
+    rc, d = _run(["stress", "--cycle", a, "--cycle", b, "--mass", "9000", "--mass", "10000",
+                  "--episodes", "1", "--max-steps", "3"], tmp_path, capsys)
+    assert rc == 0
+    assert len(d["per_cycle"]) == 2 and len(d["per_mass"]) == 2

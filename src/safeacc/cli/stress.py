@@ -25,15 +25,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=FILTERS, default="ecbf",
                    help="safety filter (ecbf: the barrier of --barrier; stopping = "
                         "--filter ecbf --barrier stopping; none)")
-    p.add_argument("--barrier", choices=("ecbf", "stopping"), default="ecbf")
+    p.add_argument("--barrier", choices=("ecbf", "stopping"), default=None,
+                   help="the barrier of --filter ecbf (default ecbf)")
     p.add_argument("--policy", choices=POLICIES, default="random",
                    help="random: uniform torque and gear actions; throttle: full traction, "
                         "random gears")
     p.add_argument("--episodes", type=positive_int, default=3,
                    help="episodes per (cycle, mass); 3 x 6 cycles x 6 masses = 1.14e6 sim steps")
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--cycle", nargs="+", default=list(SHIPPED), metavar="NAME_OR_CSV")
-    p.add_argument("--mass", nargs="+", type=float, default=list(DEFAULT_MASSES), metavar="KG")
+    p.add_argument("--cycle", nargs="+", action="extend", default=None, metavar="NAME_OR_CSV",
+                   help="cycles, each its own task (repeatable; a+b joins two; default the six "
+                   f"shipped: {', '.join(SHIPPED)})")
+    p.add_argument("--mass", nargs="+", action="extend", type=float, default=None, metavar="KG",
+                   help="masses, each its own task (repeatable; default "
+                   f"{', '.join(f'{m:g}' for m in DEFAULT_MASSES)})")
     p.add_argument("--gap-min", type=float, default=5.5, help="initial gap drawn uniformly "
                                                              "in [gap-min, gap-max] m")
     p.add_argument("--gap-max", type=float, default=300.0)
@@ -55,13 +60,20 @@ def stress_main(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from safeacc.console import progress_bar
-    from safeacc.cycles import load_cycle
+    from safeacc.cycles import SHIPPED, load_cycle
     from safeacc.envs.scenarios import check_mass
-    from safeacc.safety.stress import StressConfig, run_stress
+    from safeacc.safety.stress import DEFAULT_MASSES, StressConfig, run_stress
     from safeacc.truck import load_truck
 
     if args.json is not None:
         check_output_file(args.json, "--json")
+    args.cycle = list(SHIPPED) if args.cycle is None else args.cycle
+    args.mass = list(DEFAULT_MASSES) if args.mass is None else args.mass
+    if args.barrier is not None and (args.filter == "none" or (
+            args.filter == "stopping" and args.barrier != "stopping")):
+        raise ConfigError(f"--barrier {args.barrier} is the barrier of --filter ecbf: it does "
+                          f"not go with --filter {args.filter}")
+    args.barrier = args.barrier or "ecbf"
     truck = load_truck(args.truck)
     for m in args.mass:
         if not (math.isfinite(m) and m > 0):
