@@ -152,6 +152,11 @@ def test_summary_groups_mean_and_std_over_seeds(tmp_path: Path) -> None:
     assert g["selected_hwy_mpg"]["mean"] == pytest.approx(7.0)
     assert g["selected_hwy_mpg"]["std"] == pytest.approx(2 ** 0.5)
     assert "7.00 ± 1.41" in markdown(summary)
+    assert "overridden" not in markdown(summary) and summary["eval_overrides"] == {}
+    # --eval-cycle replaces every validation and eval lead: the summary says so
+    over = build_summary(trials, [record(6.0), record(8.0)], {"cycle": "my_lead.csv"})
+    assert over["eval_overrides"] == {"cycle": "my_lead.csv"}
+    assert "overridden**: cycle = my_lead.csv" in markdown(over)
 
 
 def _run_cli(argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
@@ -276,6 +281,10 @@ def test_a_rerun_must_state_every_setting_the_trial_was_trained_with(tmp_path: P
             check_trial(again, run)
     with pytest.raises(ConfigError, match="trained to 64 env steps, more than the 32 asked"):
         check_trial(make_grid({**trained, "steps": 32}).trials()[0], run)
+    # a re-run with a setting plan_run compares: named as the trial, not as "--resume"
+    with pytest.raises(ConfigError, match=f"^trial {spec.name} .*profile paper") as exc:
+        check_trial(make_grid({**trained, "profile": "paper"}).trials()[0], run)
+    assert "--resume" not in str(exc.value)
 
 
 def test_summary_keeps_every_groups_numbers_when_the_first_trial_failed(tmp_path: Path) -> None:

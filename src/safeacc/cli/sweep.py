@@ -117,7 +117,7 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "sweep.json", {"trials": [t.to_dict() for t, _ in trials],
                                            "eval_overrides": overrides})
-    write_summary(out, trials, records)
+    write_summary(out, trials, records, overrides)
     failed = [r["error"] for r in records if r.get("error")]
     print((out / "summary.md").read_text().split("## Trials")[0].rstrip())
     print(f"wrote {out}/summary.json and summary.md ({len(trials) - len(failed)} of "

@@ -50,9 +50,10 @@ def _mean_std(values: list[Any]) -> dict[str, float | None]:
             else None, "n": len(xs)}
 
 
-def build_summary(trials: Sequence[tuple[TrialSpec, Path]], records: Sequence[dict[str, Any]]
-                  ) -> dict[str, Any]:
-    """The summary of a sweep's records (in the order of `trials`)."""
+def build_summary(trials: Sequence[tuple[TrialSpec, Path]], records: Sequence[dict[str, Any]],
+                  eval_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The summary of a sweep's records (in the order of `trials`); `eval_overrides` (e.g. the
+    `--eval-cycle` lead) are recorded, since they change what "hwy" and "urb" drove."""
     rows = []
     for (spec, run), rec in zip(trials, records, strict=True):
         rows.append({**spec.to_dict(), "run": str(run), "error": rec.get("error"),
@@ -70,7 +71,7 @@ def build_summary(trials: Sequence[tuple[TrialSpec, Path]], records: Sequence[di
                            "mass_kg": first["mass_kg"],
                            "seeds": [m["seed"] for m in members if not m["error"]],
                            **{k: _mean_std([m.get(k) for m in members]) for k in numeric}})
-    return {"trials": rows, "groups": out_groups,
+    return {"trials": rows, "groups": out_groups, "eval_overrides": dict(eval_overrides or {}),
             "std": "sample standard deviation over seeds (ddof=1; none with one seed)"}
 
 
@@ -94,6 +95,11 @@ def markdown(summary: dict[str, Any]) -> str:
              "the highest validation MPG, on validation episodes of the training scenarios). "
              "Evaluation: highway-eval (hwy) and urban-eval (urb) at the trial's mass (9 t by "
              "default); Z_ir = mean in-range gap.", ""]
+    if summary.get("eval_overrides"):
+        over = ", ".join(f"{k} = {v}" for k, v in summary["eval_overrides"].items())
+        lines[-1:-1] = ["", f"**Validation and evaluation overridden**: {over} (the lead of "
+                            "every validation and eval episode; hwy / urb keep their other "
+                            "settings)."]
     cols = ["val MPG", "hwy MPG", "hwy Z_ir m", "urb MPG", "urb Z_ir m", "eval viol",
             "eval coll"]
     for kind in ("selected", "final"):
@@ -133,9 +139,10 @@ def _sum(cells: list[dict[str, Any] | None]) -> dict[str, Any] | None:
 
 
 def write_summary(out: Path, trials: Sequence[tuple[TrialSpec, Path]],
-                  records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+                  records: Sequence[dict[str, Any]], eval_overrides: dict[str, Any] | None = None
+                  ) -> dict[str, Any]:
     """Write DIR/summary.json and DIR/summary.md (atomically) and return the summary."""
-    summary = build_summary(trials, records)
+    summary = build_summary(trials, records, eval_overrides)
     atomic_write_json(out / "summary.json", summary, indent=1)
     atomic_write_text(out / "summary.md", markdown(summary))
     return summary

@@ -80,19 +80,28 @@ def trial_plan(spec: TrialSpec, run: Path, threads: int | None = None) -> RunPla
     refuses any setting that differs from the run's own (safeacc.training.runs.plan_run)."""
     resume = run.is_dir() and bool(list_checkpoints(run))
     sets = [*spec.sets, *([f"torch_threads={threads}"] if threads else [])]
-    plan = plan_run(run, resume=resume, safety=spec.safety, profile=spec.profile,
-                    seed=spec.seed, scenarios=spec.scenarios, steps=target_steps(spec),
-                    checkpoint_every=spec.checkpoint_every, sets=sets, reward=spec.reward,
-                    reward_sets=spec.reward_sets, filter_sets=spec.filter_sets,
-                    gear_dwell_s=spec.gear_dwell_s, shift=spec.shift,
-                    action_map=spec.action_map, obs_extras=spec.obs_extras or None,
-                    truck=spec.truck)
+    try:
+        plan = plan_run(run, resume=resume, safety=spec.safety, profile=spec.profile,
+                        seed=spec.seed, scenarios=spec.scenarios, steps=target_steps(spec),
+                        checkpoint_every=spec.checkpoint_every, sets=sets, reward=spec.reward,
+                        reward_sets=spec.reward_sets, filter_sets=spec.filter_sets,
+                        gear_dwell_s=spec.gear_dwell_s, shift=spec.shift,
+                        action_map=spec.action_map, obs_extras=spec.obs_extras or None,
+                        truck=spec.truck)
+    except ConfigError as exc:  # a sweep re-run resumes its trials: say which, not "--resume"
+        if not resume:
+            raise
+        why = str(exc).removeprefix("--resume: ")
+        raise ConfigError(f"trial {spec.name} (resumed from {run}, trained before with other "
+                          f"settings): {why}; use another --out, or delete that trial's "
+                          "directory to train it afresh") from None
     if not resume:
         return plan if spec.mass_kg is None else _with_mass(plan, spec.mass_kg)
     for name, sc in plan.env.scenarios.items():
         if spec.mass_kg is not None and sc.mass_kg != spec.mass_kg:
-            raise ConfigError(f"--resume: {run} trains {name} at mass {sc.mass_kg}, not the "
-                              f"sweep's {spec.mass_kg:g} kg")
+            raise ConfigError(f"trial {spec.name}: {run} trains {name} at mass {sc.mass_kg}, "
+                              f"not the sweep's {spec.mass_kg:g} kg (another --out, or delete "
+                              "that trial's directory)")
     # plan_run compares only the options given; a trial states all of its settings, so a
     # key left out of a re-run (its default) must match the run too, or the run is not it
     fresh = trial_plan(spec, run.with_name(f".{run.name}.check"), threads)
