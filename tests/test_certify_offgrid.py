@@ -106,3 +106,14 @@ def test_cli_off_grid_bad_input(argv: list[str], capsys) -> None:
     assert main(["certify", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("safeacc: error:")
+
+
+def test_cli_check_exits_1_when_not_certified() -> None:
+    """Like `stress --check`: a script can act on the verdict without parsing the JSON."""
+    small = ["--horizon", "5", "--t-inf", "20"]
+    assert main(["certify", "--paper-worst-case", "--gap-step", "40", "--closing-step", "15",
+                 "--off-grid", "0", *small, "--check"]) == 1
+    assert main(["certify", "--paper-worst-case", "--gap-step", "40", "--closing-step", "15",
+                 "--off-grid", "0", *small]) == 0  # without --check the verdict is output
+    assert main(["certify", "--barrier", "stopping", "--v-max", "10", "--gap-step", "20",
+                 "--closing-step", "5", "--horizon", "5", "--off-grid", "50", "--check"]) == 0

@@ -81,6 +81,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="gain search: which (k1, k2) on a grid are certified")
     p.add_argument("--k1-grid", default="0.05,0.1,0.2,0.5,1,2", help="search grid for k1")
     p.add_argument("--k2-grid", default="0.5,1,2,5,10", help="search grid for k2")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 if the verdict is NOT CERTIFIED (with --search: if no gain is "
+                   "certified on the grid)")
     p.add_argument("--json", metavar="OUT.json", help="write the result as JSON")
     p.add_argument("--plot", metavar="OUT.png", help="plot h(t) and the certified region")
     p.set_defaults(func=certify_main)
@@ -159,7 +162,8 @@ def certify_main(args: argparse.Namespace) -> int:
             atomic_write_json(args.json, {"truck": _truck_record(args.truck, tm),
                                           "worst_case": wc.to_dict(), "gains": rows,
                                           "certified": ok, "certified_zero_closing": ok0})
-        return 0
+        certified_any = any(r["algorithm1_certified"] and r["plant_certified"] for r in rows)
+        return 1 if args.check and not certified_any else 0
     grid = {k: GRID[k] if getattr(args, k) is None else getattr(args, k) for k in GRID}
     if grid["gap_max"] <= wc.z0_m:
         raise ConfigError(f"--gap-max must exceed z0 = {wc.z0_m:g} m")
@@ -174,7 +178,7 @@ def certify_main(args: argparse.Namespace) -> int:
         atomic_write_json(args.json, d)
     if args.plot is not None:
         plot_certificate(cert, args.plot)
-    return 0
+    return 1 if args.check and not cert.certified else 0
 
 
 def _truck_record(name: str, tm: Any) -> dict[str, str]:
