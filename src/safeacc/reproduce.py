@@ -222,7 +222,8 @@ class Reproduction:
                 continue
             rl = traces[Unit(s.controller, s.seed, SWEEP_SCENARIO, ()).key]
             name = f"fig3_highway_seed{s.seed}.png"
-            plot_trace(rl, self.out / name, f"highway-eval, 9 t: RL+ECBF (seed {s.seed}) and PID",
+            also = " and PID" if pid is not None else ""
+            plot_trace(rl, self.out / name, f"highway-eval, 9 t: RL+ECBF (seed {s.seed}){also}",
                        others={"PID": pid} if pid is not None else None,
                        label=f"RL+ECBF seed {s.seed}")
             written.add(name)
