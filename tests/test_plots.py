@@ -108,6 +108,10 @@ def test_trace_figure_draws_a_collision_and_z0(tmp_path, saved) -> None:
     ax = saved[-1].axes[0]
     assert ax.get_ylim()[0] <= -1.0  # the collision's negative gap is on the axis
     assert any(ln.get_label() == "z0 = 5 m" for ln in ax.get_lines())
+    plots.plot_trace({**tr, "gap": np.array([20.0, 10.0, 8.0, 6.0, 7.0])}, tmp_path / "u.png",
+                     "x", z0=5.0)
+    ax = saved[-1].axes[0]  # no collision: a log axis from just below z0, no empty band
+    assert ax.get_yscale() == "log" and 3.0 < ax.get_ylim()[0] < 5.0
     with pytest.raises(ValueError, match="both"):
         plots.plot_trace(tr, tmp_path / "t.png", "x", others={"host": tr})
     from safeacc.errors import OutputPathError

@@ -76,8 +76,8 @@ def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
     """Gap, host/lead speed with v_set, and gear over time, like the paper's Fig. 3.
 
     `others` adds more controllers' traces (label -> trace) to the same axes. The gap axis is
-    logarithmic above 1 m and linear below, so a gap at or below 0 (a collision) stays drawn,
-    with z0 marked."""
+    logarithmic, with z0 marked; where a gap reaches 0 or below (a collision) it is linear
+    below 1 m, so that point stays drawn."""
     if others and label in others:
         raise ValueError(f"plot_trace: {label!r} is both the main trace's label and in others")
     runs = {label: trace, **(others or {})}
@@ -91,7 +91,13 @@ def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str,
         ax[0].axhline(z_sr, color="grey", ls=":", lw=1, label="sensor range")
         ax[0].axhline(z0, color="r", ls="--", lw=0.8, label=f"z0 = {z0:g} m")
         ax[0].set_ylabel("gap z [m]")
-        ax[0].set_yscale("symlog", linthresh=1.0)
+        lows = [float(np.nanmin(tr["gap"])) for tr in runs.values() if np.size(tr["gap"])]
+        lo = min(lows, default=z0)
+        if lo > 0:  # no collision: a log axis down to just below z0 or the smallest gap
+            ax[0].set_yscale("log")
+            ax[0].set_ylim(bottom=0.8 * min(lo, z0) if z0 > 0 else 0.8 * lo)
+        else:  # a gap at or below 0: linear near 0, so the collision stays on the axis
+            ax[0].set_yscale("symlog", linthresh=1.0)
         ax[1].plot(t, trace["v_lead"], "k", lw=0.8, alpha=0.7, label="lead")
         ax[1].plot(t, trace["v_set"], "k--", lw=0.8, label="v_set")
         ax[1].set_ylabel("speed [m/s]")
