@@ -249,3 +249,13 @@ def test_evaluate_reports_the_mass_driven_not_the_scenarios_range(write_cycle) -
     assert row["scenario_settings"]["mass_kg"] == [5000.0, 10000.0]
     fixed, _ = evaluate("pid", TruckACCEnv("highway-train", cycle=str(lead), mass_kg=9000.0))
     assert fixed["mass_kg"] == 9000.0 and "mass_kg_range_driven" not in fixed
+
+
+def test_a_mistyped_set_key_suggests_the_field() -> None:
+    from safeacc.agents.config import HMPOConfig
+    from safeacc.settings import parse_override
+
+    with pytest.raises(ConfigError, match="did you mean batch_size"):
+        parse_override("batch_sise=32", [HMPOConfig])
+    with pytest.raises(ConfigError, match="got 'zzzz=1'$"):  # nothing close: no guess
+        parse_override("zzzz=1", [HMPOConfig])

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeVar
 
@@ -70,7 +71,11 @@ def parse_override(text: str, classes: Iterable[type[Settings]]) -> tuple[type[S
         if sep and key in cls.field_names():
             return cls, key, _typed(key, raw, getattr(cls(), key))
     known = ", ".join(f"{c.__name__} fields" for c in classes)
-    raise ConfigError(f"--set expects key=value with key one of the {known}, got '{text}'")
+    names = sorted({n for c in classes for n in c.field_names()})
+    close = difflib.get_close_matches(key, names, n=3)
+    hint = f" (did you mean {' or '.join(close)}?)" if sep and close else ""
+    raise ConfigError(f"--set expects key=value with key one of the {known}, got '{text}'"
+                      f"{hint}")
 
 
 def parse_float_overrides(texts: Iterable[str], what: str) -> dict[str, float]:
