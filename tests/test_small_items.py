@@ -259,3 +259,9 @@ def test_a_mistyped_set_key_suggests_the_field() -> None:
         parse_override("batch_sise=32", [HMPOConfig])
     with pytest.raises(ConfigError, match="got 'zzzz=1'$"):  # nothing close: no guess
         parse_override("zzzz=1", [HMPOConfig])
+
+
+def test_select_prints_na_for_a_policy_never_in_range() -> None:
+    from safeacc.cli.select import _gap
+
+    assert _gap(float("nan")).strip() == "n/a" and _gap(93.14) == "  93.1"

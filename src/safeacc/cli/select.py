@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -42,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
           f"{'collisions':>10s}")
     best, results = select(candidates, args.episodes, args.by, on_result=lambda r: print(
         f"{r.checkpoint.name:26s} {r.mpg:6.2f} {r.episode_return:8.1f} "
-        f"{r.mean_inrange_gap_m:6.1f} {r.violations:10d} {r.collisions:10d}", flush=True),
+        f"{_gap(r.mean_inrange_gap_m)} {r.violations:10d} {r.collisions:10d}", flush=True),
         on_skip=lambda path, why: print(f"{path.name:26s} skipped: {why}", flush=True))
     print(f"pick: {best.checkpoint.name} ({best.checkpoint}: give it to evaluate --checkpoint)")
     if args.json is not None:
@@ -51,6 +52,11 @@ def main(args: argparse.Namespace) -> int:
                                       "episodes": args.episodes,
                                       "candidates": [r.to_dict() for r in results]})
     return 0
+
+
+def _gap(gap_m: float) -> str:
+    """The mean in-range gap, or n/a when the lead was never in range (NaN)."""
+    return f"{gap_m:6.1f}" if math.isfinite(gap_m) else f"{'n/a':>6s}"
 
 
 def _warn_if_validated_on_eval(run: Path) -> None:
