@@ -193,7 +193,8 @@ def _print_certificate(d: dict[str, Any]) -> None:
     con = Console()
     wc = d["worst_case"]
     gains = f"K=[{d['k1']:g}, {d['k2']:g}]" if d["barrier"] == "ecbf" else "stopping barrier"
-    con.print(f"[bold]safeacc certify[/bold] {gains}: {d['worst_case_text']}, lead decel "
+    con.print(f"[bold]safeacc certify[/bold] {gains}, truck {d['truck']['name']}: "
+              f"{d['worst_case_text']}, lead decel "
               f"{wc['lead_decel_mps2']:.3f} m/s^2, z0 {wc['z0_m']:g} m, dt {wc['dt_s']:g} s")
     con.print(f"  eq. (11) bounds: mu_Tmax_xrm = {wc['mu_tmax_xrm_mps2']:.3f}, "
               f"mu_Tmin_xrm = {wc['mu_tmin_xrm_mps2']:.3f} m/s^2")
