@@ -247,9 +247,17 @@ def test_a_controller_object_reference_refuses_an_unknown_filter(snippet_scenari
         run_reference(snippet_scenario, PIDController(TruckACCEnv(snippet_scenario)), "bogus")
 
 
-def test_random_scenarios_are_refused() -> None:
-    with pytest.raises(ConfigError, match="fixed mass"):
+def test_random_scenarios_are_refused(capsys) -> None:
+    # every unmet condition in one line (a user fixed one per try), with the way out
+    with pytest.raises(ConfigError, match="fixed mass .*fixed initial gap .*without noise.*"
+                                          "--cycle without --scenario"):
         compute_bound("urban-train")
+    from safeacc.cli import main
+
+    # refused before the reference runs: no progress bar, no PID episode first
+    assert main(["bound", "--scenario", "highway-eval", "--dt", "0.3"]) == 2
+    out = capsys.readouterr()
+    assert "DP stages" not in out.out + out.err and "agent period" in out.err
     with pytest.raises(ConfigError, match="lead without noise"):
         compute_bound(replace(get_scenario("urban-train"), mass_kg=9000.0,
                               initial_gap_m=100.0))

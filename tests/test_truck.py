@@ -552,3 +552,20 @@ def test_a_truck_file_may_carry_notes_and_reformat_the_formulas(tmp_path, preset
     f = tmp_path / "t.json"
     f.write_text(json.dumps(d))
     assert TruckModel(load_truck(f)).fuel_max_g_s == TruckModel().fuel_max_g_s
+
+
+def test_a_truck_files_errors_name_the_file(tmp_path, preset) -> None:
+    """They said "truck preset t", which a user's file is not."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    d["body"]["drag_coeficient"] = 0.6
+    f = tmp_path / "mine.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match=f"^truck file {f}: unknown key"):
+        load_truck(f)
+    d = copy.deepcopy(preset)
+    d["body"]["mass_range_kg"] = [9000, 5000]
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match=f"^truck file {f}: mass range"):
+        load_truck(f)

@@ -183,12 +183,13 @@ class TruckParams:
         return lo * (1.0 - MASS_TOLERANCE), hi * (1.0 + MASS_TOLERANCE)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = ""
-                  ) -> TruckParams:
+    def from_dict(cls, d: dict[str, Any], name: str | None = None, sha256: str = "",
+                  label: str | None = None) -> TruckParams:
         """Build from the JSON layout of `data/trucks/*.json`. A missing or unknown key, a
         value that is not a JSON number (true, "3.2") or list of them, and an accessory
-        formula other than the model's each name themselves."""
-        label = f"truck preset {name or (d.get('name', '') if isinstance(d, dict) else '')}"
+        formula other than the model's each name themselves (and `label`, what was read)."""
+        label = label or (
+            f"truck preset {name or (d.get('name', '') if isinstance(d, dict) else '')}")
         if not isinstance(d, dict):
             raise ConfigError(f"{label}: the file must hold a JSON object")
         _check_keys(d, label)
@@ -203,12 +204,13 @@ class TruckParams:
         values["mass_range_kg"] = (float(lo_hi[0]), float(lo_hi[1]))
         p = cls(name=name or str(d.get("name", "truck")), provenance=str(d.get("provenance", "")),
                 sha256=sha256, **values)
-        p._validate()
+        p._validate(label)
         return p
 
-    def _validate(self) -> None:
+    def _validate(self, label: str | None = None) -> None:
+        label = label or f"truck preset {self.name}"
         if np.ndim(self.gear_ratios) != 1:  # before n_gears: a number or nested lists
-            raise ConfigError(f"truck preset {self.name}: gear_ratios must be a list of numbers")
+            raise ConfigError(f"{label}: gear_ratios must be a list of numbers")
         n = self.n_gears
         fields = [f for f in self.__dataclass_fields__ if f not in ("name", "provenance",
                                                                     "sha256", "extra")]
@@ -224,7 +226,7 @@ class TruckParams:
                 if np.any(np.asarray(getattr(self, f)) > 1)]
         bad += ["fuel_map_g_s"] if np.any(self.fuel_map_g_s < 0) else []
         if bad or n < 2:
-            raise ConfigError(f"truck preset {self.name}: not finite or out of range: "
+            raise ConfigError(f"{label}: not finite or out of range: "
                               f"{', '.join(dict.fromkeys(bad)) or 'fewer than 2 gears'}")
         checks = [  # the interpolation tables' axes: >= 2 points, strictly increasing
             (v.ndim == 1 and len(v) >= 2 and bool(np.all(np.diff(v) > 0)),
@@ -247,7 +249,7 @@ class TruckParams:
         ]
         for ok, msg in checks:
             if not ok:
-                raise ConfigError(f"truck preset {self.name}: {msg}")
+                raise ConfigError(f"{label}: {msg}")
 
 
 TRUCK_PRESETS = {"clemson_amt": "clemson_amt.json"}
@@ -268,7 +270,8 @@ def load_truck(name_or_path: str | Path = "clemson_amt") -> TruckParams:
         data = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"truck file {path}: not valid JSON ({exc})") from None
-    return TruckParams.from_dict(data, name=path.stem, sha256=_sha256(text))
+    return TruckParams.from_dict(data, name=path.stem, sha256=_sha256(text),
+                                 label=f"truck file {path}")
 
 
 def _sha256(text: str) -> str:

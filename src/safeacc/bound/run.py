@@ -29,13 +29,16 @@ def check_scenario(scenario: Scenario) -> None:
     sc = scenario
     bad = [(isinstance(sc.mass_kg, tuple), "a fixed mass (give --mass)"),
            (isinstance(sc.initial_gap_m, tuple), "a fixed initial gap (give --initial-gap)"),
-           (sc.lead_noise_std_mps > 0, "a lead without noise (use an eval scenario or --cycle)"),
+           (sc.lead_noise_std_mps > 0, "a lead without noise"),
            (sc.mass_change_interval_s > 0, "a constant mass within the episode"),
            (callable(sc.grade), "a constant grade (a number)"),
            (isinstance(sc.initial_speed_mps, tuple), "a fixed initial speed")]
-    for is_bad, need in bad:
-        if is_bad:
-            raise ConfigError(f"the bound needs {need}; scenario cycle '{sc.cycle}' has not")
+    needs = [need for is_bad, need in bad if is_bad]
+    if needs:  # all at once, not one per try
+        hint = (" (a training scenario draws them: use an eval scenario, or --cycle without "
+                "--scenario)" if len(needs) > 1 or sc.lead_noise_std_mps > 0 else "")
+        raise ConfigError(f"the bound needs {', '.join(needs)}; scenario cycle '{sc.cycle}' "
+                          f"has not{hint}")
 
 
 def build_problem(scenario: Scenario, ref: ReferenceRun, grid: Grid, *,

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from safeacc.bound.dp import Grid
-from safeacc.bound.run import BoundResult, compute_bound
+from safeacc.bound.run import BoundResult, check_margins, check_scenario, compute_bound
 from safeacc.cli.types import (
     add_env_arguments,
     add_truck_argument,
@@ -18,7 +18,7 @@ from safeacc.cli.types import (
     finite_float,
 )
 from safeacc.console import progress_bar
-from safeacc.constants import K1, K2
+from safeacc.constants import AGENT_PERIOD_S, DT_SIM_S, K1, K2
 from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json
 
@@ -101,6 +101,12 @@ def main(args: argparse.Namespace) -> int:
     check_json_and_plot(args)
     scenario, name = scenario_from_args(args)
     grid = Grid(args.dt, args.dv, args.dd, args.a_min, args.a_max)
+    # what needs no reference run is refused before it (the PID's run takes seconds)
+    check_scenario(scenario)
+    check_margins(args.margin_z0, args.margin_ref)
+    grid.validate_steps()
+    if args.reference == "pid":  # an RL reference's period is its checkpoint's
+        grid.validate(DT_SIM_S, AGENT_PERIOD_S)
     kw = dict(filter_name=args.filter, margin_z0_m=args.margin_z0,
               margin_ref_m=args.margin_ref, resim=not args.no_resim, scenario_name=name,
               ecbf_gains=(args.k1, args.k2), truck=args.truck)
