@@ -94,6 +94,14 @@ def safe_for_all_time(result: Alg1Result, k1: Any, k2: Any, mu_tmax_xrm: float,
     return (result.min_h_m >= -tol) & done, done
 
 
+def ecbf_fast_root(k1: Any, k2: Any) -> np.ndarray:
+    """p = (k2 + sqrt(k2^2 - 4 k1)) / 2, the magnitude of the faster real root of
+    s^2 + k2 s + k1, NaN where the roots are complex: the slope of the ECBF's admissible cone."""
+    k1, k2 = np.broadcast_arrays(np.asarray(k1, dtype=float), np.asarray(k2, dtype=float))
+    disc = k2**2 - 4.0 * k1
+    return np.where(disc >= 0, 0.5 * (k2 + np.sqrt(np.maximum(disc, 0.0))), np.nan)
+
+
 def ecbf_admissible(k1: Any, k2: Any, h0: Any, h_dot0: Any) -> np.ndarray:
     """Initial states the certificate tests: h0 >= 0 and h0' + p h0 >= 0 (p the faster real
     root of s^2 + k2 s + k1), where the ECBF guarantee starts. With complex roots it covers no
@@ -101,10 +109,8 @@ def ecbf_admissible(k1: Any, k2: Any, h0: Any, h_dot0: Any) -> np.ndarray:
     empty one)."""
     k1, k2, h0, h_dot0 = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                for x in (k1, k2, h0, h_dot0)))
-    disc = k2**2 - 4.0 * k1
-    real = disc >= 0
-    p_fast = 0.5 * (k2 + np.sqrt(np.maximum(disc, 0.0)))
-    cascade = ~real | (h_dot0 + p_fast * h0 >= -1e-12)
+    p_fast = ecbf_fast_root(k1, k2)
+    cascade = np.isnan(p_fast) | (h_dot0 + p_fast * h0 >= -1e-12)
     return (h0 >= 0) & cascade
 
 

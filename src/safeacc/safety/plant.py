@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from safeacc.safety.algorithm1 import ecbf_admissible
+from safeacc.safety.algorithm1 import ecbf_admissible, ecbf_fast_root
 from safeacc.safety.barriers import BarrierFilter, ECBFFilter, FollowState, lead_step
 from safeacc.safety.certificate import (
     H_TOL_M,
@@ -187,11 +187,8 @@ def _edge_gap(filt: BarrierFilter, wc: WorstCase, C: np.ndarray, V: np.ndarray,
     which h_s = 0 for the stopping barrier (h_s is the gap plus a function of the rest)."""
     z0 = wc.z0_m
     if isinstance(filt, ECBFFilter):
-        k1, k2 = float(filt.k1), float(filt.k2)
-        disc = k2**2 - 4.0 * k1
-        if disc < 0:
-            return np.full(C.shape, z0)
-        return z0 + np.maximum(0.0, C / (0.5 * (k2 + math.sqrt(disc))))
+        p = float(ecbf_fast_root(filt.k1, filt.k2))
+        return np.full(C.shape, z0) if math.isnan(p) else z0 + np.maximum(0.0, C / p)
     if isinstance(filt, StoppingFilter):
         s0 = FollowState(np.zeros_like(C), V, np.maximum(V - C, 0.0), 0.0, M, wc.grade,
                          filt.truck.p.n_gears, wc.dt_s)
