@@ -43,6 +43,12 @@ BARRIERS = ("ecbf", "stopping")
 INTERVENTION_TOL_NM = 1e-3  # |applied - clip(proposed)| above this counts as an intervention
 
 
+# plausibility cap of the ECBF gains (1/s^2, 1/s; the SPEC's are 0.2 and 5, the gain search's
+# grid tops at 2 and 10): k1 = 1e300 was accepted, and the filter then never intervened (k1 h
+# dwarfs any deceleration), so a user silently had no filter
+ECBF_GAIN_MAX = 100.0
+
+
 @dataclass(frozen=True)
 class FollowState:
     """What a safety filter reads at one physics step: the host truck and the lead it follows.
@@ -261,6 +267,9 @@ class ECBFFilter(BarrierFilter):
         if not (np.all(np.isfinite(k1a)) and np.all(np.isfinite(k2a))
                 and np.all(k1a > 0) and np.all(k2a > 0)):
             raise ConfigError(f"ECBF gains must be finite and > 0, got k1={k1}, k2={k2}")
+        if np.any(k1a > ECBF_GAIN_MAX) or np.any(k2a > ECBF_GAIN_MAX):
+            raise ConfigError(f"ECBF gains must be <= {ECBF_GAIN_MAX:g} (implausible beyond: "
+                              f"k1 = 1e300 turned the filter off), got k1={k1}, k2={k2}")
         self.k1 = k1a if k1a.ndim else float(k1a)
         self.k2 = k2a if k2a.ndim else float(k2a)
 
