@@ -24,7 +24,6 @@ from safeacc.errors import ConfigError
 from safeacc.io import atomic_write_json
 from safeacc.safety.certificate import (
     HORIZON_MAX_S,
-    OFF_GRID_MAX,
     OFF_GRID_STARTS,
     SPEED_STEP_MPS,
     T_INF_MAX_S,
@@ -113,10 +112,6 @@ def _worst_case(args: argparse.Namespace) -> Any:
             raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
     check_duration(args.horizon, HORIZON_MAX_S, "--horizon")
     check_duration(args.t_inf, T_INF_MAX_S, "--t-inf")
-    if args.off_grid is not None and not 0 <= args.off_grid <= OFF_GRID_MAX:
-        raise ConfigError(f"--off-grid must be in [0, {OFF_GRID_MAX}], got {args.off_grid}")
-    if args.seed is not None and args.seed < 0:
-        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
     step = SPEED_STEP_MPS if args.speed_step is None else args.speed_step
     if not (math.isfinite(step) and step >= 0.5):
         raise ConfigError(f"--speed-step must be a finite number >= 0.5 m/s, got {step}")
