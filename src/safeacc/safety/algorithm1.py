@@ -119,7 +119,7 @@ def _extremes(a: np.ndarray, pa: np.ndarray, b: np.ndarray, pb: np.ndarray
     """(inf, sup) over t >= 0 of f(t) = a e^{-pa t} + b e^{-pb t} (pa, pb > 0), the limit 0
     included: f(0), 0 and the one interior stationary point where there is one."""
     f0 = a + b
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # f'(t) = 0 <=> e^{(pb - pa) t} = -(pb b) / (pa a)
         r = -(pb * b) / (pa * a)
         t = np.log(r) / (pb - pa)
