@@ -569,3 +569,47 @@ def test_a_truck_files_errors_name_the_file(tmp_path, preset) -> None:
     f.write_text(json.dumps(d))
     with pytest.raises(ConfigError, match=f"^truck file {f}: mass range"):
         load_truck(f)
+
+
+@pytest.mark.parametrize("path, value, message", [
+    (("body", "wheel_radius_m"), 498.0, "wheel_radius_m = 498, outside 0.2..1.5 m"),  # mm
+    (("body", "mass_range_kg"), [5, 10], "mass_range_kg holds 5, outside 500..120000 kg"),  # t
+    (("brakes", "service_brake_max_deceleration_g"), 2.94, "outside 0.05..1.5 g"),  # m/s^2
+    (("engine", "idle_speed_rpm"), 68.0, "idle_speed_rpm = 68, outside 300..1500 rpm"),  # rad/s
+    (("fuel", "diesel_density_kg_per_l"), 835.0, "outside 0.6..1.1 kg/l"),  # kg/m^3
+    (("body", "drag_coefficient"), 0.08, "drag_coefficient = 0.08, outside"),  # the paper's typo
+    (("body", "rolling_resistance_coefficient"), 1.5, "outside 0..0.05"),  # in per cent
+])
+def test_a_truck_files_unit_slips_are_refused(tmp_path, preset, path, value, message) -> None:
+    """Units were unchecked: a radius in mm was driven as a 498 m wheel (session 30)."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match=f"^truck file {f}: .*{message}.*a unit slip"):
+        load_truck(f)
+
+
+def test_a_fuel_map_in_kg_per_s_is_refused_by_its_peak(tmp_path, preset) -> None:
+    """The fuel map and the torque curve are checked at their peak (zeros are legitimate)."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    fm = d["engine"]["fuel_map"]
+    fm["fuel_rate_g_s_by_torque_then_speed"] = [
+        [x / 1000 for x in row] for row in fm["fuel_rate_g_s_by_torque_then_speed"]]
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match="peaks at 0.02, outside 0.1..200 g/s"):
+        load_truck(f)
+    d = copy.deepcopy(preset)
+    d["engine"]["torque_curve"]["max_torque_nm"] = [
+        x / 1000 for x in d["engine"]["torque_curve"]["max_torque_nm"]]  # kN m
+    f.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match="max_torque_nm peaks at 2.2678, outside 100"):
+        load_truck(f)

@@ -58,6 +58,34 @@ FIXED = {("engine", "accessory_torque_nm", "fan"): "0.0052*w**2 + 0.0013*w - 0.0
          ("engine", "torque_response_time_constant_s"): None}
 
 
+# what a road vehicle's numbers can be, in the file's units (SI, rpm, N m, g/s): wide enough
+# for a van or a heavy tractor, narrow enough that a unit slip (a radius in mm, a mass in
+# tonnes, a deceleration in m/s^2, speeds in rad/s, fuel in kg/s) is refused, not driven.
+# field: (low, high, unit, what is checked: "all" values or the table's "peak")
+PLAUSIBLE: dict[str, tuple[float, float, str, str]] = {
+    "frontal_area_m2": (1.0, 20.0, "m^2", "all"),
+    "drag_coefficient": (0.1, 2.0, "", "all"),
+    "rolling_resistance_coefficient": (0.0, 0.05, "", "all"),
+    "air_density_kg_m3": (0.5, 1.5, "kg/m^3", "all"),
+    "wheel_radius_m": (0.2, 1.5, "m", "all"),
+    "wheel_inertia_kg_m2": (0.0, 2000.0, "kg m^2", "all"),
+    "mass_range_kg": (500.0, 120_000.0, "kg", "all"),
+    "gear_ratios": (0.3, 30.0, "", "all"),
+    "final_drive_ratio": (1.0, 15.0, "", "all"),
+    "final_drive_efficiency": (0.5, 1.0, "", "all"),
+    "gear_eff_table": (0.5, 1.0, "", "all"),
+    "idle_speed_rpm": (300.0, 1500.0, "rpm", "all"),
+    "max_speed_rpm": (1000.0, 8000.0, "rpm", "all"),
+    "engine_inertia_kg_m2": (0.0, 50.0, "kg m^2", "all"),
+    "max_torque_nm": (100.0, 10_000.0, "N m", "peak"),
+    "fuel_map_g_s": (0.1, 200.0, "g/s", "peak"),
+    "service_brake_max_decel_g": (0.05, 1.5, "g", "all"),
+    "diesel_density_kg_per_l": (0.6, 1.1, "kg/l", "all"),
+    "litres_per_us_gallon": (3.0, 5.0, "l", "all"),
+    "metres_per_mile": (1000.0, 2000.0, "m", "all"),
+}
+
+
 def _at(d: dict[str, Any], path: tuple[str, ...], label: str) -> Any:
     """d[path[0]][path[1]]...; a ConfigError naming the first missing key."""
     x: Any = d
@@ -250,6 +278,23 @@ class TruckParams:
         for ok, msg in checks:
             if not ok:
                 raise ConfigError(f"{label}: {msg}")
+        self._check_plausible(label)
+
+    def _check_plausible(self, label: str) -> None:
+        """Refuse a number no road vehicle has (PLAUSIBLE): most often a unit slip, which the
+        model would otherwise drive as a 498 m wheel or a 5 kg truck."""
+        for f, (lo, hi, unit, what) in PLAUSIBLE.items():
+            v = np.asarray(getattr(self, f), dtype=float)
+            x = float(v.max()) if what == "peak" else float(
+                v.flat[np.argmax(np.maximum(lo - v, v - hi).ravel())])
+            if not lo <= x <= hi:
+                name = ".".join(FIELDS[f])
+                shown = (f" peaks at {x:g}" if what == "peak" else
+                         f" = {x:g}" if v.ndim == 0 else f" holds {x:g}")
+                raise ConfigError(f"{label}: {name}{shown}, outside {lo:g}..{hi:g}"
+                                  f"{' ' + unit if unit else ''} for a road vehicle (a unit "
+                                  "slip? units: SI, engine speeds in rpm, torques in N m, "
+                                  "fuel in g/s)")
 
 
 TRUCK_PRESETS = {"clemson_amt": "clemson_amt.json"}
