@@ -36,10 +36,13 @@ def _evaluate(tmp_path: Path, *extra: str) -> dict:
     return json.loads(out.read_text())
 
 
-def test_evaluate_drives_the_given_truck(tmp_path: Path) -> None:
+def test_evaluate_drives_the_given_truck(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
     truck = draggy_truck(tmp_path / "draggy.json")
     preset = _evaluate(tmp_path, "--controller", "pid")
+    assert "clemson_amt" in capsys.readouterr().out  # the printed table names the truck
     own = _evaluate(tmp_path, "--controller", "pid", "--truck", str(truck))
+    assert "draggy.json" in capsys.readouterr().out
     assert preset["truck"]["name"] == "clemson_amt" and preset["checkpoint"] is None
     assert preset["scenario_settings"]["cycle"] == "hwfet"  # every setting that ran
     assert own["truck"]["name"] == str(truck.resolve())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 from typing import Any, cast
 
 from safeacc.cli.types import (
@@ -27,7 +28,7 @@ from safeacc.evaluate import (
 )
 from safeacc.io import atomic_write_json
 
-TABLE_KEYS = ("mass_kg", "filter", "shift", "mpg", "mean_inrange_gap_m", "min_gap_m",
+TABLE_KEYS = ("truck", "mass_kg", "filter", "shift", "mpg", "mean_inrange_gap_m", "min_gap_m",
               "violations", "collisions", "interventions", "infeasible", "shifts", "distance_m",
               "fuel_kg", "steps", "mean_speed_error_out_of_range_mps")
 
@@ -71,6 +72,8 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
         table.add_column(f"{r['controller']}\n{r['scenario']}", justify="right")
     for key in TABLE_KEYS:
         cells = [r.get(key, "") for r in rows]
+        cells = [Path(c["name"]).name if isinstance(c, dict) and "name" in c else c
+                 for c in cells]  # the truck: a preset's name, a file's (the JSON: its path)
         table.add_row(key, *[_cell(c) for c in cells])
     if any(_cell(r.get("mean_inrange_gap_m")) == "n/a" for r in rows):
         table.caption = "n/a: the lead was never within sensor range"
