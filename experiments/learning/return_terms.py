@@ -11,7 +11,11 @@ other `w_*` weight set to 0 (the other settings kept); the terms add up to the r
 Each term pays at most its weight per step it applies to (w_v out of range, w_z and w_os in
 range, the rest always), so a second table gives what each term left on the table (its
 shortfall): the return is the best-possible sum minus the shortfalls (and the penalties).
-`--seed 10000` with a training scenario gives a validation episode. Measures; never selects.
+`--seed 10000` with a training scenario gives a validation episode's draws, but scored as
+Table 2 runs (a policy behind the default ECBF K = [0.2, 5], the PID unfiltered): for a run
+trained behind other gains or reward weights that is not what `safeacc select` scored it on
+(experiments/learning/pid_validation.py gives the PID behind the run's own filter).
+Measures; never selects.
 """
 
 from __future__ import annotations
