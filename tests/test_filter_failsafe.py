@@ -132,7 +132,8 @@ def test_a_huge_proposal_never_passes_a_bad_state(s: FollowState, name: str) -> 
     ("v_host_mps", math.nan), ("mass_kg", math.nan), ("mass_kg", math.inf),
     ("mass_kg", 1e308), ("grade", math.nan), ("gear", math.nan), ("gear", 0.0),
     ("gap_m", -1.0), ("gap_m", 2 * FILTER_GAP_MAX_M), ("v_host_mps", -5.0),
-    ("dt_s", 0.0), ("dt_s", -0.1), ("dt_s", math.nan)])
+    ("dt_s", 0.0), ("dt_s", -0.1), ("dt_s", math.nan),
+    ("gear", 2.5), ("gear", 11.0), ("v_lead_mps", -1.0), ("grade", 0.5)])
 def test_review_cases(name: str, field: str, value: float) -> None:
     """Each state of the review gets full braking at its worst case, infeasible, intervened
     (the stopping filter raised IndexError / ValueError / OverflowError on several)."""
