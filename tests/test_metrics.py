@@ -106,3 +106,73 @@ def test_episode_metrics_collision_and_safety_counts(write_cycle):
     assert s["collisions"] == 1 and s["min_gap_m"] <= 0.0 and s["violations"] >= 1
     assert s["interventions"] == 2 * s["agent_steps"] and s["infeasible"] == s["agent_steps"]
     assert s["steps"] < 5 * s["agent_steps"] + 1  # the collision step stopped early
+
+
+def test_violations_count_physics_steps_below_z0(write_cycle):
+    """Violations are physics steps that end with the gap below z0 (SPEC 8); the short-run
+    test above never got closer than 321 m, so it checked 0 == 0 (a review's mutation that
+    counted agent steps, or gaps below 0 m, passed it)."""
+    env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 40)), initial_gap_m=9.0,
+                      v_set_mps=15.0)
+    gaps_seen: list[float] = []
+
+    def passthrough(state, proposed):
+        gaps_seen.append(float(state.gap_m))
+        return proposed
+
+    env.torque_filter = passthrough
+    env.reset(seed=0)
+    metrics = EpisodeMetrics(truck=env.truck)
+    infos = []
+    for k in range(40):  # creep towards the stopped lead, then brake to a halt
+        a = np.array([0.08 if k < 12 else -1.0, 0.0], dtype=np.float32)
+        _, r, term, trunc, info = env.step(a)
+        metrics.update(info, r)
+        infos.append(info)
+        if term or trunc:
+            break
+    s = metrics.summary()
+    after = np.array(gaps_seen[1:] + [infos[-1]["gap"]])
+    below = int((after < 5.0).sum())
+    assert s["collisions"] == 0 and after.min() > 0.0  # no collision: only z0 is crossed
+    assert 5 < below < len(after) - 5  # below z0 for some, not all, physics steps
+    assert any(0 < i["violations"] < 5 for i in infos)  # an agent step only partly below z0
+    assert s["violations"] == below == sum(i["violations"] for i in infos)
+    assert s["min_gap_m"] == pytest.approx(after.min())
+
+
+def test_batch_metrics_equal_episode_metrics_row_by_row():
+    """BatchMetrics (the training loop's) sums what EpisodeMetrics sums, row by row, with rows
+    that stop at different agent steps and a filter's safety counts."""
+    from safeacc.metrics import BatchMetrics
+
+    n, steps = 3, 60
+    envs = [TruckACCEnv("urban-eval", filter="ecbf", initial_gap_m=g) for g in (8.0, 40.0,
+                                                                                  380.0)]
+    rng = np.random.default_rng(1)
+    scalar = [EpisodeMetrics(truck=e.truck) for e in envs]
+    batch = BatchMetrics(n, envs[0].truck)
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+    last = [steps, 45, 30]  # row i takes part in agent steps < last[i]
+    for t in range(steps):
+        infos, rewards = [], []
+        for i, e in enumerate(envs):
+            if t < last[i]:
+                _, r, _, _, info = e.step(np.array([rng.uniform(-0.5, 1.0), rng.uniform(-1, 1)],
+                                                   dtype=np.float32))
+                scalar[i].update(info, r)
+            infos.append(info)  # a finished row repeats its last info: masked out below
+            rewards.append(r)
+        rows = np.array([t < last[i] for i in range(n)])
+        stacked = {k: np.array([inf[k] for inf in infos]) for k in infos[0]
+                   if k not in ("safety", "gear_mask")}
+        stacked["safety"] = {k: np.array([inf["safety"][k] for inf in infos])
+                             for k in ("interventions", "infeasible")}
+        batch.update(stacked, np.array(rewards), rows)
+    for i in range(n):
+        want, got = scalar[i].summary(), batch.row(i).summary()
+        assert want["interventions"] > 0 or i == 2
+        assert set(got) == set(want)
+        for k, v in want.items():
+            assert got[k] == pytest.approx(v, nan_ok=True, rel=1e-12), k
