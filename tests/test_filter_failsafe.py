@@ -13,11 +13,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safeacc.constants import FILTER_GAP_MAX_M, FILTER_SPEED_MAX_MPS
+from safeacc.constants import FILTER_GAP_MAX_M, FILTER_SPEED_MAX_MPS, GRADE_MAX
 from safeacc.safety import FollowState, make_filter
 from safeacc.truck import TruckModel
 
 TM = TruckModel()
+MASSES = TM.p.plausible_mass_kg  # every mass and grade the env accepts
 FILTERS = {"ecbf": make_filter("ecbf", TM), "ecbf-bare": make_filter("ecbf", TM, step_guard=False),
            "stopping": make_filter("stopping", TM)}
 FIELDS = ("gap_m", "v_host_mps", "v_lead_mps", "lead_accel_mps2", "mass_kg", "grade", "gear")
@@ -59,7 +60,7 @@ def plausible(draw: st.DrawFn) -> dict[str, float]:
     gear, _ = TM.resolve_gear(v_h, draw(st.integers(1, 10)))
     return {"gap_m": draw(st.floats(0.0, 300.0)), "v_host_mps": v_h, "v_lead_mps": v_l,
             "lead_accel_mps2": max(draw(st.floats(-4.5, 3.0)), -v_l / 0.1),
-            "mass_kg": draw(st.floats(5000.0, 10000.0)), "grade": draw(st.floats(-0.06, 0.06)),
+            "mass_kg": draw(st.floats(*MASSES)), "grade": draw(st.floats(-GRADE_MAX, GRADE_MAX)),
             "gear": float(gear)}
 
 
@@ -152,7 +153,7 @@ def plausible_batch(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
     gear, _ = TM.resolve_gear(v_h, rng.integers(1, 11, n))
     return {"gap_m": rng.uniform(0.0, 250.0, n), "v_host_mps": v_h, "v_lead_mps": v_l,
             "lead_accel_mps2": np.maximum(rng.uniform(-4.5, 3.0, n), -v_l / 0.1),
-            "mass_kg": rng.uniform(5000, 10000, n), "grade": rng.uniform(-0.06, 0.06, n),
+            "mass_kg": rng.uniform(*MASSES, n), "grade": rng.uniform(-GRADE_MAX, GRADE_MAX, n),
             "gear": gear}
 
 

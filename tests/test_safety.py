@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
+from safeacc.constants import GRADE_MAX
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.errors import ConfigError
 from safeacc.metrics import EpisodeMetrics
@@ -25,6 +26,7 @@ from safeacc.safety import (
 from safeacc.truck import TruckModel
 
 TM = TruckModel()
+MASSES = TM.p.plausible_mass_kg  # every mass the env accepts (the preset's range +-20 %)
 FILTERS = {"ecbf": ECBFFilter(TM), "ecbf-bare": ECBFFilter(TM, step_guard=False),
            "stopping": StoppingFilter(TM)}
 PROPS = settings(max_examples=250, deadline=None,
@@ -40,8 +42,8 @@ def random_states(rng: np.random.Generator, n: int) -> FollowState:
     v_l[slow] = rng.uniform(0.0, 2.5, slow.sum())
     a_l = np.maximum(rng.uniform(-4.5, 3.0, n), -v_l / 0.1)  # a trace never goes negative
     gear, _ = TM.resolve_gear(v_h, rng.integers(1, 11, n))
-    return FollowState(rng.uniform(0.0, 200.0, n), v_h, v_l, a_l, rng.uniform(5000, 10000, n),
-                       rng.uniform(-0.06, 0.06, n), gear, 0.1)
+    return FollowState(rng.uniform(0.0, 200.0, n), v_h, v_l, a_l, rng.uniform(*MASSES, n),
+                       rng.uniform(-GRADE_MAX, GRADE_MAX, n), gear, 0.1)
 
 
 def one_step(state: FollowState, torque: np.ndarray) -> FollowState:
@@ -125,7 +127,7 @@ def test_closed_form_equals_generic_qp(name: str) -> None:
     TruckModel.step), on thousands of random states and proposals."""
     f = FILTERS[name]
     rng = np.random.default_rng(7)
-    n, block = (2500, 60) if name != "stopping" else (1200, 100)
+    n, block = (2500, 20) if name != "stopping" else (1200, 100)
     s = random_states(rng, n)
     proposed = rng.uniform(-3e4, 3e4, n)
     r = f(s, proposed)
@@ -172,6 +174,8 @@ def test_solve_qp_cases() -> None:
 
 # ---------------------------------------------------------------- hypothesis properties
 speeds = st.floats(0.0, 45.0)
+# every grade the env accepts, the flat-ish roads of the scenarios more often
+grades = st.one_of(st.floats(-0.06, 0.06), st.floats(-GRADE_MAX, GRADE_MAX))
 proposal = st.one_of(st.floats(-1e5, 1e5), st.sampled_from([np.nan, np.inf, -np.inf]))
 
 
@@ -182,8 +186,8 @@ def follow_states(draw: st.DrawFn) -> FollowState:
         v_h, v_l = v_h / 20.0, v_l / 20.0  # near standstill, where the clutch slips
     a_l = max(draw(st.floats(-4.5, 3.0)), -v_l / 0.1)
     gear, _ = TM.resolve_gear(v_h, draw(st.integers(1, 10)))
-    return FollowState(draw(st.floats(0.0, 250.0)), v_h, v_l, a_l, draw(st.floats(5000, 10000)),
-                       draw(st.floats(-0.06, 0.06)), int(gear), 0.1)
+    return FollowState(draw(st.floats(0.0, 250.0)), v_h, v_l, a_l, draw(st.floats(*MASSES)),
+                       draw(grades), int(gear), 0.1)
 
 
 @PROPS
@@ -240,6 +244,31 @@ def test_stopping_set_is_forward_invariant(s: FollowState, p: float) -> None:
     assert float(s1.gap_m) >= f.z0
 
 
+def test_stopping_set_is_forward_invariant_at_its_edge() -> None:
+    """The hypothesis test above rarely starts near h_s = 0 (a review: one example in 127
+    had h < 10 m, and the bound was never active, so letting h_s fall 3 m a step passed it).
+    Here every start is within 1 m of the barrier's edge and most push at full throttle."""
+    f = FILTERS["stopping"]
+    rng = np.random.default_rng(11)
+    s = random_states(rng, 4000)
+    h = np.asarray(f.barrier(s))
+    gap = np.asarray(s.gap_m) - h + rng.uniform(0.0, 1.0, h.shape)  # h_s in [0, 1] m
+    ok = gap >= f.z0 + f.margin
+    s = _subset(FollowState(gap, *(np.asarray(x) for x in (
+        s.v_host_mps, s.v_lead_mps, s.lead_accel_mps2, s.mass_kg, s.grade, s.gear)),
+        dt_s=s.dt_s), np.flatnonzero(ok))
+    n = len(np.asarray(s.gap_m))
+    assert n > 2000
+    proposed = np.where(rng.random(n) < 0.7, 1e5, rng.uniform(-3e4, 3e4, n))
+    r = f(s, proposed)
+    assert np.all(r.feasible)
+    s1 = one_step(s, np.asarray(r.applied_nm))
+    assert np.all(np.asarray(f.barrier(s1)) >= -1e-8)
+    assert np.all(np.asarray(s1.gap_m) >= f.z0)
+    active = np.asarray(r.applied_nm) < np.minimum(proposed, r.t_max_nm) - 1.0
+    assert active.mean() > 0.3  # the bound does the work, not the truck's own limits
+
+
 def test_ecbf_feasible_when_lead_does_not_outbrake() -> None:
     """Infeasibility of the ECBF needs states the truck cannot hold: at rest with a gap, it
     is always feasible (the fix for no T_min-only deadlock at standstill)."""
@@ -249,7 +278,9 @@ def test_ecbf_feasible_when_lead_does_not_outbrake() -> None:
 
 
 # ---------------------------------------------------------------- stopping distance
-@pytest.mark.parametrize("mass,grade", [(5000.0, 0.0), (10000.0, -0.05), (7300.0, 0.03)])
+@pytest.mark.parametrize("mass,grade", [(5000.0, 0.0), (10000.0, -0.05), (7300.0, 0.03),
+                                        (12000.0, -0.1), (9000.0, -0.15), (4000.0, -0.2),
+                                        (12000.0, -0.2), (8000.0, 0.2)])
 def test_stopping_distance_bounds_simulated_braking(mass: float, grade: float) -> None:
     """D_h(v) >= the distance the plant needs at T_min, whatever gear the agent asks for."""
     f = FILTERS["stopping"]
