@@ -183,6 +183,41 @@ def test_ecbf_gains_reach_the_reference_and_the_dp(ecbf_results) -> None:
     assert a["mpg"] != b["mpg"]
 
 
+def _ecbf_violation(p, sol, k1: float, k2: float) -> float:
+    """The plan's largest acceleration above the ECBF bound a_l + k1 (z - z0) + k2 (v_l - v),
+    at each stage's start and end, computed from the plan itself (not the DP's own report)."""
+    gap, v, acc = sol.gap_m, sol.v_mps, sol.accel_mps2
+    start = p.a_lead_mps2 + k1 * (gap[:-1] - p.z0_m) + k2 * (p.v_lead_mps[:-1] - v[:-1])
+    end = p.a_lead_mps2 + k1 * (gap[1:] - p.z0_m) + k2 * (p.v_lead_mps[1:] - v[1:])
+    return float(np.max(np.maximum(acc - start, acc - end)))
+
+
+def test_the_dp_honours_the_ecbf_condition_at_its_gains(snippet_scenario) -> None:
+    """On one reference behind the filter: the plan without the condition breaks it by
+    m/s^2, the plan with it keeps within the grid's resolution, and a plan at K = [0.5, 5]
+    keeps its own condition but not the paper's (the re-simulation tests above pass even with
+    the condition dropped from the DP or its gains hard-coded, a review's mutations)."""
+    ref = run_reference(snippet_scenario, "pid", filter_name="ecbf")
+    plans = {}
+    for key, ecbf, gains in (("off", False, (0.2, 5.0)), ("paper", True, (0.2, 5.0)),
+                             ("fast", True, (0.5, 5.0))):
+        p = build_problem(snippet_scenario, ref, COARSE, ecbf=ecbf, ecbf_gains=gains)
+        plans[key] = (p, solve(p, COARSE))
+    for _, sol in plans.values():  # the recursion priced the plan it leads to (a backward
+        # pass without the condition gives the unconstrained value, below the plan's fuel)
+        assert 0.99 * sol.fuel_g.sum() <= sol.value_g <= 1.1 * sol.fuel_g.sum()
+    p, off = plans["off"]
+    assert _ecbf_violation(p, off, 0.2, 5.0) > 1.0  # the condition binds on this snippet
+    p, paper = plans["paper"]
+    assert _ecbf_violation(p, paper, 0.2, 5.0) < 0.1  # 0.052 measured (dv 0.2 m/s per 1 s)
+    assert paper.max_ecbf_violation_mps2 == pytest.approx(
+        max(_ecbf_violation(p, paper, 0.2, 5.0), 0.0))
+    assert paper.fuel_g.sum() > off.fuel_g.sum()  # honouring it costs fuel
+    p, fast = plans["fast"]
+    assert _ecbf_violation(p, fast, 0.5, 5.0) < 0.1
+    assert _ecbf_violation(p, fast, 0.2, 5.0) > 1.0
+
+
 def test_bad_ecbf_gains_are_refused(snippet_scenario, urban_snippet: str,
                                     capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(ConfigError, match="ECBF gains"):
