@@ -61,10 +61,18 @@ def test_moving_start_run_resumes_from_its_record(tmp_path) -> None:
 
 def test_energy_split_adds_up_to_the_episode(write_cycle) -> None:
     env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 5 + [8.0] * 40 + [0.0] * 20)),
-                      initial_gap_m=300.0)
+                      initial_gap_m=380.0)  # out of range, then in
     sums = split_episode(env, PIDController(env))
     total = sum(part["traction_energy_j"] for part in sums.values())
     assert total > 0 and all(p["fuel_pulling_g"] <= p["fuel_g"] + 1e-9 for p in sums.values())
+    # the two ranges add up to the episode's own totals (halving every sum passed before)
+    s, _ = run_episode(env, PIDController(env), seed=0)
+    assert sums["in"]["fuel_g"] > 0 and sums["out"]["fuel_g"] > 0  # both ranges visited
+    assert sums["in"]["fuel_g"] + sums["out"]["fuel_g"] == pytest.approx(1000 * s["fuel_kg"])
+    for key in ("traction_energy", "braking_energy"):
+        assert sums["in"][f"{key}_j"] + sums["out"][f"{key}_j"] == pytest.approx(
+            1e6 * s[f"{key}_mj"])
+    assert s["braking_energy_mj"] > 0  # the PID brakes for the lead's stop
 
 
 def test_cruise_gear_probabilities_of_the_shipped_policy() -> None:
