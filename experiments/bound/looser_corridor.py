@@ -1,7 +1,10 @@
 """How much the ECBF bound gains when its corridor is looser than the filtered PID's: the
 reference is the PID with a longer time headway (x `scale`), behind the ECBF filter (issue 16,
 session 19: is the eco target's 8.83 MPG in town out of reach only for a controller that keeps
-within the PID's corridor, or also for one allowed 1.1x or 1.2x its gap?).
+within the PID's corridor, or also for one allowed a 1.1x or 1.2x time headway?). Only t_h is
+scaled, not the PID's standstill gap (z0 + 5 m), so the corridor grows by less than `scale` (in
+town about 1.15x at scale 1.2). The bound's gap is printed as planned (the DP's stages) and as
+re-simulated in the env, the latter the one to hold against the eco target's gap rule.
 
     python experiments/bound/looser_corridor.py [--scenario urban-eval] [--scale 1.0 1.1 1.2]
 """
@@ -37,7 +40,8 @@ def main() -> None:
         out = looser_bound(a.scenario, s)
         print(f"{a.scenario} t_h x {s:g}: reference (PID behind ECBF) {out['reference_mpg']:.3f} "
               f"MPG at {out['reference_mean_inrange_gap_m']:.1f} m; ECBF bound {out['mpg']:.3f} "
-              f"at {out['mean_inrange_gap_m']:.1f} m (re-simulated {out['resimulated_mpg']:.3f}, "
+              f"at {out['mean_inrange_gap_m']:.1f} m planned (re-simulated "
+              f"{out['resimulated_mpg']:.3f} at {out['resimulated_mean_inrange_gap_m']:.1f} m, "
               f"{out['resimulated_violations']} violations)", flush=True)
 
 

@@ -56,7 +56,8 @@ def main() -> None:
                       action_map=a.action_map or spec.action_map,
                       obs_extras=(tuple(a.obs_extras.split(",")) if a.obs_extras
                                   else spec.obs_extras),
-                      reward_sets=tuple(a.reward_set), filter_sets=tuple(a.filter_set),
+                      reward_sets=(*spec.reward_sets, *a.reward_set),
+                      filter_sets=(*spec.filter_sets, *a.filter_set),
                       sets=(*spec.sets, *a.set)), run)
               for _, spec, run in planned if a.only_seed is None or spec.seed == a.only_seed]
     for rec in run_trials(trials, evaluate=False, show_progress=False,

@@ -38,18 +38,21 @@ def finished(run: Path) -> bool:
 
 def selection(run: Path, last: int, episodes: int, by: str) -> tuple[str, list[dict[str, Any]]]:
     """The pick among the run's newest `last` snapshots and every candidate's validation, from
-    RUN/selection.json when it was made with the same settings over the same snapshots."""
+    RUN/selection.json when it was made with the same settings over the same snapshot files
+    (names, sizes and modification times: a snapshot rewritten after a resume is re-scored)."""
     candidates = run_candidates(run, last)
+    stamps = [[c.name, c.stat().st_size, c.stat().st_mtime_ns] for c in candidates]
     path = run / "selection.json"
     if path.is_file():
         old = json.loads(path.read_text())
         if ((old.get("by"), old.get("episodes")) == (by, episodes)
-                and [r["checkpoint"] for r in old["candidates"]] == [c.name for c in candidates]):
+                and [r["checkpoint"] for r in old["candidates"]] == [c.name for c in candidates]
+                and old.get("files", stamps) == stamps):  # older files: names only
             return str(old["pick"]), list(old["candidates"])
     best, results = select(candidates, episodes, by)
     rows = [r.to_dict() for r in results]
     atomic_write_json(path, {"pick": best.checkpoint.name, "by": by, "episodes": episodes,
-                             "candidates": rows})
+                             "candidates": rows, "files": stamps})
     return best.checkpoint.name, rows
 
 
