@@ -1,7 +1,7 @@
 """Learning curves on the evaluation scenarios, measured after training (issue 16's "time to
 the first checkpoint that beats the PID"): every kept policy snapshot of each run
-(RUN/policies/policy_<step>.pt) on highway-eval and urban-eval at 9 t, deterministic, as
-`safeacc reproduce` evaluates (`safeacc.sweep.evaluation.eval_checkpoint`, paper reward), next
+(RUN/policies/policy_<step>.pt) on highway-eval and urban-eval at 9 t, deterministic, as the
+sweep evaluates (`safeacc.sweep.evaluation.eval_checkpoint`, paper reward), next
 to the PID and the bound with perfect preview. Each snapshot runs behind its own run's filter
 (gains included), as the sweep's evaluation does; `reproduce` (Table 2) and return_terms.py put
 every policy behind the default ECBF, which differs only for runs trained with `--filter-set`. Reads;
