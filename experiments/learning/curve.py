@@ -3,10 +3,10 @@ the first checkpoint that beats the PID"): every kept policy snapshot of each ru
 (RUN/policies/policy_<step>.pt) on highway-eval and urban-eval at 9 t, deterministic, as the
 sweep evaluates (`safeacc.sweep.evaluation.eval_checkpoint`, paper reward), next
 to the PID and the bound with perfect preview. Each snapshot runs behind its own run's filter
-(gains included), as the sweep's evaluation does; `reproduce` (Table 2) and return_terms.py put
-every policy behind the default ECBF, which differs only for runs trained with `--filter-set`. Reads;
-never selects: the pick stays `safeacc select` on validation episodes of the training
-scenarios.
+(gains included), as the sweep's evaluation does; `reproduce` (Table 2) and return_terms.py
+put every policy behind the default ECBF, which differs only for runs trained with
+`--filter-set`. Reads; never selects: the pick stays `safeacc select` on validation episodes
+of the training scenarios.
 
     python experiments/learning/curve.py RUN [RUN ...] [--every 2] [--json OUT.json]
 """
