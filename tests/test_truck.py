@@ -573,12 +573,14 @@ def test_a_truck_files_errors_name_the_file(tmp_path, preset) -> None:
 
 @pytest.mark.parametrize("path, value, message", [
     (("body", "wheel_radius_m"), 498.0, "wheel_radius_m = 498, outside 0.2..1.5 m"),  # mm
-    (("body", "mass_range_kg"), [5, 10], "mass_range_kg holds 5, outside 500..120000 kg"),  # t
+    (("body", "mass_range_kg"), [5, 10], "mass_range_kg holds 5, outside 500..250000 kg"),  # t
     (("brakes", "service_brake_max_deceleration_g"), 2.94, "outside 0.05..1.5 g"),  # m/s^2
     (("engine", "idle_speed_rpm"), 68.0, "idle_speed_rpm = 68, outside 300..1500 rpm"),  # rad/s
-    (("fuel", "diesel_density_kg_per_l"), 835.0, "outside 0.6..1.1 kg/l"),  # kg/m^3
+    (("fuel", "diesel_density_kg_per_l"), 835.0, "outside 0.4..1.1 kg/l"),  # kg/m^3
     (("body", "drag_coefficient"), 0.08, "drag_coefficient = 0.08, outside"),  # the paper's typo
-    (("body", "rolling_resistance_coefficient"), 1.5, "outside 0..0.05"),  # in per cent
+    (("body", "rolling_resistance_coefficient"), 1.5, "outside 0..0.1"),  # in per cent
+    (("engine", "fuel_map", "engine_speed_rpm"), [68.1 + 13.4 * k for k in range(10)],
+     "engine_speed_rpm peaks at 188.7, outside 1000..25000 rpm"),  # rad/s
 ])
 def test_a_truck_files_unit_slips_are_refused(tmp_path, preset, path, value, message) -> None:
     """Units were unchecked: a radius in mm was driven as a 498 m wheel (session 30)."""
@@ -591,8 +593,31 @@ def test_a_truck_files_unit_slips_are_refused(tmp_path, preset, path, value, mes
     node[path[-1]] = value
     f = tmp_path / "t.json"
     f.write_text(json.dumps(d))
-    with pytest.raises(ConfigError, match=f"^truck file {f}: .*{message}.*a unit slip"):
+    hint = "a typo. it has no unit" if path[-1].endswith("coefficient") else "a unit slip"
+    with pytest.raises(ConfigError, match=f"^truck file {f}: .*{message}.*{hint}"):
         load_truck(f)
+
+
+@pytest.mark.parametrize("path, value", [
+    (("body", "mass_range_kg"), [60000, 130000]),  # a road train
+    (("body", "air_density_kg_m3"), 1.52),  # -40 C
+    (("fuel", "diesel_density_kg_per_l"), 0.54),  # LPG
+    (("body", "rolling_resistance_coefficient"), 0.06),  # gravel
+    (("engine", "max_speed_rpm"), 16000.0),  # an e-motor
+    (("transmission", "gear_ratios"), [19.3, 14.8, 10.9, 8.1, 6.0, 4.4, 3.3, 2.4, 1.8, 1.0]),
+])
+def test_a_real_vehicles_numbers_are_accepted(tmp_path, preset, path, value) -> None:
+    """The plausibility ranges refuse unit slips, not real vehicles (a review's list)."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    load_truck(f)
 
 
 def test_a_fuel_map_in_kg_per_s_is_refused_by_its_peak(tmp_path, preset) -> None:

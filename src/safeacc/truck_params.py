@@ -65,22 +65,26 @@ FIXED = {("engine", "accessory_torque_nm", "fan"): "0.0052*w**2 + 0.0013*w - 0.0
 PLAUSIBLE: dict[str, tuple[float, float, str, str]] = {
     "frontal_area_m2": (1.0, 20.0, "m^2", "all"),
     "drag_coefficient": (0.1, 2.0, "", "all"),
-    "rolling_resistance_coefficient": (0.0, 0.05, "", "all"),
-    "air_density_kg_m3": (0.5, 1.5, "kg/m^3", "all"),
+    "rolling_resistance_coefficient": (0.0, 0.1, "", "all"),  # 0.1: loose gravel
+    "air_density_kg_m3": (0.5, 1.6, "kg/m^3", "all"),  # 1.6: -40 C at sea level
     "wheel_radius_m": (0.2, 1.5, "m", "all"),
     "wheel_inertia_kg_m2": (0.0, 2000.0, "kg m^2", "all"),
-    "mass_range_kg": (500.0, 120_000.0, "kg", "all"),
+    "mass_range_kg": (500.0, 250_000.0, "kg", "all"),  # a road train
     "gear_ratios": (0.3, 30.0, "", "all"),
     "final_drive_ratio": (1.0, 15.0, "", "all"),
     "final_drive_efficiency": (0.5, 1.0, "", "all"),
     "gear_eff_table": (0.5, 1.0, "", "all"),
     "idle_speed_rpm": (300.0, 1500.0, "rpm", "all"),
-    "max_speed_rpm": (1000.0, 8000.0, "rpm", "all"),
+    "max_speed_rpm": (1000.0, 25_000.0, "rpm", "all"),  # an e-motor revs to ~20 000
+    "torque_curve_rpm": (1000.0, 25_000.0, "rpm", "peak"),
+    "fuel_map_rpm": (1000.0, 25_000.0, "rpm", "peak"),
+    "gear_eff_speed_rpm": (1000.0, 25_000.0, "rpm", "peak"),
+    "fuel_map_torque_nm": (100.0, 10_000.0, "N m", "peak"),
     "engine_inertia_kg_m2": (0.0, 50.0, "kg m^2", "all"),
     "max_torque_nm": (100.0, 10_000.0, "N m", "peak"),
     "fuel_map_g_s": (0.1, 200.0, "g/s", "peak"),
     "service_brake_max_decel_g": (0.05, 1.5, "g", "all"),
-    "diesel_density_kg_per_l": (0.6, 1.1, "kg/l", "all"),
+    "diesel_density_kg_per_l": (0.4, 1.1, "kg/l", "all"),  # 0.4: LPG-like fuels
     "litres_per_us_gallon": (3.0, 5.0, "l", "all"),
     "metres_per_mile": (1000.0, 2000.0, "m", "all"),
 }
@@ -291,10 +295,9 @@ class TruckParams:
                 name = ".".join(FIELDS[f])
                 shown = (f" peaks at {x:g}" if what == "peak" else
                          f" = {x:g}" if v.ndim == 0 else f" holds {x:g}")
+                hint = f"a unit slip? it is in {unit}" if unit else "a typo? it has no unit"
                 raise ConfigError(f"{label}: {name}{shown}, outside {lo:g}..{hi:g}"
-                                  f"{' ' + unit if unit else ''} for a road vehicle (a unit "
-                                  "slip? units: SI, engine speeds in rpm, torques in N m, "
-                                  "fuel in g/s)")
+                                  f"{' ' + unit if unit else ''} for a road vehicle ({hint})")
 
 
 TRUCK_PRESETS = {"clemson_amt": "clemson_amt.json"}
