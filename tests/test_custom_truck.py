@@ -147,3 +147,19 @@ def test_bound_uses_one_truck_for_reference_dp_and_resimulation(tmp_path: Path) 
     for r in rows.values():
         assert abs(r["dp_model_bias"]) < 0.03
         assert abs(r["resimulated_vs_dp"]) < 0.03
+
+
+def test_a_recorded_truck_file_now_refused_says_so(tmp_path: Path) -> None:
+    """A checkpoint's truck file that is there but refused (by a stricter loader) was reported
+    as "not there (restore the file ...)"; it names the refusal now."""
+    from safeacc.errors import CheckpointError
+    from safeacc.evaluate import checkpoint_truck
+
+    truck = draggy_truck(tmp_path / "slip.json")
+    d = json.loads(truck.read_text())
+    d["body"]["wheel_radius_m"] = 498.0  # mm
+    truck.write_text(json.dumps(d))
+    with pytest.raises(CheckpointError, match="which is refused now: .*wheel_radius_m = 498"):
+        checkpoint_truck("ck.pt", {"name": str(truck), "sha256": "0" * 64})
+    with pytest.raises(CheckpointError, match="which is not there"):
+        checkpoint_truck("ck.pt", {"name": str(tmp_path / "gone.json"), "sha256": "0" * 64})

@@ -162,7 +162,7 @@ def test_batch_metrics_equal_episode_metrics_row_by_row():
                 _, r, _, _, info = e.step(np.array([rng.uniform(-0.5, 1.0), rng.uniform(-1, 1)],
                                                    dtype=np.float32))
                 scalar[i].update(info, r)
-            infos.append(info)  # a finished row repeats its last info: masked out below
+            infos.append(info)  # a finished row gets the last info stepped (masked out)
             rewards.append(r)
         rows = np.array([t < last[i] for i in range(n)])
         stacked = {k: np.array([inf[k] for inf in infos]) for k in infos[0]

@@ -127,7 +127,7 @@ def test_closed_form_equals_generic_qp(name: str) -> None:
     TruckModel.step), on thousands of random states and proposals."""
     f = FILTERS[name]
     rng = np.random.default_rng(7)
-    n, block = (2500, 20) if name != "stopping" else (1200, 100)
+    n, block = (2500, 60) if name != "stopping" else (1200, 100)
     s = random_states(rng, n)
     proposed = rng.uniform(-3e4, 3e4, n)
     r = f(s, proposed)
@@ -145,9 +145,22 @@ def test_closed_form_equals_generic_qp(name: str) -> None:
     assert len(idx) > 300
     for k in range(0, len(idx), block):
         i = idx[k:k + block]
-        t_qp = _slsqp_block(proposed[i], r.t_min_nm[i], r.t_max_nm[i],
-                            _original_constraints(f, _subset(s, i)))
+        t_qp = _slsqp_split(f, s, proposed, r, i)
         np.testing.assert_allclose(r.applied_nm[i], t_qp, atol=0.5, rtol=0)
+
+
+def _slsqp_split(f, s: FollowState, proposed: np.ndarray, r, i: np.ndarray) -> np.ndarray:
+    """SLSQP on the states i as one problem; where its line search gives up (it does on some
+    blocks of steep-grade states, depending on the block), on each half, down to one state."""
+    try:
+        return _slsqp_block(proposed[i], r.t_min_nm[i], r.t_max_nm[i],
+                            _original_constraints(f, _subset(s, i)))
+    except AssertionError:
+        if len(i) == 1:
+            raise
+        half = len(i) // 2
+        return np.concatenate([_slsqp_split(f, s, proposed, r, i[:half]),
+                               _slsqp_split(f, s, proposed, r, i[half:])])
 
 
 def test_ecbf_bound_is_the_constraint() -> None:

@@ -87,7 +87,7 @@ def checkpoint_truck(checkpoint: str | Path, record: Any) -> str:
     file), a file reloaded and compared by sha256: one that is gone or has changed since
     training is a CheckpointError, not a policy silently driven on another truck. A preset is
     the package's own (its text may change with the package, as the physics code may)."""
-    from safeacc.errors import CheckpointError, SafeACCError
+    from safeacc.errors import CheckpointError, ConfigError, SafeACCError
     from safeacc.truck import TRUCK_PRESETS, load_truck
 
     if not (isinstance(record, Mapping) and isinstance(record.get("name"), str)):
@@ -97,6 +97,9 @@ def checkpoint_truck(checkpoint: str | Path, record: Any) -> str:
         return name
     try:
         now = load_truck(name).sha256
+    except ConfigError as exc:  # there, but refused (by a newer, stricter loader too)
+        raise CheckpointError(f"{checkpoint}: trained on truck {name}, which is refused "
+                              f"now: {exc}") from None
     except SafeACCError:
         now = None
     if now is None or (sha and now != sha):

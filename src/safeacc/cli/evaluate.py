@@ -27,6 +27,7 @@ from safeacc.evaluate import (
     resolve_checkpoint,
 )
 from safeacc.io import atomic_write_json
+from safeacc.truck import TRUCK_PRESETS
 
 TABLE_KEYS = ("truck", "mass_kg", "filter", "shift", "mpg", "mean_inrange_gap_m", "min_gap_m",
               "violations", "collisions", "interventions", "infeasible", "shifts", "distance_m",
@@ -72,12 +73,20 @@ def print_table(rows: list[dict[str, Any]], title: str) -> None:
         table.add_column(f"{r['controller']}\n{r['scenario']}", justify="right")
     for key in TABLE_KEYS:
         cells = [r.get(key, "") for r in rows]
-        cells = [Path(c["name"]).name if isinstance(c, dict) and "name" in c else c
-                 for c in cells]  # the truck: a preset's name, a file's (the JSON: its path)
+        cells = [_truck_cell(c) if isinstance(c, dict) and "name" in c else c for c in cells]
         table.add_row(key, *[_cell(c) for c in cells])
     if any(_cell(r.get("mean_inrange_gap_m")) == "n/a" for r in rows):
         table.caption = "n/a: the lead was never within sensor range"
     Console().print(table)
+
+
+def _truck_cell(truck: dict[str, Any]) -> str:
+    """A preset's name, or a file's name and sha256 prefix (two truck.json files in different
+    folders differ there; the JSON has the path)."""
+    name = str(truck["name"])
+    if name in TRUCK_PRESETS:
+        return name
+    return f"{Path(name).name} {str(truck.get('sha256', ''))[:12]}".strip()
 
 
 def _cell(c: Any) -> str:
