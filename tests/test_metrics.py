@@ -33,10 +33,9 @@ def test_mpg_formula():
     assert math.isnan(m.summary()["mpg"])  # nothing burnt yet
 
 
-def test_episode_metrics_on_short_run(write_cycle):
-    path = write_cycle(LEAD)
-    # starts out of range (370 m), closes in as the lead stops and goes; ends by truncation
-    env = TruckACCEnv("urban-eval", cycle=str(path), initial_gap_m=370.0, v_set_mps=15.0)
+def record_gaps(env: TruckACCEnv) -> list[float]:
+    """Replace the env's filter by a passthrough that records the gap each physics step sees
+    (the gaps after every step but the last); the list it fills."""
     gaps_seen: list[float] = []
 
     def passthrough(state, proposed):
@@ -44,6 +43,14 @@ def test_episode_metrics_on_short_run(write_cycle):
         return proposed
 
     env.torque_filter = passthrough
+    return gaps_seen
+
+
+def test_episode_metrics_on_short_run(write_cycle):
+    path = write_cycle(LEAD)
+    # starts out of range (370 m), closes in as the lead stops and goes; ends by truncation
+    env = TruckACCEnv("urban-eval", cycle=str(path), initial_gap_m=370.0, v_set_mps=15.0)
+    gaps_seen = record_gaps(env)
     env.reset(seed=0)
     metrics = EpisodeMetrics(truck=env.truck)
     rng = np.random.default_rng(0)
@@ -114,13 +121,7 @@ def test_violations_count_physics_steps_below_z0(write_cycle):
     counted agent steps, or gaps below 0 m, passed it)."""
     env = TruckACCEnv("urban-eval", cycle=str(write_cycle([0.0] * 40)), initial_gap_m=9.0,
                       v_set_mps=15.0)
-    gaps_seen: list[float] = []
-
-    def passthrough(state, proposed):
-        gaps_seen.append(float(state.gap_m))
-        return proposed
-
-    env.torque_filter = passthrough
+    gaps_seen = record_gaps(env)
     env.reset(seed=0)
     metrics = EpisodeMetrics(truck=env.truck)
     infos = []

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -505,6 +506,20 @@ def test_load_truck_errors(tmp_path, preset):
     assert TruckModel(load_truck(ok)).fuel_max_g_s == TruckModel().fuel_max_g_s
 
 
+def edited_truck(tmp_path: Path, preset: dict, path: tuple[str, ...], value: object) -> Path:
+    """A copy of the preset with the key at `path` set to `value`, as a JSON file."""
+    import copy
+
+    d = copy.deepcopy(preset)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    return f
+
+
 @pytest.mark.parametrize("path, value, message", [
     (("body", "drag_coefficient"), True, "body.drag_coefficient must be a number, got True"),
     (("body", "drag_coefficient"), "0.8", "body.drag_coefficient must be a number, got '0.8'"),
@@ -527,15 +542,7 @@ def test_a_truck_file_is_read_strictly(tmp_path, preset, path, value, message) -
     """A value that is not a JSON number was converted (true -> 1.0, "0.8" -> 0.8), a key the
     model does not read was ignored, and an accessory formula other than the model's was
     silently not used: each is one ConfigError naming the key (session 29)."""
-    import copy
-
-    d = copy.deepcopy(preset)
-    node = d
-    for k in path[:-1]:
-        node = node[k]
-    node[path[-1]] = value
-    f = tmp_path / "t.json"
-    f.write_text(json.dumps(d))
+    f = edited_truck(tmp_path, preset, path, value)
     with pytest.raises(ConfigError, match=message):
         load_truck(f)
 
@@ -584,15 +591,7 @@ def test_a_truck_files_errors_name_the_file(tmp_path, preset) -> None:
 ])
 def test_a_truck_files_unit_slips_are_refused(tmp_path, preset, path, value, message) -> None:
     """Units were unchecked: a radius in mm was driven as a 498 m wheel (session 30)."""
-    import copy
-
-    d = copy.deepcopy(preset)
-    node = d
-    for k in path[:-1]:
-        node = node[k]
-    node[path[-1]] = value
-    f = tmp_path / "t.json"
-    f.write_text(json.dumps(d))
+    f = edited_truck(tmp_path, preset, path, value)
     hint = "a typo. it has no unit" if path[-1].endswith("coefficient") else "a unit slip"
     with pytest.raises(ConfigError, match=f"^truck file {f}: .*{message}.*{hint}"):
         load_truck(f)
@@ -608,15 +607,7 @@ def test_a_truck_files_unit_slips_are_refused(tmp_path, preset, path, value, mes
 ])
 def test_a_real_vehicles_numbers_are_accepted(tmp_path, preset, path, value) -> None:
     """The plausibility ranges refuse unit slips, not real vehicles (a review's list)."""
-    import copy
-
-    d = copy.deepcopy(preset)
-    node = d
-    for k in path[:-1]:
-        node = node[k]
-    node[path[-1]] = value
-    f = tmp_path / "t.json"
-    f.write_text(json.dumps(d))
+    f = edited_truck(tmp_path, preset, path, value)
     load_truck(f)
 
 
