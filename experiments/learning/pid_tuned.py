@@ -7,7 +7,7 @@ validation MPG among gains whose validation gap is within 1.1x the default PID's
 the default and both picks once on the eval scenarios at 9 t behind the same filter. Run:
 
     python experiments/learning/pid_tuned.py src/safeacc/data/checkpoints/rl-ecbf-eco_seed0.pt
-        [--workers 1] [--episodes 3] [--search line|grid]
+        [--workers 1] [--episodes 3] [--search line|grid] [--k1 0.5]
 
 The eval rows are read after the picks are made, never to make them.
 """
@@ -36,22 +36,26 @@ LINE = {"t_headway_s": (3.1, 3.4, 4.0, 4.3, 4.6, 4.9), "kp_speed": (0.2, 0.6, 0.
         "kd_gap": (0.3, 0.9, 1.2), "kp_gap": (0.02, 0.06, 0.08), "accel_max": (0.5, 1.5)}
 
 
-def validation(args: tuple[Path, dict[str, float], int]) -> tuple[float, float, float]:
+def validation(args: tuple[Path, dict[str, float], int, dict[str, float]]
+               ) -> tuple[float, float, float]:
     """Mean (eco return, MPG, in-range gap) of the PID with `gains` on the validation rows."""
     from pid_validation import pid_episodes  # the experiments' sibling module
 
-    run, gains, episodes = args
-    rows = [s for _, _, s, _ in pid_episodes(run, episodes, replace(PIDGains(), **gains))]
+    run, gains, episodes, filter_set = args
+    rows = [s for _, _, s, _ in pid_episodes(run, episodes, replace(PIDGains(), **gains),
+                                             filter_set)]
     gaps = [s["mean_inrange_gap_m"] for s in rows if np.isfinite(s["mean_inrange_gap_m"])]
     return (float(np.mean([s["episode_return"] for s in rows])),
             float(np.mean([s["mpg"] for s in rows])), float(np.mean(gaps)))
 
 
-def eval_row(args: tuple[Path, dict[str, float], str]) -> dict[str, float]:
-    """One eval episode at 9 t behind the run's filter, eco reward."""
-    run, gains, scenario = args
+def eval_row(args: tuple[Path, dict[str, float], str, dict[str, float]]) -> dict[str, float]:
+    """One eval episode at 9 t behind the run's filter (with `filter_set`), eco reward."""
+    run, gains, scenario, filter_set = args
     spec, _ = run_env_spec(load_checkpoint(run))
-    env = TruckACCEnv(scenario, mass_kg=9000.0, **{**spec.env_kwargs(), "shift": "agent"})
+    kwargs = {**spec.env_kwargs(), "shift": "agent"}
+    kwargs["filter"] = {**kwargs["filter"], **filter_set}
+    env = TruckACCEnv(scenario, mass_kg=9000.0, **kwargs)
     s, _ = run_episode(env, PIDController(env, replace(PIDGains(), **gains)), seed=0)
     return {k: float(s[k]) for k in ("mpg", "episode_return", "mean_inrange_gap_m",
                                       "violations")}
@@ -75,7 +79,10 @@ def main() -> None:
     p.add_argument("--search", choices=("grid", "line"), default="line",
                    help="grid: session 29's 32 sets (the default at a corner); line: each gain "
                    "both ways from the default, then the picks' per-gain bests combined")
+    p.add_argument("--k1", type=float, default=None,
+                   help="replace the run's ECBF k1 (validation and eval alike), e.g. 0.5")
     a = p.parse_args()
+    fset = {} if a.k1 is None else {"k1": a.k1}
     default = {k: getattr(PIDGains(), k) for k in GRID}
     if a.search == "grid":
         combos = [dict(zip(GRID, v, strict=True)) for v in itertools.product(*GRID.values())]
@@ -85,7 +92,7 @@ def main() -> None:
         combos.insert(0, default)
     with ProcessPoolExecutor(a.workers) as pool:
         def score(cs: list[dict[str, float]]) -> list[tuple[float, float, float]]:
-            out = list(pool.map(validation, [(a.run, c, a.episodes) for c in cs]))
+            out = list(pool.map(validation, [(a.run, c, a.episodes, fset) for c in cs]))
             for c, (r, m, z) in zip(cs, out, strict=True):
                 print(f"validation {c}: return {r:.1f}, MPG {m:.3f}, gap {z:.1f} m", flush=True)
             return out
@@ -108,10 +115,10 @@ def main() -> None:
         picks = {"default": default, **picks_of(combos, vals, default)}
         for name, c in picks.items():
             print(f"{name}: {c} validation {vals[combos.index(c)]}", flush=True)
-        jobs = [(name, (a.run, c, sc)) for name, c in picks.items()
+        jobs = [(name, (a.run, c, sc, fset)) for name, c in picks.items()
                 for sc in ("highway-eval", "urban-eval")]
         rows = list(pool.map(eval_row, [j for _, j in jobs]))
-    for (name, (_, _, sc)), row in zip(jobs, rows, strict=True):
+    for (name, (_, _, sc, _)), row in zip(jobs, rows, strict=True):
         print(f"eval {name} {sc}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
     print({n: asdict(replace(PIDGains(), **c)) for n, c in picks.items()})
 

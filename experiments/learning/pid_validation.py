@@ -27,13 +27,17 @@ from safeacc.selection import VALIDATION_SEED, run_env_spec
 from safeacc.training.progress import list_checkpoints
 
 
-def pid_episodes(run: Path, episodes: int = 3, gains: PIDGains | None = None
+def pid_episodes(run: Path, episodes: int = 3, gains: PIDGains | None = None,
+                 filter_set: dict[str, float] | None = None
                  ) -> Iterator[tuple[str, int, dict[str, Any], dict[str, np.ndarray]]]:
     """(scenario, seed, summary, trace) of the PID (with `gains`) on each validation episode
-    of the run (or checkpoint) `run`, with the same random draws as `safeacc select`'s rows."""
+    of the run (or checkpoint) `run`, with the same random draws as `safeacc select`'s rows;
+    `filter_set` replaces settings of the run's filter (e.g. {"k1": 0.5})."""
     path = list_checkpoints(run)[-1] if run.is_dir() else run
     spec, scenarios = run_env_spec(load_checkpoint(path))
     kwargs = {**spec.env_kwargs(), "shift": "agent"}
+    if filter_set:
+        kwargs["filter"] = {**kwargs["filter"], **filter_set}
     for sc in scenarios:
         vec = TruckACCVecEnv(episodes, spec.scenario(sc), **kwargs)
         vec.reset(seed=VALIDATION_SEED)
