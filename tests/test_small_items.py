@@ -265,3 +265,22 @@ def test_select_prints_na_for_a_policy_never_in_range() -> None:
     from safeacc.cli.select import _gap
 
     assert _gap(float("nan")).strip() == "n/a" and _gap(93.14) == "  93.1"
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("kp_speed", -0.4, "kp_speed must be a finite number >= 0, got -0.4"),
+    ("t_headway_s", float("nan"), "t_headway_s must be a finite number >= 0, got nan"),
+    ("accel_max", 0.0, "accel_max must be a finite number > 0"),
+    ("kd_gap", True, "kd_gap must be a finite number >= 0, got True"),
+    ("kp_gap", "0.04", "kp_gap must be a finite number >= 0, got '0.04'"),
+    ("min_dwell_s", float("inf"), "min_dwell_s must be a finite number"),
+])
+def test_pid_gains_are_checked(field: str, value: object, message: str) -> None:
+    """PIDGains took any value: a negative gain or a NaN headway drove silently (session 30)."""
+    from dataclasses import replace
+
+    from safeacc.controllers.pid import PIDGains
+
+    with pytest.raises(ConfigError, match=f"^PID gains: {message}"):
+        replace(PIDGains(), **{field: value})
+    assert replace(PIDGains(), **{field: 0.5 if field != "kd_gap" else 0.3})  # a valid value

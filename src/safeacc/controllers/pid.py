@@ -10,7 +10,8 @@ action.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ import numpy as np
 from safeacc.envs.acc import TruckACCEnv
 from safeacc.envs.actions import HEADWAY_LAW as LAW
 from safeacc.envs.core import ACCBatch
+from safeacc.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,18 @@ class PIDGains:
     hold_decel: float = LAW["hold_decel"]  # demand that holds behind a stopped lead (0.5)
     shift_penalty: float = 0.03  # a shift must save this fraction of the fuel rate
     min_dwell_s: float = 3.0  # time before shifting back against the last shift
+
+    def __post_init__(self) -> None:
+        """A NaN, infinite or negative gain (or a non-positive comfort limit) is a ConfigError
+        naming the field: the controller would otherwise drive it silently."""
+        for f in fields(self):
+            x = getattr(self, f.name)
+            positive = f.name in ("accel_max", "decel_max")
+            ok = (not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
+                  and (x > 0 if positive else x >= 0))
+            if not ok:
+                raise ConfigError(f"PID gains: {f.name} must be a finite number "
+                                  f"{'> 0' if positive else '>= 0'}, got {x!r}")
 
 
 class PIDController:
