@@ -284,3 +284,4 @@ def test_pid_gains_are_checked(field: str, value: object, message: str) -> None:
     with pytest.raises(ConfigError, match=f"^PID gains: {message}"):
         replace(PIDGains(), **{field: value})
     assert replace(PIDGains(), **{field: 0.5 if field != "kd_gap" else 0.3})  # a valid value
+    assert replace(PIDGains(), **{field: np.int64(1)})  # numpy's numbers are numbers

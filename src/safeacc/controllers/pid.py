@@ -11,6 +11,7 @@ action.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -51,8 +52,8 @@ class PIDGains:
         for f in fields(self):
             x = getattr(self, f.name)
             positive = f.name in ("accel_max", "decel_max")
-            ok = (not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
-                  and (x > 0 if positive else x >= 0))
+            ok = (not isinstance(x, bool) and isinstance(x, numbers.Real)  # numpy's too
+                  and math.isfinite(x) and (float(x) > 0 if positive else float(x) >= 0))
             if not ok:
                 raise ConfigError(f"PID gains: {f.name} must be a finite number "
                                   f"{'> 0' if positive else '>= 0'}, got {x!r}")
